@@ -1,0 +1,68 @@
+"""The ``fite`` command: one subcommand per stage; each handler loads, calls one stage function and saves.
+
+Subcommand modules (``fite.<stage>.commands``) expose ``add_arguments(parser)`` and ``run(args) -> int``.
+User errors (FiteError) print one line, ``fite: error: <message>``, and exit 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+
+from fite import __version__
+from fite.errors import FiteError
+
+# name -> (module with add_arguments/run, one-line help). Only commands that work fully are listed.
+COMMANDS: dict[str, tuple[str, str]] = {
+    "body": ("fite.body.commands", "build a body.npz (embedded Anny phenotype, or SMPL-family files)"),
+    "motion": ("fite.motion.commands", "pose sequences: retarget a BVH file or make a procedural motion"),
+    "render": ("fite.viz.commands", "PNG pictures of bodies, motions, PLY/OBJ meshes and point clouds"),
+}
+
+
+def _common_parser() -> argparse.ArgumentParser:
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--device", default="auto", help="auto|cpu|cuda[:i] (default auto)")
+    common.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    common.add_argument("-v", "--verbose", action="store_true", help="log debug messages")
+    common.add_argument("--no-progress", action="store_true", help="hide progress bars")
+    return common
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="fite", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=f"fite {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    common = _common_parser()
+    for name, (module, help_text) in COMMANDS.items():
+        p = sub.add_parser(name, help=help_text, description=help_text, parents=[common])
+        importlib.import_module(module).add_arguments(p)
+        p.set_defaults(_module=module)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "command", None):
+        parser.print_help()
+        return 2
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
+                        format="%(message)s", stream=sys.stderr)
+    from fite import runtime
+
+    runtime.setup()
+    try:
+        return int(importlib.import_module(args._module).run(args) or 0)
+    except FiteError as e:
+        print(f"fite: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("fite: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

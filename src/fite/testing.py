@@ -1,0 +1,99 @@
+"""Small synthetic bodies and helpers shared by the tests and the benchmarks (no external data)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import torch
+import trimesh
+
+from fite.body.skinned_body import SMPL_JOINT_NAMES, SMPL_PARENTS, SkinnedBody
+
+# Approximate SMPL T-pose joint positions (metres, canonical frame: Y up, +Z front, +X left).
+SMPL_LIKE_JOINTS = np.array([
+    [0.00, 0.93, 0.00], [0.09, 0.84, 0.00], [-0.09, 0.84, 0.00], [0.00, 1.03, -0.01],
+    [0.10, 0.47, 0.00], [-0.10, 0.47, 0.00], [0.00, 1.16, 0.00], [0.09, 0.08, -0.03],
+    [-0.09, 0.08, -0.03], [0.00, 1.22, 0.01], [0.11, 0.02, 0.10], [-0.11, 0.02, 0.10],
+    [0.00, 1.44, -0.01], [0.08, 1.36, 0.00], [-0.08, 1.36, 0.00], [0.00, 1.52, 0.03],
+    [0.18, 1.38, -0.01], [-0.18, 1.38, -0.01], [0.44, 1.38, -0.02], [-0.44, 1.38, -0.02],
+    [0.70, 1.38, -0.01], [-0.70, 1.38, -0.01], [0.79, 1.38, -0.01], [-0.79, 1.38, -0.01],
+])
+
+
+def _soft_bone_weights(v: np.ndarray, joints: np.ndarray, parents: list[int], sigma: float) -> np.ndarray:
+    """Weights from the distance of each vertex to each bone segment (parent joint -> joint), softmaxed."""
+    J = len(joints)
+    d2 = np.empty((len(v), J))
+    for j in range(J):
+        a = joints[parents[j]] if parents[j] >= 0 else joints[j]
+        b = joints[j]
+        # Segment owned by joint j: from j towards its first child, else a point; use parent->j for roots' kids.
+        kids = [k for k in range(J) if parents[k] == j]
+        end = joints[kids[0]] if kids else b + (b - a) * 0.5
+        ab = end - b
+        t = np.clip(((v - b) @ ab) / max(float(ab @ ab), 1e-12), 0, 1)
+        d2[:, j] = ((v - (b + t[:, None] * ab)) ** 2).sum(1)
+    logits = -d2 / sigma**2
+    logits -= logits.max(1, keepdims=True)
+    w = np.exp(logits)
+    return w / w.sum(1, keepdims=True)
+
+
+def tiny_body() -> SkinnedBody:
+    """A 6-joint lower body (pelvis, hips, spine1, knees), about 300 vertices, SMPL joint names."""
+    idx = [0, 1, 2, 3, 4, 5]
+    joints = SMPL_LIKE_JOINTS[idx]
+    parents = [-1, 0, 0, 0, 1, 2]
+    parts = [trimesh.creation.cylinder(radius=0.13, height=0.35, sections=16,
+                                       transform=_tf_at((0, 1.05, 0)))]
+    for x in (0.1, -0.1):
+        parts.append(trimesh.creation.cylinder(radius=0.06, height=0.85, sections=12,
+                                               transform=_tf_at((x, 0.45, 0))))
+    mesh = trimesh.util.concatenate(parts)
+    mesh = mesh.subdivide()
+    v = np.asarray(mesh.vertices)
+    w = _soft_bone_weights(v, joints, parents, sigma=0.08)
+    return SkinnedBody(
+        vertices=torch.from_numpy(v), faces=torch.from_numpy(np.asarray(mesh.faces, dtype=np.int64)),
+        weights=torch.from_numpy(w), joints=torch.from_numpy(joints.copy()),
+        parents=torch.tensor(parents, dtype=torch.long),
+        joint_names=tuple(SMPL_JOINT_NAMES[i] for i in idx),
+        tpose=torch.zeros(6, 3, dtype=torch.float64),
+        source=json.dumps({"model": "tiny"}),
+    ).validate()
+
+
+def smpl_like_body() -> SkinnedBody:
+    """A 24-joint body in SMPL's layout and T-pose: one small sphere per joint plus limb tubes."""
+    parents = list(SMPL_PARENTS)
+    parts = []
+    for j, p in enumerate(parents):
+        parts.append(trimesh.creation.icosphere(subdivisions=1, radius=0.03).apply_translation(SMPL_LIKE_JOINTS[j]))
+        if p >= 0:
+            a, b = SMPL_LIKE_JOINTS[p], SMPL_LIKE_JOINTS[j]
+            if np.linalg.norm(b - a) > 0.05:
+                parts.append(trimesh.creation.cylinder(radius=0.025, segment=np.stack([a, b]), sections=8))
+    mesh = trimesh.util.concatenate(parts)
+    v = np.asarray(mesh.vertices)
+    w = _soft_bone_weights(v, SMPL_LIKE_JOINTS, parents, sigma=0.05)
+    return SkinnedBody(
+        vertices=torch.from_numpy(v), faces=torch.from_numpy(np.asarray(mesh.faces, dtype=np.int64)),
+        weights=torch.from_numpy(w), joints=torch.from_numpy(SMPL_LIKE_JOINTS.copy()),
+        parents=torch.tensor(parents, dtype=torch.long), joint_names=SMPL_JOINT_NAMES,
+        tpose=torch.zeros(24, 3, dtype=torch.float64), source=json.dumps({"model": "smpl-like"}),
+    ).validate()
+
+
+def random_pose(num_joints: int, *, batch: int | None = None, scale: float = 0.6,
+                rng: np.random.Generator | None = None) -> torch.Tensor:
+    """Random axis-angle poses with angles up to about ``scale`` radians, float64."""
+    rng = np.random.default_rng(0) if rng is None else rng
+    shape = (num_joints, 3) if batch is None else (batch, num_joints, 3)
+    return torch.from_numpy(rng.uniform(-scale, scale, size=shape) / np.sqrt(3))
+
+
+def _tf_at(t) -> np.ndarray:
+    m = np.eye(4)
+    m[:3, 3] = t
+    return m
