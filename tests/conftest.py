@@ -21,7 +21,7 @@ def rng() -> np.random.Generator:
 
 
 @pytest.fixture(scope="session")
-def tiny() :
+def tiny():
     return tiny_body()
 
 

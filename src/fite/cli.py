@@ -16,9 +16,18 @@ from fite.errors import FiteError
 
 # name -> (module with add_arguments/run, one-line help). Only commands that work fully are listed.
 COMMANDS: dict[str, tuple[str, str]] = {
-    "body": ("fite.body.commands", "build a body.npz (embedded Anny phenotype, or SMPL-family files)"),
-    "motion": ("fite.motion.commands", "pose sequences: retarget a BVH file or make a procedural motion"),
-    "render": ("fite.viz.commands", "PNG pictures of bodies, motions, PLY/OBJ meshes and point clouds"),
+    "body": (
+        "fite.body.commands",
+        "build a body.npz (embedded Anny phenotype, or SMPL-family files)",
+    ),
+    "motion": (
+        "fite.motion.commands",
+        "pose sequences: retarget a BVH file or make a procedural motion",
+    ),
+    "render": (
+        "fite.viz.commands",
+        "PNG pictures of bodies, motions, PLY/OBJ meshes and point clouds",
+    ),
 }
 
 
@@ -49,8 +58,11 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "command", None):
         parser.print_help()
         return 2
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
-                        format="%(message)s", stream=sys.stderr)
+    logging.basicConfig(
+        level=logging.DEBUG if args.verbose else logging.INFO,
+        format="%(message)s",
+        stream=sys.stderr,
+    )
     from fite import runtime
 
     runtime.setup()

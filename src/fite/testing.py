@@ -11,17 +11,39 @@ import trimesh
 from fite.body.skinned_body import SMPL_JOINT_NAMES, SMPL_PARENTS, SkinnedBody
 
 # Approximate SMPL T-pose joint positions (metres, canonical frame: Y up, +Z front, +X left).
-SMPL_LIKE_JOINTS = np.array([
-    [0.00, 0.93, 0.00], [0.09, 0.84, 0.00], [-0.09, 0.84, 0.00], [0.00, 1.03, -0.01],
-    [0.10, 0.47, 0.00], [-0.10, 0.47, 0.00], [0.00, 1.16, 0.00], [0.09, 0.08, -0.03],
-    [-0.09, 0.08, -0.03], [0.00, 1.22, 0.01], [0.11, 0.02, 0.10], [-0.11, 0.02, 0.10],
-    [0.00, 1.44, -0.01], [0.08, 1.36, 0.00], [-0.08, 1.36, 0.00], [0.00, 1.52, 0.03],
-    [0.18, 1.38, -0.01], [-0.18, 1.38, -0.01], [0.44, 1.38, -0.02], [-0.44, 1.38, -0.02],
-    [0.70, 1.38, -0.01], [-0.70, 1.38, -0.01], [0.79, 1.38, -0.01], [-0.79, 1.38, -0.01],
-])
+SMPL_LIKE_JOINTS = np.array(
+    [
+        [0.00, 0.93, 0.00],
+        [0.09, 0.84, 0.00],
+        [-0.09, 0.84, 0.00],
+        [0.00, 1.03, -0.01],
+        [0.10, 0.47, 0.00],
+        [-0.10, 0.47, 0.00],
+        [0.00, 1.16, 0.00],
+        [0.09, 0.08, -0.03],
+        [-0.09, 0.08, -0.03],
+        [0.00, 1.22, 0.01],
+        [0.11, 0.02, 0.10],
+        [-0.11, 0.02, 0.10],
+        [0.00, 1.44, -0.01],
+        [0.08, 1.36, 0.00],
+        [-0.08, 1.36, 0.00],
+        [0.00, 1.52, 0.03],
+        [0.18, 1.38, -0.01],
+        [-0.18, 1.38, -0.01],
+        [0.44, 1.38, -0.02],
+        [-0.44, 1.38, -0.02],
+        [0.70, 1.38, -0.01],
+        [-0.70, 1.38, -0.01],
+        [0.79, 1.38, -0.01],
+        [-0.79, 1.38, -0.01],
+    ]
+)
 
 
-def _soft_bone_weights(v: np.ndarray, joints: np.ndarray, parents: list[int], sigma: float) -> np.ndarray:
+def _soft_bone_weights(
+    v: np.ndarray, joints: np.ndarray, parents: list[int], sigma: float
+) -> np.ndarray:
     """Weights from the distance of each vertex to each bone segment (parent joint -> joint), softmaxed."""
     J = len(joints)
     d2 = np.empty((len(v), J))
@@ -45,18 +67,26 @@ def tiny_body() -> SkinnedBody:
     idx = [0, 1, 2, 3, 4, 5]
     joints = SMPL_LIKE_JOINTS[idx]
     parents = [-1, 0, 0, 0, 1, 2]
-    parts = [trimesh.creation.cylinder(radius=0.13, height=0.35, sections=16,
-                                       transform=_tf_at((0, 1.05, 0)))]
+    parts = [
+        trimesh.creation.cylinder(
+            radius=0.13, height=0.35, sections=16, transform=_tf_at((0, 1.05, 0))
+        )
+    ]
     for x in (0.1, -0.1):
-        parts.append(trimesh.creation.cylinder(radius=0.06, height=0.85, sections=12,
-                                               transform=_tf_at((x, 0.45, 0))))
+        parts.append(
+            trimesh.creation.cylinder(
+                radius=0.06, height=0.85, sections=12, transform=_tf_at((x, 0.45, 0))
+            )
+        )
     mesh = trimesh.util.concatenate(parts)
     mesh = mesh.subdivide()
     v = np.asarray(mesh.vertices)
     w = _soft_bone_weights(v, joints, parents, sigma=0.08)
     return SkinnedBody(
-        vertices=torch.from_numpy(v), faces=torch.from_numpy(np.asarray(mesh.faces, dtype=np.int64)),
-        weights=torch.from_numpy(w), joints=torch.from_numpy(joints.copy()),
+        vertices=torch.from_numpy(v),
+        faces=torch.from_numpy(np.asarray(mesh.faces, dtype=np.int64)),
+        weights=torch.from_numpy(w),
+        joints=torch.from_numpy(joints.copy()),
         parents=torch.tensor(parents, dtype=torch.long),
         joint_names=tuple(SMPL_JOINT_NAMES[i] for i in idx),
         tpose=torch.zeros(6, 3, dtype=torch.float64),
@@ -69,24 +99,39 @@ def smpl_like_body() -> SkinnedBody:
     parents = list(SMPL_PARENTS)
     parts = []
     for j, p in enumerate(parents):
-        parts.append(trimesh.creation.icosphere(subdivisions=1, radius=0.03).apply_translation(SMPL_LIKE_JOINTS[j]))
+        parts.append(
+            trimesh.creation.icosphere(subdivisions=1, radius=0.03).apply_translation(
+                SMPL_LIKE_JOINTS[j]
+            )
+        )
         if p >= 0:
             a, b = SMPL_LIKE_JOINTS[p], SMPL_LIKE_JOINTS[j]
             if np.linalg.norm(b - a) > 0.05:
-                parts.append(trimesh.creation.cylinder(radius=0.025, segment=np.stack([a, b]), sections=8))
+                parts.append(
+                    trimesh.creation.cylinder(radius=0.025, segment=np.stack([a, b]), sections=8)
+                )
     mesh = trimesh.util.concatenate(parts)
     v = np.asarray(mesh.vertices)
     w = _soft_bone_weights(v, SMPL_LIKE_JOINTS, parents, sigma=0.05)
     return SkinnedBody(
-        vertices=torch.from_numpy(v), faces=torch.from_numpy(np.asarray(mesh.faces, dtype=np.int64)),
-        weights=torch.from_numpy(w), joints=torch.from_numpy(SMPL_LIKE_JOINTS.copy()),
-        parents=torch.tensor(parents, dtype=torch.long), joint_names=SMPL_JOINT_NAMES,
-        tpose=torch.zeros(24, 3, dtype=torch.float64), source=json.dumps({"model": "smpl-like"}),
+        vertices=torch.from_numpy(v),
+        faces=torch.from_numpy(np.asarray(mesh.faces, dtype=np.int64)),
+        weights=torch.from_numpy(w),
+        joints=torch.from_numpy(SMPL_LIKE_JOINTS.copy()),
+        parents=torch.tensor(parents, dtype=torch.long),
+        joint_names=SMPL_JOINT_NAMES,
+        tpose=torch.zeros(24, 3, dtype=torch.float64),
+        source=json.dumps({"model": "smpl-like"}),
     ).validate()
 
 
-def random_pose(num_joints: int, *, batch: int | None = None, scale: float = 0.6,
-                rng: np.random.Generator | None = None) -> torch.Tensor:
+def random_pose(
+    num_joints: int,
+    *,
+    batch: int | None = None,
+    scale: float = 0.6,
+    rng: np.random.Generator | None = None,
+) -> torch.Tensor:
     """Random axis-angle poses with angles up to about ``scale`` radians, float64."""
     rng = np.random.default_rng(0) if rng is None else rng
     shape = (num_joints, 3) if batch is None else (batch, num_joints, 3)

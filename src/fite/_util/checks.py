@@ -37,11 +37,13 @@ def check_shape(
     if tokens and tokens[0] == "*":
         tokens = tokens[1:]
         if len(shape) < len(tokens):
-            raise ShapeError(f"{prefix}field {name!r} has shape {shape}; expected (..., {', '.join(tokens)})")
-        shape = shape[len(shape) - len(tokens):]
+            raise ShapeError(
+                f"{prefix}field {name!r} has shape {shape}; expected (..., {', '.join(tokens)})"
+            )
+        shape = shape[len(shape) - len(tokens) :]
     elif len(shape) != len(tokens):
         raise ShapeError(f"{prefix}field {name!r} has shape {_shape_of(x)}; expected {expected}")
-    for tok, n in zip(tokens, shape):
+    for tok, n in zip(tokens, shape, strict=True):
         if tok.isdigit():
             ok = int(tok) == n
         else:
@@ -54,11 +56,17 @@ def check_shape(
     if kind is not None:
         dtype = x.dtype
         if isinstance(x, torch.Tensor):
-            good = {"float": dtype.is_floating_point, "int": not dtype.is_floating_point
-                    and dtype != torch.bool and not dtype.is_complex, "bool": dtype == torch.bool}[kind]
+            good = {
+                "float": dtype.is_floating_point,
+                "int": not dtype.is_floating_point and dtype != torch.bool and not dtype.is_complex,
+                "bool": dtype == torch.bool,
+            }[kind]
         else:
-            good = {"float": np.issubdtype(dtype, np.floating), "int": np.issubdtype(dtype, np.integer),
-                    "bool": dtype == np.bool_}[kind]
+            good = {
+                "float": np.issubdtype(dtype, np.floating),
+                "int": np.issubdtype(dtype, np.integer),
+                "bool": dtype == np.bool_,
+            }[kind]
         if not good:
             raise ShapeError(f"{prefix}field {name!r} has dtype {dtype}; expected {kind}")
     return dims
@@ -66,7 +74,9 @@ def check_shape(
 
 def check_finite(name: str, x, *, where: str = "") -> None:
     """Raise NonFiniteError if ``x`` holds NaN or Inf."""
-    ok = bool(torch.isfinite(x).all()) if isinstance(x, torch.Tensor) else bool(np.isfinite(x).all())
+    ok = (
+        bool(torch.isfinite(x).all()) if isinstance(x, torch.Tensor) else bool(np.isfinite(x).all())
+    )
     if not ok:
         prefix = f"{where}: " if where else ""
         raise NonFiniteError(f"{prefix}field {name!r} contains NaN or Inf; expected finite values")

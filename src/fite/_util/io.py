@@ -33,7 +33,9 @@ def atomic_write(path: str | os.PathLike, mode: str = "wb") -> Iterator[io.IOBas
         raise
 
 
-def save_npz(path: str | os.PathLike, arrays: Mapping[str, object], *, compress: bool = True) -> None:
+def save_npz(
+    path: str | os.PathLike, arrays: Mapping[str, object], *, compress: bool = True
+) -> None:
     """Write arrays to ``path`` atomically; object arrays are refused so loading needs no pickle."""
     clean = {}
     for key, value in arrays.items():

@@ -10,7 +10,9 @@ import torch
 T = TypeVar("T")
 
 
-def dataclass_to(obj: T, device: torch.device | str | None = None, dtype: torch.dtype | None = None) -> T:
+def dataclass_to(
+    obj: T, device: torch.device | str | None = None, dtype: torch.dtype | None = None
+) -> T:
     """Move every tensor field of a frozen dataclass; floating fields also take ``dtype``.
 
     Returns ``obj`` itself when nothing changes, like ``Tensor.to``.

@@ -23,7 +23,9 @@ def axis_angle_to_matrix(aa: Tensor) -> Tensor:
     safe2 = torch.where(small, torch.ones_like(theta2), theta2)
     theta = safe2.sqrt()
     a = torch.where(small, 1 - theta2 / 6 + theta2 * theta2 / 120, torch.sin(theta) / theta)
-    b = torch.where(small, 0.5 - theta2 / 24 + theta2 * theta2 / 720, (1 - torch.cos(theta)) / safe2)
+    b = torch.where(
+        small, 0.5 - theta2 / 24 + theta2 * theta2 / 720, (1 - torch.cos(theta)) / safe2
+    )
     K = skew(aa)
     eye = torch.eye(3, dtype=aa.dtype, device=aa.device).expand(K.shape)
     return eye + a[..., None, None] * K + b[..., None, None] * (K @ K)
@@ -39,14 +41,42 @@ def matrix_to_quaternion(R: Tensor) -> Tensor:
     tr = m00 + m11 + m22
     cand = torch.stack(
         [
-            torch.stack([1 + tr, m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0],
-                         m[..., 1, 0] - m[..., 0, 1]], -1),
-            torch.stack([m[..., 2, 1] - m[..., 1, 2], 1 + m00 - m11 - m22, m[..., 0, 1] + m[..., 1, 0],
-                         m[..., 0, 2] + m[..., 2, 0]], -1),
-            torch.stack([m[..., 0, 2] - m[..., 2, 0], m[..., 0, 1] + m[..., 1, 0], 1 - m00 + m11 - m22,
-                         m[..., 1, 2] + m[..., 2, 1]], -1),
-            torch.stack([m[..., 1, 0] - m[..., 0, 1], m[..., 0, 2] + m[..., 2, 0], m[..., 1, 2] + m[..., 2, 1],
-                         1 - m00 - m11 + m22], -1),
+            torch.stack(
+                [
+                    1 + tr,
+                    m[..., 2, 1] - m[..., 1, 2],
+                    m[..., 0, 2] - m[..., 2, 0],
+                    m[..., 1, 0] - m[..., 0, 1],
+                ],
+                -1,
+            ),
+            torch.stack(
+                [
+                    m[..., 2, 1] - m[..., 1, 2],
+                    1 + m00 - m11 - m22,
+                    m[..., 0, 1] + m[..., 1, 0],
+                    m[..., 0, 2] + m[..., 2, 0],
+                ],
+                -1,
+            ),
+            torch.stack(
+                [
+                    m[..., 0, 2] - m[..., 2, 0],
+                    m[..., 0, 1] + m[..., 1, 0],
+                    1 - m00 + m11 - m22,
+                    m[..., 1, 2] + m[..., 2, 1],
+                ],
+                -1,
+            ),
+            torch.stack(
+                [
+                    m[..., 1, 0] - m[..., 0, 1],
+                    m[..., 0, 2] + m[..., 2, 0],
+                    m[..., 1, 2] + m[..., 2, 1],
+                    1 - m00 - m11 + m22,
+                ],
+                -1,
+            ),
         ],
         dim=-2,
     )  # (..., 4, 4): row k is 4 q_k q (up to scale), largest for the largest |q_k|
@@ -64,7 +94,9 @@ def quaternion_to_axis_angle(q: Tensor) -> Tensor:
     s = v.norm(dim=-1)
     angle = 2 * torch.atan2(s, q[..., 0])
     small = s < 1e-8
-    scale = torch.where(small, 2 / q[..., 0].clamp_min(1e-12), angle / torch.where(small, torch.ones_like(s), s))
+    scale = torch.where(
+        small, 2 / q[..., 0].clamp_min(1e-12), angle / torch.where(small, torch.ones_like(s), s)
+    )
     return v * scale[..., None]
 
 
@@ -100,5 +132,7 @@ def rotation_between(a: Tensor, b: Tensor) -> Tensor:
     alt = torch.linalg.cross(a, e)
     alt = alt / alt.norm(dim=-1, keepdim=True)
     tiny = s < 1e-9
-    axis = torch.where(tiny[..., None], alt, axis / torch.where(tiny, torch.ones_like(s), s)[..., None])
+    axis = torch.where(
+        tiny[..., None], alt, axis / torch.where(tiny, torch.ones_like(s), s)[..., None]
+    )
     return axis_angle_to_matrix(axis * angle[..., None])

@@ -28,10 +28,30 @@ from fite.errors import BodyModelError, FiteError
 FORMAT_VERSION = 1
 WEIGHT_SUM_TOL = 1e-5  # rows of stored weights sum to 1 within float32 round-off
 SMPL_JOINT_NAMES = (
-    "pelvis", "left_hip", "right_hip", "spine1", "left_knee", "right_knee", "spine2",
-    "left_ankle", "right_ankle", "spine3", "left_foot", "right_foot", "neck", "left_collar",
-    "right_collar", "head", "left_shoulder", "right_shoulder", "left_elbow", "right_elbow",
-    "left_wrist", "right_wrist", "left_hand", "right_hand",
+    "pelvis",
+    "left_hip",
+    "right_hip",
+    "spine1",
+    "left_knee",
+    "right_knee",
+    "spine2",
+    "left_ankle",
+    "right_ankle",
+    "spine3",
+    "left_foot",
+    "right_foot",
+    "neck",
+    "left_collar",
+    "right_collar",
+    "head",
+    "left_shoulder",
+    "right_shoulder",
+    "left_elbow",
+    "right_elbow",
+    "left_wrist",
+    "right_wrist",
+    "left_hand",
+    "right_hand",
 )
 SMPL_PARENTS = (-1, 0, 0, 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 9, 9, 12, 13, 14, 16, 17, 18, 19, 20, 21)
 FRONT_AXIS = (0.0, 0.0, 1.0)
@@ -81,7 +101,11 @@ class SkinnedBody:
         if not self._hash:
             h = hashlib.sha256()
             for t in (self.vertices, self.weights, self.joints, self.tpose):
-                h.update(np.ascontiguousarray(t.detach().cpu().numpy(), dtype=np.float64).round(9).tobytes())
+                h.update(
+                    np.ascontiguousarray(t.detach().cpu().numpy(), dtype=np.float64)
+                    .round(9)
+                    .tobytes()
+                )
             for t in (self.faces, self.parents):
                 h.update(np.ascontiguousarray(t.detach().cpu().numpy(), dtype=np.int64).tobytes())
             h.update("\n".join(self.joint_names).encode())
@@ -145,37 +169,50 @@ class SkinnedBody:
             check_finite(name, getattr(self, name), where=where)
         V, J = dims["V"], dims["J"]
         if len(self.joint_names) != J:
-            raise BodyModelError(f"{where}: field 'joint_names' has {len(self.joint_names)} names; expected J={J}")
+            raise BodyModelError(
+                f"{where}: field 'joint_names' has {len(self.joint_names)} names; expected J={J}"
+            )
         if len(set(self.joint_names)) != J:
             raise BodyModelError(f"{where}: field 'joint_names' has duplicates")
         if self.faces.numel() and (int(self.faces.min()) < 0 or int(self.faces.max()) >= V):
             raise BodyModelError(f"{where}: field 'faces' indexes outside [0, {V})")
         par = self.parents.tolist()
-        if par[0] != -1 or any(p < 0 for p in par[1:]) or any(p >= j for j, p in enumerate(par) if j):
+        if (
+            par[0] != -1
+            or any(p < 0 for p in par[1:])
+            or any(p >= j for j, p in enumerate(par) if j)
+        ):
             raise BodyModelError(
                 f"{where}: field 'parents' must be −1 for joint 0 only and precede each child; got {par}"
             )
         if float(self.weights.min()) < -1e-9:
-            raise BodyModelError(f"{where}: field 'weights' has negative entries (min {float(self.weights.min()):.3g})")
+            raise BodyModelError(
+                f"{where}: field 'weights' has negative entries (min {float(self.weights.min()):.3g})"
+            )
         err = float((self.weights.sum(1) - 1).abs().max())
         if err > WEIGHT_SUM_TOL:
-            raise BodyModelError(f"{where}: field 'weights' rows must sum to 1; worst row is off by {err:.3g}")
+            raise BodyModelError(
+                f"{where}: field 'weights' rows must sum to 1; worst row is off by {err:.3g}"
+            )
         return self
 
     def save(self, path: str | os.PathLike) -> None:
         """Write ``body.npz`` atomically (no pickled objects)."""
-        save_npz(path, {
-            "format_version": np.int64(FORMAT_VERSION),
-            "vertices": self.vertices.detach().cpu().numpy().astype(np.float64),
-            "faces": self.faces.detach().cpu().numpy().astype(np.int64),
-            "weights": self.weights.detach().cpu().numpy().astype(np.float64),
-            "joints": self.joints.detach().cpu().numpy().astype(np.float64),
-            "parents": self.parents.detach().cpu().numpy().astype(np.int64),
-            "joint_names": np.array(self.joint_names, dtype=np.str_),
-            "tpose": self.tpose.detach().cpu().numpy().astype(np.float64),
-            "source": np.array(self.source, dtype=np.str_),
-            "body_hash": np.array(self.hash, dtype=np.str_),
-        })
+        save_npz(
+            path,
+            {
+                "format_version": np.int64(FORMAT_VERSION),
+                "vertices": self.vertices.detach().cpu().numpy().astype(np.float64),
+                "faces": self.faces.detach().cpu().numpy().astype(np.int64),
+                "weights": self.weights.detach().cpu().numpy().astype(np.float64),
+                "joints": self.joints.detach().cpu().numpy().astype(np.float64),
+                "parents": self.parents.detach().cpu().numpy().astype(np.int64),
+                "joint_names": np.array(self.joint_names, dtype=np.str_),
+                "tpose": self.tpose.detach().cpu().numpy().astype(np.float64),
+                "source": np.array(self.source, dtype=np.str_),
+                "body_hash": np.array(self.hash, dtype=np.str_),
+            },
+        )
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> SkinnedBody:
@@ -185,9 +222,13 @@ class SkinnedBody:
         required = ("vertices", "faces", "weights", "joints", "parents", "joint_names", "tpose")
         missing = [k for k in required if k not in z]
         if missing:
-            raise BodyModelError(f"{path}: missing field(s) {', '.join(missing)}; a body.npz needs {', '.join(required)}")
+            raise BodyModelError(
+                f"{path}: missing field(s) {', '.join(missing)}; a body.npz needs {', '.join(required)}"
+            )
         if "format_version" in z and int(z["format_version"]) > FORMAT_VERSION:
-            raise BodyModelError(f"{path}: format_version {int(z['format_version'])} is newer than this fite ({FORMAT_VERSION})")
+            raise BodyModelError(
+                f"{path}: format_version {int(z['format_version'])} is newer than this fite ({FORMAT_VERSION})"
+            )
         try:
             body = cls(
                 vertices=torch.from_numpy(np.asarray(z["vertices"], dtype=np.float64)),

@@ -49,7 +49,9 @@ class MotionSequence:
         check_finite("poses", self.poses, where=where)
         check_finite("transl", self.transl, where=where)
         if len(self.joint_names) != dims["J"]:
-            raise DataError(f"{where}: field 'joint_names' has {len(self.joint_names)} names; expected J={dims['J']}")
+            raise DataError(
+                f"{where}: field 'joint_names' has {len(self.joint_names)} names; expected J={dims['J']}"
+            )
         if not (self.fps > 0 and np.isfinite(self.fps)):
             raise DataError(f"{where}: field 'fps' is {self.fps}; expected a positive number")
         return self
@@ -63,18 +65,27 @@ class MotionSequence:
             )
 
     def slice(self, frames: slice) -> MotionSequence:
-        return MotionSequence(self.poses[frames], self.transl[frames], self.fps, self.joint_names,
-                              self.body_hash, self.name)
+        return MotionSequence(
+            self.poses[frames],
+            self.transl[frames],
+            self.fps,
+            self.joint_names,
+            self.body_hash,
+            self.name,
+        )
 
     def save(self, path: str | os.PathLike) -> None:
-        save_npz(path, {
-            "poses": self.poses.detach().cpu().numpy().astype(np.float64),
-            "transl": self.transl.detach().cpu().numpy().astype(np.float64),
-            "fps": np.float64(self.fps),
-            "joint_names": np.array(self.joint_names, dtype=np.str_),
-            "body_hash": np.array(self.body_hash, dtype=np.str_),
-            "name": np.array(self.name, dtype=np.str_),
-        })
+        save_npz(
+            path,
+            {
+                "poses": self.poses.detach().cpu().numpy().astype(np.float64),
+                "transl": self.transl.detach().cpu().numpy().astype(np.float64),
+                "fps": np.float64(self.fps),
+                "joint_names": np.array(self.joint_names, dtype=np.str_),
+                "body_hash": np.array(self.body_hash, dtype=np.str_),
+                "name": np.array(self.name, dtype=np.str_),
+            },
+        )
 
     @classmethod
     def load(cls, path: str | os.PathLike, *, body=None) -> MotionSequence:
@@ -83,7 +94,9 @@ class MotionSequence:
         z = load_npz(path)
         missing = [k for k in ("poses", "transl", "fps", "joint_names", "body_hash") if k not in z]
         if missing:
-            raise DataError(f"{path}: missing field(s) {', '.join(missing)}; not a fite motion file")
+            raise DataError(
+                f"{path}: missing field(s) {', '.join(missing)}; not a fite motion file"
+            )
         try:
             seq = cls(
                 poses=torch.from_numpy(np.asarray(z["poses"], dtype=np.float64)),
