@@ -18,6 +18,7 @@ from fite.body.rotations import (
     rotation_between,
 )
 from fite.body.skinned_body import SMPL_JOINT_NAMES, SMPL_PARENTS, SkinnedBody
+from fite.body.smpl import SmplModel, body_from_smpl, load_smpl_body, read_smpl_model
 
 __all__ = [
     "SkinnedBody",
@@ -34,4 +35,8 @@ __all__ = [
     "matrix_to_axis_angle",
     "geodesic_angle",
     "rotation_between",
+    "SmplModel",
+    "read_smpl_model",
+    "body_from_smpl",
+    "load_smpl_body",
 ]
