@@ -1,0 +1,39 @@
+"""Pictures without OpenGL: orthographic views, numba rasterisation, shaded meshes and point clouds,
+error colours, contact sheets, PNG and GIF files. Draws plain arrays; imports only fite.body/fite.data.
+"""
+
+from __future__ import annotations
+
+from fite.viz.camera import NAMED_VIEWS, Framing, View, frame_views, parse_views, project
+from fite.viz.image import contact_sheet, save_gif, save_png
+from fite.viz.raster import (
+    Fragments,
+    interpolate_vertex_attributes,
+    rasterize,
+    rasterize_triangles,
+    rasterize_triangles_reference,
+    splat_points,
+)
+from fite.viz.render import error_colors, render_mesh, render_points, vertex_normals
+
+__all__ = [
+    "NAMED_VIEWS",
+    "View",
+    "Framing",
+    "frame_views",
+    "parse_views",
+    "project",
+    "Fragments",
+    "rasterize",
+    "interpolate_vertex_attributes",
+    "rasterize_triangles",
+    "rasterize_triangles_reference",
+    "splat_points",
+    "render_mesh",
+    "render_points",
+    "error_colors",
+    "vertex_normals",
+    "contact_sheet",
+    "save_png",
+    "save_gif",
+]
