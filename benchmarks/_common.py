@@ -28,8 +28,12 @@ def time_median(fn: Callable[[], object], *, repeats: int = 5, warmup: int = 1) 
 
 
 def row(stage: str, case: str, size: str, device: str, seconds: float, items: float,
-        naive_seconds: float | None) -> str:
-    ratio = f"{naive_seconds / seconds:.1f}x" if naive_seconds else "1.0x (naive)"
+        naive_seconds: float | None | str) -> str:
+    """One table line; ``naive_seconds`` None marks the naive case itself, "-" a case without one."""
+    if isinstance(naive_seconds, str):
+        ratio = naive_seconds
+    else:
+        ratio = f"{naive_seconds / seconds:.1f}x" if naive_seconds else "1.0x (naive)"
     return (f"{stage:<10} {case:<28} {size:<18} {device:<6} {seconds * 1e3:>10.2f} "
             f"{items / seconds:>12.1f} {ratio:>15}")
 
