@@ -71,12 +71,17 @@ _TPOSE_CHAINS = (
 def anny_cache_dir() -> Path:
     """Folder where anny caches its built model data and fite caches its built bodies.
 
-    ``$FITE_ANNY_CACHE`` if set, else ``.cache/anny`` under the current working directory (the repository's
-    git-ignored ``.cache/`` when fite runs from the repository root). Anny's own default, ``~/.cache/anny``,
-    is never used, so that a project's cache stays with the project.
+    ``$FITE_ANNY_CACHE`` if set; else, when fite runs from a source checkout (an editable install), the
+    checkout's git-ignored ``.cache/anny``, so the project's cache stays with the project whatever the
+    working directory; else ``~/.cache/fite/anny``. Anny's own default, ``~/.cache/anny``, is never used.
     """
     env = os.environ.get("FITE_ANNY_CACHE")
-    return Path(env).expanduser().resolve() if env else (Path.cwd() / ".cache" / "anny").resolve()
+    if env:
+        return Path(env).expanduser().resolve()
+    checkout = Path(__file__).resolve().parents[3]  # <checkout>/src/fite/body/anny_rig.py
+    if (checkout / "pyproject.toml").is_file() and (checkout / "src" / "fite").is_dir():
+        return checkout / ".cache" / "anny"
+    return Path.home() / ".cache" / "fite" / "anny"
 
 
 def import_anny():

@@ -1,0 +1,211 @@
+"""Procedural motions (walk, arm swing, squat, torso twist) for any body with SMPL joint names.
+
+Each motion is a set of smooth periodic joint-angle curves in SMPL's world-aligned local axes, as if
+the body rested in its T-pose (``body.tpose``): knee flexion is +X, hip flexion −X, a forward arm
+swing −X, a twist about +Y. The curves are applied on top of a natural standing pose (arms lowered
+65° from the T-pose, elbows slightly bent) and converted to poses relative to the body's own rest
+pose, so they look the same on a body that rests in an A-pose. The root keeps the lowest foot joint
+at its standing height (feet on the ground), and motions other than the walk keep the feet in place
+horizontally. Everything is deterministic.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from scipy.spatial.transform import Rotation
+
+from fite.body.kinematics import forward_kinematics
+from fite.body.skinned_body import SkinnedBody
+from fite.errors import BodyModelError, ConfigError
+from fite.motion.retarget import local_from_world
+from fite.motion.sequence import MotionSequence
+
+ARM_DROP = math.radians(65.0)  # standing pose: arms lowered from the T-pose
+ELBOW_BEND = math.radians(12.0)  # standing pose: relaxed elbows
+_FOOT_JOINTS = ("left_ankle", "right_ankle", "left_foot", "right_foot")
+
+Curves = dict[str, np.ndarray]  # SMPL joint name -> (T, 3) axis-angle, T-pose world-aligned axes
+
+
+def _x(a: np.ndarray) -> np.ndarray:
+    return np.stack([a, np.zeros_like(a), np.zeros_like(a)], -1)
+
+
+def _y(a: np.ndarray) -> np.ndarray:
+    return np.stack([np.zeros_like(a), a, np.zeros_like(a)], -1)
+
+
+def _standing(T: int) -> Curves:
+    """Arms lowered by ARM_DROP about ∓Z, elbows bent forward about ∓Y (left arm along +X in T)."""
+    one = np.ones(T)
+    z = np.zeros(T)
+    return {
+        "left_shoulder": np.stack([z, z, -ARM_DROP * one], -1),
+        "right_shoulder": np.stack([z, z, ARM_DROP * one], -1),
+        "left_elbow": np.stack([z, -ELBOW_BEND * one, z], -1),
+        "right_elbow": np.stack([z, ELBOW_BEND * one, z], -1),
+    }
+
+
+def _walk(phi: np.ndarray) -> Curves:
+    flex_l = 0.40 * np.sin(phi) + 0.05  # hip flexion (thigh forward), radians
+    flex_r = -0.40 * np.sin(phi) + 0.05
+    knee = lambda p: 0.05 + 0.9 * ((1 + np.cos(p - 0.4)) / 2) ** 2  # peak in early swing, ≥ 0
+    return {
+        "left_hip": _x(-flex_l), "right_hip": _x(-flex_r),
+        "left_knee": _x(knee(phi)), "right_knee": _x(knee(phi + np.pi)),
+        "left_ankle": _x(-0.12 * np.sin(phi)), "right_ankle": _x(0.12 * np.sin(phi)),
+        "pelvis": _y(0.08 * np.sin(phi)), "spine2": _y(-0.05 * np.sin(phi)),
+        "spine3": _y(-0.05 * np.sin(phi)),
+        "left_shoulder": _x(0.35 * np.sin(phi)), "right_shoulder": _x(-0.35 * np.sin(phi)),
+    }
+
+
+def _arm_swing(phi: np.ndarray) -> Curves:
+    bend = 0.15 + 0.35 * (1 - np.cos(phi)) / 2
+    return {
+        "left_shoulder": _x(-0.7 * np.sin(phi)), "right_shoulder": _x(0.7 * np.sin(phi)),
+        "left_elbow": np.stack([0 * phi, -bend, 0 * phi], -1),
+        "right_elbow": np.stack([0 * phi, bend, 0 * phi], -1),
+        "spine3": _y(0.08 * np.sin(phi)),
+    }
+
+
+def _squat(phi: np.ndarray) -> Curves:
+    s = (1 - np.cos(phi)) / 2  # 0 standing -> 1 deepest
+    hip, knee = 1.5 * s, 1.9 * s
+    return {
+        "left_hip": _x(-hip), "right_hip": _x(-hip),
+        "left_knee": _x(knee), "right_knee": _x(knee),
+        "left_ankle": _x(hip - knee), "right_ankle": _x(hip - knee),  # feet stay flat
+        "spine1": _x(0.30 * s), "spine2": _x(0.10 * s),  # lean forward for balance
+        "left_shoulder": _x(-1.0 * s), "right_shoulder": _x(-1.0 * s),  # arms forward
+    }
+
+
+def _torso_twist(phi: np.ndarray) -> Curves:
+    w = np.sin(phi)
+    return {
+        "pelvis": _y(0.06 * w), "spine1": _y(0.22 * w), "spine2": _y(0.22 * w),
+        "spine3": _y(0.22 * w), "neck": _y(-0.15 * w),
+        "left_shoulder": _x(0.15 * w), "right_shoulder": _x(0.15 * w),
+    }
+
+
+@dataclass(frozen=True)
+class _Motion:
+    description: str
+    period_s: float
+    curves: Callable[[np.ndarray], Curves]
+    required: tuple[str, ...]
+    planted: bool  # keep the feet in place horizontally
+
+
+_MOTIONS: dict[str, _Motion] = {
+    "walk": _Motion("walk forward, 1.2 s per stride, arms swinging", 1.2, _walk,
+                    ("pelvis", "left_hip", "right_hip", "left_knee", "right_knee"), False),
+    "arm-swing": _Motion("standing, arms swinging forward and back", 2.0, _arm_swing,
+                         ("pelvis", "left_shoulder", "right_shoulder"), True),
+    "squat": _Motion("squat down and back up, 3 s per squat", 3.0, _squat,
+                     ("pelvis", "left_hip", "right_hip", "left_knee", "right_knee"), True),
+    "torso-twist": _Motion("standing, torso turning left and right", 2.0, _torso_twist,
+                           ("pelvis", "spine1"), True),
+}
+
+
+def list_procedural() -> dict[str, str]:
+    """Procedural motion names with a one-line description each."""
+    return {name: m.description for name, m in _MOTIONS.items()}
+
+
+def procedural_period(name: str) -> float:
+    """Seconds per cycle of motion ``name``."""
+    return _get(name).period_s
+
+
+def _get(name: str) -> _Motion:
+    if name not in _MOTIONS:
+        raise ConfigError(f"procedural motion {name!r} is unknown; expected one of {', '.join(_MOTIONS)}")
+    return _MOTIONS[name]
+
+
+def _world_rotations(local: np.ndarray, parents: list[int]) -> np.ndarray:
+    """(T, J, 3, 3) local rotations -> world rotations (a loop over joints)."""
+    W = np.empty_like(local)
+    for j, p in enumerate(parents):
+        W[:, j] = local[:, j] if p < 0 else W[:, p] @ local[:, j]
+    return W
+
+
+def _tpose_relative(curves: list[Curves], body: SkinnedBody, T: int) -> np.ndarray:
+    """Local rotations (T, J, 3, 3) in T-pose-rest terms: each curve applied after the previous."""
+    R = np.broadcast_to(np.eye(3), (T, body.num_joints, 3, 3)).copy()
+    for c in curves:
+        for name, aa in c.items():
+            if name in body.joint_names:
+                j = body.joint_names.index(name)
+                R[:, j] = Rotation.from_rotvec(aa).as_matrix() @ R[:, j]
+    return R
+
+
+def procedural_motion(name: str, body: SkinnedBody, *, seconds: float = 4.0,
+                      fps: float = 30.0) -> MotionSequence:
+    """A procedural motion for ``body``.
+
+    Args:
+        name: one of ``list_procedural()``.
+        body: the body; joints are found by SMPL name (missing optional ones are left at rest).
+        seconds: duration; the sequence has round(seconds · fps) frames, at least 1.
+        fps: frames per second.
+
+    Returns:
+        MotionSequence with (T, J, 3) poses relative to the body's rest pose and (T, 3) transl.
+
+    Raises:
+        ConfigError: unknown name or a non-positive duration or rate.
+        BodyModelError: the body lacks a joint the motion needs.
+    """
+    motion = _get(name)
+    if not (seconds > 0 and fps > 0 and np.isfinite(seconds) and np.isfinite(fps)):
+        raise ConfigError(f"procedural motion: seconds={seconds}, fps={fps}; expected positive numbers")
+    missing = [j for j in motion.required if j not in body.joint_names]
+    if missing:
+        raise BodyModelError(f"body {body.hash}: procedural motion {name!r} needs joint(s) "
+                             f"{', '.join(missing)}, which the body lacks")
+    T = max(1, int(round(seconds * fps)))
+    t = np.arange(T) / fps
+    phi = 2 * np.pi * t / motion.period_s
+    parents = body.parents.tolist()
+    joints = body.joints.detach().cpu().to(torch.float64)
+    tpose = body.tpose.detach().cpu().to(torch.float64)
+    W_T = forward_kinematics(tpose[None], joints, body.parents).G[0, :, :3, :3].numpy()  # (J, 3, 3)
+
+    def to_rest(curves: list[Curves], n: int) -> np.ndarray:
+        W = _world_rotations(_tpose_relative(curves, body, n), parents) @ W_T
+        return local_from_world(W, parents)  # (n, J, 3, 3) relative to the body's rest pose
+
+    local = to_rest([_standing(T), motion.curves(phi)], T)
+    stand = to_rest([_standing(1)], 1)
+    x = forward_kinematics(None, joints, body.parents, rotations=torch.from_numpy(local)).joints.numpy()
+    x0 = forward_kinematics(None, joints, body.parents, rotations=torch.from_numpy(stand)).joints.numpy()
+    transl = np.zeros((T, 3))
+    feet = [body.joint_names.index(n) for n in _FOOT_JOINTS if n in body.joint_names]
+    if feet:
+        transl[:, 1] = x0[0, feet, 1].min() - x[:, feet, 1].min(1)  # lowest foot joint on the ground
+        if motion.planted:
+            transl[:, [0, 2]] = x0[0, feet][:, [0, 2]].mean(0) - x[:, feet][:, :, [0, 2]].mean(1)
+    if name == "walk":
+        legs = [("left_hip", "left_knee"), ("left_knee", "left_ankle")]
+        leg = sum(float(np.linalg.norm(joints[body.joint_names.index(b)] - joints[body.joint_names.index(a)]))
+                  for a, b in legs if a in body.joint_names and b in body.joint_names)
+        # In stance the hip passes over the planted foot from 0.45 rad in front to 0.35 behind.
+        speed = leg * (math.sin(0.45) + math.sin(0.35)) / (motion.period_s / 2)
+        transl[:, 2] = speed * t
+    poses = Rotation.from_matrix(local.reshape(-1, 3, 3)).as_rotvec().reshape(T, body.num_joints, 3)
+    return MotionSequence(poses=torch.from_numpy(poses), transl=torch.from_numpy(transl), fps=float(fps),
+                          joint_names=tuple(body.joint_names), body_hash=body.hash, name=name)

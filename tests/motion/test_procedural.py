@@ -1,0 +1,103 @@
+"""Procedural motions: shapes, finiteness, periodicity, plausible joint ranges, feet on the ground."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from fite.errors import BodyModelError, ConfigError
+from fite.motion.procedural import list_procedural, procedural_motion, procedural_period
+
+FPS = 30.0
+PERIODIC_ATOL = 1e-9  # the same phase gives the same pose up to float64 round-off
+GROUND_TOL_M = 0.02  # lowest foot joint stays at its standing height
+REQUIRED = {"walk", "arm-swing", "squat", "torso-twist"}
+
+
+def test_list():
+    motions = list_procedural()
+    assert REQUIRED <= set(motions)
+    assert all(isinstance(d, str) and d for d in motions.values())
+
+
+@pytest.mark.parametrize("name", sorted(REQUIRED))
+def test_shapes_and_periodicity(smpl_like, name):
+    seq = procedural_motion(name, smpl_like, seconds=4.0, fps=FPS)
+    assert seq.poses.shape == (120, 24, 3) and seq.transl.shape == (120, 3)
+    assert seq.poses.dtype == torch.float64 and seq.fps == FPS and seq.name == name
+    assert seq.body_hash == smpl_like.hash
+    seq.validate()
+    n = round(procedural_period(name) * FPS)
+    from fite.body.rotations import axis_angle_to_matrix, geodesic_angle
+
+    R = axis_angle_to_matrix(seq.poses)
+    assert float(geodesic_angle(R[:-n], R[n:]).max()) < PERIODIC_ATOL
+    dy = seq.transl[n:, 1] - seq.transl[:-n, 1]
+    assert float(dy.abs().max()) < PERIODIC_ATOL
+    # Smooth: no joint turns more than ~10° between consecutive frames at 30 fps.
+    assert float(geodesic_angle(R[:-1], R[1:]).max()) < np.radians(10)
+    # Deterministic.
+    again = procedural_motion(name, smpl_like, seconds=4.0, fps=FPS)
+    assert torch.equal(again.poses, seq.poses) and torch.equal(again.transl, seq.transl)
+
+
+@pytest.mark.parametrize("name", sorted(REQUIRED))
+def test_plausible(smpl_like, name):
+    seq = procedural_motion(name, smpl_like)
+    # smpl_like rests in a T-pose, so its poses are SMPL angles: knees flex about +X only.
+    for knee in ("left_knee", "right_knee"):
+        aa = seq.poses[:, smpl_like.joint_index(knee)]
+        assert float(aa[:, 0].min()) >= -1e-9
+        assert float(aa[:, 1:].abs().max()) < 1e-9
+        assert float(aa.norm(dim=-1).max()) < np.radians(120)
+    assert float(seq.poses.norm(dim=-1).max()) < np.radians(120)  # no joint turned wildly
+    x = smpl_like.kinematics(seq.poses, seq.transl).joints.numpy()
+    feet = [smpl_like.joint_index(n) for n in ("left_ankle", "right_ankle", "left_foot", "right_foot")]
+    lowest = x[:, feet, 1].min(1)
+    assert np.ptp(lowest) < GROUND_TOL_M
+    head = x[:, smpl_like.joint_index("head"), 1]
+    assert head.min() > lowest.max() + 0.5  # upright throughout
+    # Hands stay below the head.
+    wrists = x[:, [smpl_like.joint_index("left_wrist"), smpl_like.joint_index("right_wrist")], 1]
+    assert (wrists < head[:, None]).all()
+
+
+def test_walk_moves_forward(smpl_like):
+    seq = procedural_motion("walk", smpl_like, seconds=2.4)
+    v = float(seq.transl[-1, 2] - seq.transl[0, 2]) / 2.4
+    assert 0.5 < v < 2.0  # m/s, a walking pace
+
+
+def test_same_world_pose_on_apose_body(smpl_like, apose_body):
+    """Defined on the T-pose, so a body resting in an A-pose makes the same movement."""
+    for name in sorted(REQUIRED):
+        a = procedural_motion(name, smpl_like, seconds=1.0)
+        b = procedural_motion(name, apose_body, seconds=1.0)
+        xa = smpl_like.kinematics(a.poses, a.transl).joints
+        xb = apose_body.kinematics(b.poses, b.transl).joints
+        torch.testing.assert_close(xa, xb, atol=1e-9, rtol=0)
+
+
+def test_errors(smpl_like, tiny):
+    with pytest.raises(ConfigError, match="'moonwalk' is unknown; expected one of .*walk"):
+        procedural_motion("moonwalk", smpl_like)
+    with pytest.raises(ConfigError, match="seconds=0"):
+        procedural_motion("walk", smpl_like, seconds=0)
+    with pytest.raises(BodyModelError, match="needs joint.*left_shoulder"):
+        procedural_motion("arm-swing", tiny)
+    seq = procedural_motion("walk", tiny, seconds=1.0)  # optional joints absent: still works
+    assert seq.poses.shape == (30, tiny.num_joints, 3)
+
+
+@pytest.mark.slow
+def test_on_anny(request):
+    pytest.importorskip("fite.body.anny")
+    body = request.getfixturevalue("anny_body")
+    for name in sorted(REQUIRED):
+        seq = procedural_motion(name, body)
+        seq.validate()
+        x = body.kinematics(seq.poses, seq.transl).joints.numpy()
+        feet = [body.joint_index(n) for n in ("left_ankle", "right_ankle", "left_foot", "right_foot")]
+        assert np.ptp(x[:, feet, 1].min(1)) < GROUND_TOL_M
+        assert (x[:, body.joint_index("head"), 1] > x[:, feet, 1].max(1) + 0.5).all()
