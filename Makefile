@@ -4,9 +4,9 @@ PYTHON ?= python3
 VENV ?= .venv
 TORCH_SPEC ?= torch==2.13.0
 PY := $(VENV)/bin/python
-PYTEST_ARGS ?= -m "not slow"
+PYTEST_ARGS ?=
 
-.PHONY: install install-test demo test test-all lint bench clean
+.PHONY: install install-test demo test test-fast lint bench clean
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -32,8 +32,8 @@ demo: install
 test: install-test
 	$(PY) -m pytest $(PYTEST_ARGS)
 
-test-all: install-test
-	$(PY) -m pytest
+test-fast: install-test
+	$(PY) -m pytest -m "not slow"
 
 lint: install-test
 	$(VENV)/bin/ruff check src tests benchmarks
