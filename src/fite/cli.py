@@ -24,6 +24,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "fite.motion.commands",
         "pose sequences: retarget a BVH file or make a procedural motion",
     ),
+    "check": ("fite.data.commands", "validate a dataset folder: one line per problem, exit 2 if any"),
     "render": (
         "fite.viz.commands",
         "PNG pictures of bodies, motions, PLY/OBJ meshes and point clouds",

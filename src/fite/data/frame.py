@@ -90,7 +90,9 @@ def frame_from_arrays(arrays: dict, *, name: str = "", where: str = "frame") -> 
     elif pose.ndim != 2 or pose.shape[1] != 3:
         raise DataError(f"{where}: field 'pose' has shape {pose.shape}; expected (J, 3) or (J*3,)")
     if values["transl"].shape != (3,):
-        raise DataError(f"{where}: field 'transl' has shape {values['transl'].shape}; expected (3,)")
+        raise DataError(
+            f"{where}: field 'transl' has shape {values['transl'].shape}; expected (3,)"
+        )
     return ScanFrame(**values, name=name)
 
 
@@ -104,7 +106,9 @@ def read_frame(path: str | os.PathLike, *, needs: Iterable[str] = POSE_FIELDS) -
     z = load_npz(path)
     missing = [k for k in needs if k not in z]
     if missing:
-        raise DataError(f"{path}: missing field(s) {', '.join(missing)}; needed: {', '.join(needs)}")
+        raise DataError(
+            f"{path}: missing field(s) {', '.join(missing)}; needed: {', '.join(needs)}"
+        )
     return frame_from_arrays(z, name=path.stem, where=str(path))
 
 

@@ -73,18 +73,24 @@ class Subject:
     def frame_paths(self, split: str) -> list[Path]:
         """Sorted frame files of a split (empty when the split folder is absent)."""
         if split not in SPLITS:
-            raise DataError(f"{self.root}: unknown split {split!r}; expected one of {', '.join(SPLITS)}")
+            raise DataError(
+                f"{self.root}: unknown split {split!r}; expected one of {', '.join(SPLITS)}"
+            )
         folder = self.root / split
         return sorted(folder.glob("*.npz")) if folder.is_dir() else []
 
-    def read(self, split: str, index: int | str, *, needs: Iterable[str] = POSE_FIELDS) -> ScanFrame:
+    def read(
+        self, split: str, index: int | str, *, needs: Iterable[str] = POSE_FIELDS
+    ) -> ScanFrame:
         """Frame ``index`` (position in the sorted list, or the frame name) of a split."""
         paths = self.frame_paths(split)
         if isinstance(index, str):
             path = self.root / split / f"{index}.npz"
         else:
             if not -len(paths) <= index < len(paths):
-                raise DataError(f"{self.root / split}: frame {index} out of range ({len(paths)} frames)")
+                raise DataError(
+                    f"{self.root / split}: frame {index} out of range ({len(paths)} frames)"
+                )
             path = paths[index]
         return read_frame(path, needs=tuple(needs))
 
