@@ -1,0 +1,322 @@
+"""Pose-dependent garment deformation that plain LBS cannot produce (issue 4, Deliver 3).
+
+A :class:`Deformer` runs a list of steps over all garments of an outfit for one frame; each step maps
+the garments' current world vertices to new ones and sees the frame's :class:`FrameContext`. The
+default steps, each a pure function of the current pose (history only through ``DeformOptions.lag``):
+
+1. ``lbs_step``: LBS with the garment's weights (skirts already carry leg-smoothed weights, so a
+   skirt's middle follows the mean of both legs and never splits).
+2. ``hang_step`` (a): blend towards a position hanging from the pelvis, ``x_hang = A_root·a +
+   (0, y − y_a, 0)`` with ``a = (x, y_a, z)`` the vertex's rest point at hip-joint height: rigid with
+   the root joint at the hips, vertical offset along world −Y (gravity). The blend is
+   ``hang_strength · hang`` (0 at the hips, 1 at the hem).
+3. ``fold_step`` (b): ridges around the limb near each bent joint (elbows, knees, hips, shoulders):
+   a normal displacement ``a · min(θ/90°, 1.5) · g(|r|) · m · (0.3 + 0.7 max(0, r̂·u)) · (1 + cos(2πs/λ))/2``
+   with θ the swing angle of the joint's child bone from its rest direction (twist ignored), r the
+   rest offset from the joint, s its component along the bone, u the swing direction (cloth bunches
+   on the inner side), g a Gaussian of radius ``fold_radius_m``, m the weight of the two bones meeting
+   at the joint. Displacements are outwards only.
+4. ``collision_step`` (c): vertices inside the posed body or within ``clearance_m`` of it move to the
+   closest body point plus ``clearance_m`` along that face's normal; the correction is smoothed over
+   the garment (so a pushed skirt drapes instead of denting) and the push repeated on the moved part.
+   A physical cloth simulator would replace steps 2–4 (same signature).
+
+# Deviation (issue 4): bend angles are measured from the body's rest pose (anny's A-pose, in which the
+garments are fitted and have no folds), not from the T-pose.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import igl
+import numpy as np
+import scipy.sparse as sp
+import torch
+
+from fite._util.checks import check_finite, check_shape
+from fite.body.rotations import axis_angle_to_matrix
+from fite.body.skinned_body import SkinnedBody
+from fite.data.synth.garments import Outfit
+
+__all__ = ["DeformOptions", "FrameContext", "Deformer", "default_steps", "pose_outfit", "pose_body_visible",
+           "lbs_step", "hang_step", "fold_step", "collision_step", "FOLD_JOINTS", "bend_angles"]
+
+FOLD_JOINTS = {  # joint -> child whose bone direction measures the bend
+    "left_elbow": "left_wrist", "right_elbow": "right_wrist", "left_knee": "left_ankle",
+    "right_knee": "right_ankle", "left_hip": "left_knee", "right_hip": "right_knee",
+    "left_shoulder": "left_elbow", "right_shoulder": "right_elbow",
+}
+
+
+RADIAL_ITERATIONS = 8
+HANG_RADIAL_MIN = 0.05  # vertices hanging at least this much are pushed radially, not to the closest point
+
+
+@dataclass(frozen=True)
+class DeformOptions:
+    """Settings of the default deformation steps (see the module docstring)."""
+
+    folds: bool = True
+    fold_amplitude_m: float = 0.006
+    """Ridge height at a 90° bend (grows linearly, capped at 1.5× for 135°)."""
+    fold_wavelength_m: float = 0.035
+    fold_radius_m: float = 0.07
+    hang: bool = True
+    hang_strength: float = 0.7
+    """Share of the hanging position at the hem (hang = 1)."""
+    collision: bool = True
+    clearance_m: float = 0.002
+    smooth_iterations: int = 6
+    lag: float = 0.0
+    """History (off by default): share of the previous frame's hanging vertices kept (damped lag)."""
+
+
+@dataclass(frozen=True)
+class FrameContext:
+    """One frame's data shared by the steps.
+
+    Attributes:
+        body: the skinned body.
+        A: (J, 4, 4) float64 bone transforms, rest → world (transl included).
+        local: (J, 3, 3) float64 local joint rotations of the pose (relative to the rest pose).
+        body_v: (V, 3) float64 posed body vertices, world; body_f: (F, 3) int64.
+        options: the settings.
+        previous: the previous frame's garment vertices (for ``lag``) or None.
+    """
+
+    body: SkinnedBody
+    A: np.ndarray
+    local: np.ndarray
+    body_v: np.ndarray
+    body_f: np.ndarray
+    options: DeformOptions
+    previous: Sequence[np.ndarray] | None = None
+
+
+Step = Callable[[Outfit, list, FrameContext], list]
+
+
+def _skin(x: np.ndarray, w: np.ndarray, A: np.ndarray) -> np.ndarray:
+    T = (w @ A.reshape(len(A), 16)).reshape(-1, 4, 4)  # (N, 4, 4)
+    return np.einsum("nij,nj->ni", T[:, :3, :3], x) + T[:, :3, 3]
+
+
+def _normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
+    return np.nan_to_num(igl.per_vertex_normals(v, f))
+
+
+def _adjacency(f: np.ndarray, n: int) -> sp.csr_matrix:
+    """Row-normalised vertex adjacency (uniform Laplacian averaging)."""
+    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    A = sp.coo_matrix((np.ones(2 * len(e)), (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])), shape=(n, n))
+    A = A.tocsr()
+    A.data[:] = 1.0
+    deg = np.asarray(A.sum(1)).ravel()
+    return sp.diags(1.0 / np.maximum(deg, 1)) @ A
+
+
+def lbs_step(outfit: Outfit, xs: list, ctx: FrameContext) -> list:
+    return [_skin(g.vertices, g.weights, ctx.A) for g in outfit.garments]
+
+
+def hang_step(outfit: Outfit, xs: list, ctx: FrameContext) -> list:
+    opt = ctx.options
+    if not opt.hang:
+        return xs
+    names = ctx.body.joint_names
+    J = ctx.body.joints.detach().cpu().numpy()
+    y_a = 0.5 * (J[names.index("left_hip"), 1] + J[names.index("right_hip"), 1])
+    A_root = ctx.A[0]
+    out = []
+    for k, (g, x) in enumerate(zip(outfit.garments, xs, strict=True)):
+        h = opt.hang_strength * g.hang
+        if not h.any():
+            out.append(x)
+            continue
+        a = g.vertices.copy()
+        a[:, 1] = y_a
+        x_hang = a @ A_root[:3, :3].T + A_root[:3, 3]
+        x_hang[:, 1] += g.vertices[:, 1] - y_a  # gravity: the rest drop below the hips stays vertical
+        x = x + h[:, None] * (x_hang - x)
+        if opt.lag > 0 and ctx.previous is not None:
+            x = x + (opt.lag * g.hang)[:, None] * (ctx.previous[k] - x)
+        out.append(x)
+    return out
+
+
+def bend_angles(body: SkinnedBody, local: np.ndarray) -> dict[str, tuple[float, np.ndarray]]:
+    """Swing angle (radians) and unit swing direction (rest frame) of each FOLD_JOINTS joint."""
+    J = body.joints.detach().cpu().numpy()
+    out = {}
+    for name, child in FOLD_JOINTS.items():
+        if name not in body.joint_names or child not in body.joint_names:
+            continue
+        j, c = body.joint_names.index(name), body.joint_names.index(child)
+        d = J[c] - J[j]
+        d = d / np.linalg.norm(d)
+        rd = local[j] @ d
+        cos = float(np.clip(d @ rd, -1, 1))
+        u = rd - cos * d
+        out[name] = (float(np.arccos(cos)), u / max(np.linalg.norm(u), 1e-12))
+    return out
+
+
+def fold_step(outfit: Outfit, xs: list, ctx: FrameContext) -> list:
+    opt = ctx.options
+    if not opt.folds or opt.fold_amplitude_m <= 0:
+        return xs
+    body = ctx.body
+    J = body.joints.detach().cpu().numpy()
+    parents = body.parents.tolist()
+    bends = bend_angles(body, ctx.local)
+    out = []
+    for g, x in zip(outfit.garments, xs, strict=True):
+        delta = np.zeros(g.num_vertices)
+        for name, (theta, u) in bends.items():
+            if theta < 1e-3:
+                continue
+            j, c = body.joint_names.index(name), body.joint_names.index(FOLD_JOINTS[name])
+            d = (J[c] - J[j]) / np.linalg.norm(J[c] - J[j])
+            r = g.vertices - J[j]  # (G, 3) rest offsets
+            s = r @ d
+            radial = r - s[:, None] * d
+            rn = radial / np.maximum(np.linalg.norm(radial, axis=1, keepdims=True), 1e-9)
+            mask = g.weights[:, j] + g.weights[:, parents[j]]
+            near = np.exp(-np.sum(r * r, 1) / (2 * opt.fold_radius_m ** 2))
+            inner = 0.3 + 0.7 * np.clip(rn @ u, 0, None)
+            ridge = 0.5 + 0.5 * np.cos(2 * np.pi * s / opt.fold_wavelength_m)
+            delta += min(theta / (np.pi / 2), 1.5) * near * mask * inner * ridge
+        out.append(x + (opt.fold_amplitude_m * delta)[:, None] * _normals(x, g.faces))
+    return out
+
+
+def _push(X: np.ndarray, ctx: FrameContext, fn: np.ndarray, clearance: float) -> tuple[np.ndarray, np.ndarray]:
+    s, i, c, _ = igl.signed_distance(X, ctx.body_v, ctx.body_f, sign_type=igl.SIGNED_DISTANCE_TYPE_PSEUDONORMAL)
+    bad = s < clearance
+    Y = X.copy()
+    Y[bad] = c[bad] + clearance * fn[i[bad]]
+    return Y, bad
+
+
+def _radial_push(X: np.ndarray, ctx: FrameContext, clearance: float) -> np.ndarray:
+    """March hanging vertices horizontally away from the posed pelvis' vertical line until outside the
+    body (signed distance from the nearest body vertex's tangent plane): a leg pushes a skirt outwards
+    instead of sliding between its vertices."""
+    from pykdtree.kdtree import KDTree
+
+    bv = ctx.body_v
+    bn = _normals(bv, ctx.body_f)
+    tree = KDTree(bv)
+    radial = X - ctx.A[0, :3, 3]
+    radial[:, 1] = 0
+    radial /= np.maximum(np.linalg.norm(radial, axis=1, keepdims=True), 1e-9)
+    X = X.copy()
+    for _ in range(RADIAL_ITERATIONS):
+        _, i = tree.query(X, k=1)
+        s = np.sum((X - bv[i]) * bn[i], 1)
+        step = np.clip(2 * clearance - s, 0, None)
+        if not step.any():
+            break
+        X += step[:, None] * radial
+    return X
+
+
+def collision_step(outfit: Outfit, xs: list, ctx: FrameContext) -> list:
+    opt = ctx.options
+    if not opt.collision:
+        return xs
+    bv, bf = ctx.body_v, ctx.body_f
+    fn = np.cross(bv[bf[:, 1]] - bv[bf[:, 0]], bv[bf[:, 2]] - bv[bf[:, 0]])
+    fn /= np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-15)
+    sizes = [len(x) for x in xs]
+    X = np.concatenate(xs)
+    Y, bad = _push(X, ctx, fn, opt.clearance_m)
+    if not bad.any():
+        return xs
+    hanging = bad & (np.concatenate([g.hang for g in outfit.garments]) > HANG_RADIAL_MIN)
+    if hanging.any():
+        Y[hanging] = _radial_push(X[hanging], ctx, opt.clearance_m)
+    # Smooth the correction over each garment, so a pushed region drapes; then push what moved again.
+    D = np.split(Y - X, np.cumsum(sizes)[:-1])
+    smoothed = []
+    for g, d in zip(outfit.garments, D, strict=True):
+        if opt.smooth_iterations > 0 and np.any(d):
+            M = _adjacency(g.faces, g.num_vertices)
+            pinned = np.linalg.norm(d, axis=1) > 0
+            for _ in range(opt.smooth_iterations):
+                avg = M @ d
+                d = np.where(pinned[:, None] & (np.sum(d * d, 1) >= np.sum(avg * avg, 1))[:, None], d, avg)
+        smoothed.append(d)
+    Z = X + np.concatenate(smoothed)
+    moved = np.flatnonzero(np.any(Z != Y, axis=1) | bad)
+    if len(moved):
+        Z[moved] = _push(Z[moved], ctx, fn, opt.clearance_m)[0]
+    return np.split(Z, np.cumsum(sizes)[:-1])
+
+
+def default_steps() -> tuple[Step, ...]:
+    return (lbs_step, hang_step, fold_step, collision_step)
+
+
+@dataclass(frozen=True)
+class Deformer:
+    """A list of steps run in order; replace steps (e.g. by a cloth simulator) with ``dataclasses.replace``."""
+
+    steps: tuple[Step, ...] = dataclasses.field(default_factory=default_steps)
+
+    def __call__(self, outfit: Outfit, ctx: FrameContext) -> list:
+        xs: list = []
+        for step in self.steps:
+            xs = step(outfit, xs, ctx)
+        return xs
+
+
+def _frame(body: SkinnedBody, pose, transl, options: DeformOptions, previous=None) -> FrameContext:
+    pose = torch.as_tensor(np.asarray(pose.detach().cpu() if hasattr(pose, "detach") else pose, np.float64))
+    check_shape("pose", pose, f"{body.num_joints} 3")
+    check_finite("pose", pose)
+    t = torch.zeros(3, dtype=torch.float64) if transl is None else torch.as_tensor(
+        np.asarray(transl.detach().cpu() if hasattr(transl, "detach") else transl, np.float64)).reshape(3)
+    check_finite("transl", t)
+    kin = body.to(dtype=torch.float64).kinematics(pose, t)
+    A = kin.A[0].detach().cpu().numpy()
+    local = axis_angle_to_matrix(pose).detach().cpu().numpy()
+    bv = _skin(body.vertices.detach().cpu().numpy().astype(np.float64),
+               body.weights.detach().cpu().numpy().astype(np.float64), A)
+    return FrameContext(body, A, local, bv, body.faces.detach().cpu().numpy().astype(np.int64), options, previous)
+
+
+def pose_outfit(outfit: Outfit, body: SkinnedBody, pose, transl=None, options: DeformOptions = DeformOptions(),
+                *, deformer: Deformer | None = None, previous: Sequence[np.ndarray] | None = None) -> list:
+    """Pose every garment of ``outfit`` on ``body``.
+
+    Args:
+        outfit: garments fitted on ``body``'s rest pose.
+        body: the scan body (the AnnyBuild's ``body``).
+        pose: (J, 3) axis-angle pose relative to the rest pose (torch or numpy).
+        transl: (3,) translation or None.
+        options: deformation settings.
+        deformer: the step list (default :class:`Deformer`()).
+        previous: last frame's garment vertices, only used when ``options.lag > 0``.
+
+    Returns:
+        One ``(v, faces)`` per garment: (G, 3) float64 world vertices, (Fg, 3) int64 faces.
+    """
+    ctx = _frame(body, pose, transl, options, previous)
+    xs = (deformer or Deformer())(outfit, ctx)
+    return [(x, g.faces) for x, g in zip(xs, outfit.garments, strict=True)]
+
+
+def pose_body_visible(outfit: Outfit, body: SkinnedBody, pose, transl=None) -> tuple[np.ndarray, np.ndarray]:
+    """The posed body without the faces whose three vertices are all hidden under the outfit.
+
+    Returns:
+        v: (V, 3) float64 world vertices (all of them); faces: (F', 3) int64 visible faces.
+    """
+    ctx = _frame(body, pose, transl, DeformOptions())
+    hidden = np.zeros(body.num_vertices, dtype=bool)
+    hidden[outfit.hidden_body_vertices] = True
+    return ctx.body_v, ctx.body_f[~hidden[ctx.body_f].all(1)]

@@ -1,0 +1,125 @@
+"""Pose-dependent garment deformation: collision, hanging skirts, folds, purity (issue 4)."""
+
+from __future__ import annotations
+
+import math
+
+import igl
+import numpy as np
+import pytest
+import torch
+
+from fite.data.synth import DeformOptions, embedded_outfit, pose_body_visible, pose_outfit
+from fite.data.synth.deform import bend_angles
+from fite.motion.procedural import procedural_motion
+
+PENETRATION_M = -1e-3  # issue 4: ≥ 99% of garment vertices at signed distance ≥ −1 mm
+
+
+@pytest.fixture(scope="module")
+def poses(anny_build):
+    body = anny_build.body
+    walk = procedural_motion("walk", body, seconds=1.2, fps=10)
+    knee = torch.zeros(body.num_joints, 3, dtype=torch.float64)
+    knee[body.joint_index("left_hip")] = torch.tensor([-1.4, 0.0, 0.0])  # thigh forward and up
+    knee[body.joint_index("left_knee")] = torch.tensor([1.6, 0.0, 0.0])
+    return {"walk": (walk.poses[3], walk.transl[3]), "knee-raise": (knee, torch.zeros(3)),
+            "tpose": (body.tpose, torch.zeros(3))}
+
+
+@pytest.fixture(scope="module")
+def skirt(anny_build):
+    return embedded_outfit("skirt", anny_build)
+
+
+def _posed_body(body, pose, transl):
+    return body.posed_vertices(pose.double(), transl.double()).numpy(), body.faces.numpy()
+
+
+@pytest.mark.parametrize("outfit", ["tights", "skirt", "long-dress"])
+def test_pose_outfit_penetration(anny_build, poses, outfit):
+    o = embedded_outfit(outfit, anny_build)
+    body = anny_build.body
+    for name, (pose, transl) in poses.items():
+        out = pose_outfit(o, body, pose, transl)
+        assert len(out) == len(o.garments)
+        X = np.concatenate([v for v, _ in out])
+        assert np.isfinite(X).all()
+        v, f = _posed_body(body, pose, transl)
+        s = igl.signed_distance(X, v, f)[0]
+        assert np.mean(s >= PENETRATION_M) >= 0.99, f"{outfit}/{name}: max penetration {-s.min() * 1000:.1f} mm"
+
+
+def _crossing_x(v, f, h, z):
+    """x of the points where the skirt's section at height h crosses the line z = const (near the front/back)."""
+    a, b = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]).T
+    c = (v[a, 1] < h) != (v[b, 1] < h)
+    t = (h - v[a[c], 1]) / (v[b[c], 1] - v[a[c], 1])
+    return v[a[c]] + t[:, None] * (v[b[c]] - v[a[c]])
+
+
+def test_skirt_never_splits(anny_build, poses, skirt):
+    """Points between the knees at mid-thigh height lie inside the skirt's cross-section loop."""
+    body = anny_build.body
+    for name, (pose, transl) in poses.items():
+        if name == "knee-raise":
+            continue  # a thigh raised to the horizontal has no mid-thigh height
+        v, f = pose_outfit(skirt, body, pose, transl)[1]
+        kin = body.kinematics(pose.double(), transl.double())
+        J = kin.joints[0].numpy()
+        hip = J[[body.joint_index("left_hip"), body.joint_index("right_hip")]]
+        knee = J[[body.joint_index("left_knee"), body.joint_index("right_knee")]]
+        h = 0.5 * (hip[:, 1].mean() + knee[:, 1].mean())
+        p = _crossing_x(v, f, h, 0.0)  # (K, 3) section points, a closed loop around both legs
+        centre = 0.5 * (knee[0] + knee[1])
+        for q in (centre, 0.75 * knee[0] + 0.25 * knee[1], 0.25 * knee[0] + 0.75 * knee[1]):
+            ang = np.arctan2(p[:, 2] - q[2], p[:, 0] - q[0])
+            # enclosed: the loop's points surround q in every direction (no sector without cloth)
+            hist = np.histogram(ang, bins=12, range=(-math.pi, math.pi))[0]
+            assert (hist > 0).all(), f"{name}: the skirt does not surround the point between the knees"
+
+
+def test_folds_grow_with_bend(anny_build):
+    body = anny_build.body
+    o = embedded_outfit("tights", anny_build)
+    j = body.joint_index("left_elbow")
+    off = DeformOptions(folds=False, collision=False)
+    on = DeformOptions(collision=False)
+    disp = []
+    for deg in (10.0, 90.0):
+        pose = torch.zeros(body.num_joints, 3, dtype=torch.float64)
+        d = body.joints[body.joint_index("left_wrist")] - body.joints[j]
+        axis = torch.linalg.cross(d, torch.tensor([0.0, 0.0, 1.0], dtype=d.dtype))
+        pose[j] = axis / axis.norm() * math.radians(deg)  # a pure swing of the forearm
+        theta = bend_angles(body, _local(pose))["left_elbow"][0]
+        assert theta == pytest.approx(math.radians(deg), abs=0.05)
+        a = pose_outfit(o, body, pose, options=off)[0][0]
+        b = pose_outfit(o, body, pose, options=on)[0][0]
+        near = np.linalg.norm(o.garments[0].vertices - body.joints[j].numpy(), axis=1) < 0.06
+        disp.append(np.linalg.norm(b - a, axis=1)[near].max())
+    assert disp[1] > 2 * disp[0] > 0
+
+
+def _local(pose):
+    from fite.body.rotations import axis_angle_to_matrix
+
+    return axis_angle_to_matrix(pose).numpy()
+
+
+def test_pure_function_of_pose(anny_build, poses, skirt):
+    pose, transl = poses["walk"]
+    a = pose_outfit(skirt, anny_build.body, pose, transl)
+    b = pose_outfit(skirt, anny_build.body, pose.numpy(), transl.numpy())
+    for (va, fa), (vb, fb) in zip(a, b, strict=True):
+        np.testing.assert_array_equal(va, vb)
+        np.testing.assert_array_equal(fa, fb)
+
+
+def test_body_visible_removes_hidden(anny_build, skirt):
+    body = anny_build.body
+    v, f = pose_body_visible(skirt, body, body.zero_pose())
+    assert v.shape == (body.num_vertices, 3)
+    assert 0 < len(f) < body.faces.shape[0]
+    hidden = np.zeros(body.num_vertices, bool)
+    hidden[skirt.hidden_body_vertices] = True
+    assert not hidden[f].all(1).any()
