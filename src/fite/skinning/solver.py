@@ -1,0 +1,299 @@
+"""The diffused-skinning solve (method §2): body weights diffused into the canonical cube.
+
+Energy per channel j, in PoissonRecon's unit-cube normalisation (cube side E mapped to 1):
+
+    λ_v Σ_i ω_i (w(p_i) − w_ij)² + λ_g Σ_i ω_i |∇_u w(p_i) − E g_ij|² + λ_b ∫_[0,1]³ (Δ_u w)² du
+
+Mapping to a cell-centred grid of resolution R in index units s = u·R (∇_u = R ∇_s, Δ_u = R² Δ_s,
+du = ds / R³) and dividing by λ_v:
+
+    Σ ω (Aw − v)² + (λ_g/λ_v) R² Σ ω |G w − h g|² + (λ_b/λ_v) R Σ_voxels (L̃ w)²
+
+with A, G the trilinear value/gradient operators (``grid.py``), h = E/R and L̃ the 7-point graph
+Laplacian with zero-flux faces. The sample weights ω sum to the vertex count, so adding area
+samples refines the data term without changing its balance against the smoothness term. (PoissonRecon
+normalises its sample weights internally; without the binary we cannot match that constant and
+document ours instead — deviation, method §2.4.)
+
+Solver: cascadic block PCG, coarse to fine (32³ → … → R³): the coarsest level is solved to a tight
+tolerance, each finer level starts from the trilinear prolongation of the coarser solution and runs
+a bounded number of Jacobi-PCG iterations. Channels are solved in chunks sharing one matrix.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import resource
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from fite.body import SkinnedBody
+from fite.errors import ConfigError
+from fite.skinning.cg import Level
+from fite.skinning.field import SkinningField
+from fite.skinning.grid import GridSpec, build_data_term, trilinear_corners
+from fite.skinning.postprocess import clamp_and_fill
+from fite.skinning.surface import (
+    ESTIMATORS,
+    build_constraints,
+    interpolate_on_faces,
+    surface_gradients,
+)
+
+log = logging.getLogger(__name__)
+
+BYTES_PER_VOXEL_CHANNEL = 7 * 4  # float32 grids per channel: the whole grid, its upsampling, CG's 5
+
+
+@dataclass(frozen=True)
+class SkinningConfig:
+    """Settings of the diffused-skinning solve (method §2)."""
+
+    resolution: int = 256
+    """Cells per axis R (published: 2^8 = 256)."""
+    leg_angle_deg: float = 15.0
+    """Canonical hip spread, degrees (method §1.2)."""
+    value_weight: float = 1000.0
+    """λ_v, PointInterpolant --valueWeight (default 1000)."""
+    gradient_weight: float = 0.05
+    """λ_g, PointInterpolant --gradientWeight as FITE sets it."""
+    bilaplacian_weight: float = 1.0
+    """λ_b, PointInterpolant --biLapWeight (default 1)."""
+    gradient_estimator: str = "lstsq"
+    """Surface gradients: "lstsq" (least squares, tangential) or "fite" (published, ≈ ½)."""
+    area_samples_per_vertex: float = 1.0
+    """Area-uniform constraint samples, as a multiple of the vertex count (0: vertices only)."""
+    coarsest_resolution: int = 16
+    """Lowest resolution of the cascade's first level (R is halved while it stays ≥ this)."""
+    coarse_direct: bool = True
+    """Solve the first level exactly with a sparse LU (else PCG to ``coarse_tolerance``)."""
+    coarse_tolerance: float = 1e-5
+    """Relative PCG residual at the coarsest level."""
+    coarse_max_iterations: int = 3000
+    """Iteration cap at the coarsest level."""
+    fine_tolerance: float = 1e-3
+    """Relative PCG residual at the finer levels."""
+    fine_max_iterations: int = 60
+    """Iteration cap at each finer level."""
+    finest_max_iterations: int = 30
+    """Iteration cap at the finest level (the expensive one)."""
+    box_margin: float = 0.08
+    """Finest level: solve only in the body's bbox grown by this many metres (coarser levels
+    double it per level; the rest of the cube keeps the prolonged coarser solution)."""
+    chunk_channels: int = 0
+    """Channels solved together; 0 picks the largest chunk that fits ``memory_budget_gb``."""
+    memory_budget_gb: float = 6.0
+    """Working memory allowed for the CG grids of one chunk."""
+    empty_eps: float = 1e-6
+    """A voxel whose clamped weights sum below this takes its nearest vertex's weights."""
+    seed: int = 0
+    """Seed of the area samples (held-out check samples use seed + 1)."""
+    backend: str = "auto"
+    """"numba" (CPU), "torch" (any device) or "auto" (numba on CPU, torch on CUDA)."""
+
+    def validate(self) -> SkinningConfig:
+        if self.resolution < 8:
+            raise ConfigError(f"skinning resolution {self.resolution} is too small; expected ≥ 8")
+        if self.gradient_estimator not in ESTIMATORS:
+            raise ConfigError(
+                f"gradient estimator {self.gradient_estimator!r} is unknown; expected one of "
+                f"{', '.join(ESTIMATORS)}"
+            )
+        if self.backend not in ("auto", "numba", "torch"):
+            raise ConfigError(f"backend {self.backend!r} is unknown; expected auto, numba or torch")
+        if self.value_weight <= 0 or self.gradient_weight < 0 or self.bilaplacian_weight <= 0:
+            raise ConfigError("skinning weights must be value > 0, gradient ≥ 0, bi-Laplacian > 0")
+        return self
+
+
+@dataclass(frozen=True)
+class SolveStats:
+    """What the solve measured (errors before renormalisation, on the clamped field).
+
+    Attributes:
+        seconds: wall time of the whole solve.
+        cpu_seconds: CPU time of the process over the solve (all threads).
+        peak_rss_gb: the process's peak resident memory so far, GB.
+        levels: resolutions of the cascade.
+        iterations: CG iterations per level, summed over chunks.
+        residual: worst relative residual at the finest level.
+        surface_error_vertices: mean |clamp(w_field) − w_body| over vertices and channels.
+        surface_error_samples: the same at held-out area-uniform samples.
+        normal_derivative_ratio: mean |∂w/∂n| / mean |∇_T w_body| at the vertices.
+        filled_voxels: voxels that took their nearest vertex's weights.
+    """
+
+    seconds: float
+    cpu_seconds: float
+    peak_rss_gb: float
+    levels: tuple[int, ...]
+    iterations: tuple[int, ...]
+    residual: float
+    surface_error_vertices: float
+    surface_error_samples: float
+    normal_derivative_ratio: float
+    filled_voxels: int
+
+
+@dataclass(frozen=True)
+class SkinningResult:
+    field: SkinningField
+    stats: SolveStats
+
+
+def peak_rss_gb() -> float:
+    """Peak resident set size of this process, GB (Linux reports KiB)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
+
+
+def cascade_levels(R: int, coarsest: int) -> list[int]:
+    """Resolutions coarse → fine, halving R while the result stays ≥ ``coarsest``."""
+    levels = [R]
+    while levels[-1] % 2 == 0 and levels[-1] // 2 >= coarsest:
+        levels.append(levels[-1] // 2)
+    return levels[::-1]
+
+
+def level_box(spec: GridSpec, points: np.ndarray, margin: float) -> tuple[tuple[int, int], ...]:
+    """((z0, z1), (y0, y1), (x0, x1)): voxels within ``margin`` of the points' bbox, plus the
+    two-voxel frame and the trilinear support, clipped to the grid."""
+    R = spec.resolution
+    lo = np.floor(spec.to_index(points.min(0) - margin)).astype(int) - 3
+    hi = np.ceil(spec.to_index(points.max(0) + margin)).astype(int) + 4
+    lo, hi = np.clip(lo, 0, R), np.clip(hi, 0, R)
+    return tuple((int(lo[a]), int(hi[a])) for a in (2, 1, 0))
+
+
+def _chunk_size(cfg: SkinningConfig, R: int, J: int) -> int:
+    if cfg.chunk_channels > 0:
+        return min(cfg.chunk_channels, J)
+    fit = max(1, int(cfg.memory_budget_gb * 1e9 // (BYTES_PER_VOXEL_CHANNEL * R**3)))
+    n_chunks = math.ceil(J / min(fit, J))
+    return math.ceil(J / n_chunks)
+
+
+def sample_grid(grid: np.ndarray, spec: GridSpec, points: np.ndarray):
+    """Trilinear values (N, J) and gradients (N, J, 3), per metre, of a (J, R, R, R) grid."""
+    flat, w, dw = trilinear_corners(spec.to_index(points), spec.resolution)
+    g = grid.reshape(grid.shape[0], -1)
+    vals = g[:, flat]  # (J, N, 8)
+    value = np.einsum("jnk,nk->nj", vals, w)
+    grad = np.einsum("jnk,nkd->njd", vals, dw) / spec.spacing
+    return value, grad
+
+
+def solve_skinning_field(
+    body: SkinnedBody, cfg: SkinningConfig = SkinningConfig(), *, progress: bool = False
+) -> SkinningResult:
+    """Diffuse the body's skinning weights into the canonical cube (method §2).
+
+    Args:
+        body: the body; its canonical (Da-)pose mesh is LBS of the rest mesh at
+            ``canonical_pose(cfg.leg_angle_deg)``, its weights are the vertex targets.
+        cfg: solve settings.
+        progress: show a progress bar over chunks × levels.
+
+    Returns:
+        The field (clamped to [0, 1], renormalised, on the body's device) and its statistics.
+    """
+    cfg.validate()
+    t0, c0 = time.perf_counter(), time.process_time()
+    device = body.vertices.device
+    backend = cfg.backend if cfg.backend != "auto" else ("torch" if device.type == "cuda" else "numba")
+    pose = body.canonical_pose(cfg.leg_angle_deg)
+    v_c = body.posed_vertices(pose).detach().cpu().numpy().astype(np.float64)
+    faces = body.faces.detach().cpu().numpy().astype(np.int64)
+    w_body = body.weights.detach().cpu().numpy().astype(np.float64)
+    V, J = w_body.shape
+    cons = build_constraints(
+        v_c, faces, w_body, estimator=cfg.gradient_estimator,
+        num_area_samples=int(round(cfg.area_samples_per_vertex * V)), seed=cfg.seed,
+    )
+    omega = np.full(len(cons.points), V / len(cons.points))
+    spec = GridSpec.around(v_c, cfg.resolution)
+    levels = cascade_levels(cfg.resolution, min(cfg.coarsest_resolution, cfg.resolution))
+    grad_factor = cfg.gradient_weight / cfg.value_weight
+    reg_factor = cfg.bilaplacian_weight / cfg.value_weight
+    systems = []
+    for R in levels:
+        s = spec.with_resolution(R)
+        data = build_data_term(
+            s, cons.points, cons.values, cons.gradients, omega,
+            value_weight=1.0, gradient_weight=grad_factor * R**2,
+        )
+        margin = cfg.box_margin * 2 ** (len(levels) - 1 - len(systems))
+        box = None if len(systems) == 0 else level_box(s, cons.points, margin)
+        systems.append(Level(R, data, reg_factor * R, box=box, backend=backend, device=device))
+    log.debug("data term: %d samples, band %d voxels at R=%d", len(omega), len(data.voxels), R)
+    chunk = _chunk_size(cfg, cfg.resolution, J)
+    R = cfg.resolution
+    out = np.zeros((J, R, R, R), dtype=np.float32)
+    iterations = [0] * len(levels)
+    residual = 0.0
+    chunks = [slice(a, min(a + chunk, J)) for a in range(0, J, chunk)]
+    bar = tqdm(total=len(chunks) * len(levels), disable=not progress, desc="skinning", unit="level")
+    for sl in chunks:
+        full = None
+        for li, level in enumerate(systems):
+            if full is None:
+                full = level.zeros(sl.stop - sl.start, full=True)
+            else:
+                full = level.prolong(full)
+            first, last = li == 0, li == len(systems) - 1
+            if first and cfg.coarse_direct:
+                rep = level.solve_direct(full, sl)
+            else:
+                rep = level.solve_in_place(
+                    full, sl,
+                    tol=cfg.coarse_tolerance if first else cfg.fine_tolerance,
+                    max_iterations=cfg.coarse_max_iterations if first
+                    else (cfg.finest_max_iterations if last else cfg.fine_max_iterations),
+                )
+            iterations[li] += rep.iterations
+            if last:
+                residual = max(residual, rep.relative_residual)
+            bar.update(1)
+        out[sl] = full.detach().cpu().numpy() if isinstance(full, torch.Tensor) else full
+        del full
+    bar.close()
+    # errors before renormalisation, on the clamped field (issue 5's surface error)
+    np.clip(out, 0.0, 1.0, out=out)
+    held = interpolate_on_faces(v_c, faces, w_body, cons.gradients[:V], V, seed=cfg.seed + 1)
+    val_v, grad_v = sample_grid(out, spec, v_c)
+    val_s, _ = sample_grid(out, spec, held.points)
+    g_true = surface_gradients(v_c, faces, w_body, estimator="lstsq")
+    dn = np.abs(np.einsum("njd,nd->nj", grad_v, cons.normals[:V]))
+    ratio = float(dn.mean() / max(np.linalg.norm(g_true, axis=2).mean(), 1e-30))
+    filled = clamp_and_fill(out, spec, v_c, w_body, eps=cfg.empty_eps)
+    stats = SolveStats(
+        seconds=time.perf_counter() - t0,
+        cpu_seconds=time.process_time() - c0,
+        peak_rss_gb=peak_rss_gb(),
+        levels=tuple(levels),
+        iterations=tuple(iterations),
+        residual=residual,
+        surface_error_vertices=float(np.abs(val_v - w_body).mean()),
+        surface_error_samples=float(np.abs(val_s - held.values).mean()),
+        normal_derivative_ratio=ratio,
+        filled_voxels=filled,
+    )
+    lo, hi = v_c.min(0), v_c.max(0)
+    field = SkinningField(
+        grid=torch.from_numpy(out).to(device),
+        bbox=torch.from_numpy(np.stack([lo, hi])).to(device),
+        canonical_pose=pose.detach().to(torch.float64),
+        body_hash=body.hash,
+        leg_angle_deg=float(cfg.leg_angle_deg),
+        joint_names=tuple(body.joint_names),
+    )
+    log.info(
+        "skinning %d³ × %d channels: %.1f s, peak RSS %.2f GB, surface error %.5f (vertices) "
+        "%.5f (held-out), |dw/dn| ratio %.3f", R, J, stats.seconds, stats.peak_rss_gb,
+        stats.surface_error_vertices, stats.surface_error_samples, ratio,
+    )
+    return SkinningResult(field, stats)
