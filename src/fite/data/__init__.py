@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from fite.data.frame import NEEDS, ScanFrame, frame_from_arrays, read_frame, write_frame
+from fite.data.occupancy import OccupancyQuery, inside_mask, winding_number, winding_number_reference
 from fite.data.sampling import SurfaceSamples, face_areas_normals, sample_surface
 from fite.data.subject import SPLITS, Subject
 
@@ -17,4 +18,8 @@ __all__ = [
     "SurfaceSamples",
     "sample_surface",
     "face_areas_normals",
+    "OccupancyQuery",
+    "winding_number",
+    "inside_mask",
+    "winding_number_reference",
 ]

@@ -1,0 +1,199 @@
+"""Screened Poisson reconstruction of oriented points into one closed mesh (method §5, §1.4).
+
+FITE's evaluation meshes both ground-truth and predicted point sets with Poisson before measuring
+(the published repository has no settings or script for it, method §5 "[missing]"), and closed scan
+meshes for stage 1 come from the same step. fite uses MeshLab's screened Poisson (Kazhdan & Hoppe
+2013) through pymeshlab, keeps the largest connected component and does NOT trim by density
+(trimming opens holes, and stage 1 needs closed meshes). The result is checked to be watertight
+and oriented outward.
+
+This module is a leaf: it imports only numpy, pymeshlab, trimesh, ``fite._util`` and
+``fite.errors``, so data importers and the synthetic generator can use it.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+import trimesh
+
+from fite._util.checks import check_finite, check_shape
+from fite._util.deps import require
+from fite.errors import MeshError
+
+log = logging.getLogger(__name__)
+
+MIN_POINTS = 16
+"""Fewer oriented points than this cannot define a closed surface worth reconstructing."""
+
+
+@dataclass(frozen=True)
+class PoissonSettings:
+    """Screened Poisson parameters (pymeshlab ``generate_surface_reconstruction_screened_poisson``).
+
+    The defaults are MeshLab's, except ``depth`` (9: about 2 mm cells over a 2 m body),
+    ``preclean`` (on) and ``num_threads`` (1).
+    """
+
+    depth: int = 9
+    """Maximum octree depth: the finest cell is ``scale * bbox / 2**depth``. 8 ≈ 4 mm, 10 ≈ 1 mm
+    cells for a body; time and memory grow about 2x per level near the surface."""
+    full_depth: int = 5
+    """Depth up to which the octree is complete (pymeshlab ``fulldepth``)."""
+    cg_depth: int = 0
+    """Depth up to which a conjugate-gradient solver replaces the multigrid one (``cgdepth``)."""
+    scale: float = 1.1
+    """Ratio of the reconstruction cube to the points' bounding cube (``scale``)."""
+    samples_per_node: float = 1.5
+    """Minimum points per octree node: larger smooths noisy input (``samplespernode``; 1–5 for
+    clean to noisy points)."""
+    point_weight: float = 4.0
+    """Screening weight that pulls the surface through the points (``pointweight``; 0 gives
+    unscreened Poisson)."""
+    iters: int = 8
+    """Gauss-Seidel relaxations per multigrid level (``iters``)."""
+    preclean: bool = True
+    """Let MeshLab drop unreferenced points and points with zero normals first (``preclean``)."""
+    keep_largest_component: bool = True
+    """Keep only the connected component with the most faces (small floating blobs appear where
+    normals are noisy)."""
+    num_threads: int = 1
+    """Threads for the solver (``threads``; MeshLab's default is 2). One by default: on 2 cores,
+    2 threads were 1.7x faster on an idle machine but 5-15x slower when other processes used the
+    cores (OpenMP spin-waits), measured in docs/dependencies.md."""
+
+    def validate(self) -> PoissonSettings:
+        """Raise ValueError on out-of-range settings; returns self."""
+        if not 1 <= self.depth <= 16:
+            raise ValueError(f"PoissonSettings.depth must be in 1..16, got {self.depth}")
+        if not 0 <= self.full_depth <= self.depth:
+            raise ValueError(
+                f"PoissonSettings.full_depth must be in 0..depth, got {self.full_depth}"
+            )
+        if not (self.scale >= 1.0 and self.samples_per_node > 0 and self.point_weight >= 0):
+            raise ValueError(
+                "PoissonSettings needs scale >= 1, samples_per_node > 0 and point_weight >= 0, got "
+                f"{self.scale}, {self.samples_per_node}, {self.point_weight}"
+            )
+        if self.iters < 1 or self.num_threads < 1 or self.cg_depth < 0:
+            raise ValueError("PoissonSettings needs iters >= 1, num_threads >= 1, cg_depth >= 0")
+        return self
+
+
+def poisson_mesh(
+    points: np.ndarray,
+    normals: np.ndarray,
+    settings: PoissonSettings = PoissonSettings(),  # frozen: a shared default is safe
+) -> tuple[np.ndarray, np.ndarray]:
+    """Reconstruct a watertight, outward-oriented, single-component mesh from oriented points.
+
+    Args:
+        points: (N, 3) float positions, metres.
+        normals: (N, 3) float outward normals (any length > 0; rescaled to unit length).
+        settings: the solver settings.
+
+    Returns:
+        v: (V, 3) float64 vertices.
+        f: (F, 3) int64 faces, counter-clockwise seen from outside (positive signed volume).
+
+    Raises:
+        ShapeError, NonFiniteError: on malformed input.
+        MeshError: when too few points arrive, or the reconstruction is empty or not watertight.
+    """
+    settings.validate()
+    dims = check_shape("points", points, "N 3")
+    check_shape("normals", normals, "N 3", dims=dims)
+    p = np.ascontiguousarray(points, dtype=np.float64)
+    n = np.array(normals, dtype=np.float64)
+    check_finite("points", p)
+    check_finite("normals", n)
+    if len(p) < MIN_POINTS:
+        raise MeshError(
+            f"Poisson reconstruction: field 'points' has {len(p)} points; expected at least {MIN_POINTS}"
+        )
+    length = np.linalg.norm(n, axis=1, keepdims=True)
+    n = np.divide(n, length, out=np.zeros_like(n), where=length > 0)  # zero normals stay zero
+    v, f = _run_pymeshlab(p, n, settings)
+    if len(f) == 0:
+        raise MeshError(
+            f"Poisson reconstruction of {len(p)} points at depth {settings.depth} produced no faces"
+        )
+    if settings.keep_largest_component:
+        v, f = _largest_component(v, f)
+    return _check_closed(v, f, settings.depth)
+
+
+def _run_pymeshlab(
+    p: np.ndarray, n: np.ndarray, s: PoissonSettings
+) -> tuple[np.ndarray, np.ndarray]:
+    pymeshlab = require("pymeshlab", feature="Poisson meshes")
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(vertex_matrix=p, v_normals_matrix=n))
+    try:
+        ms.generate_surface_reconstruction_screened_poisson(
+            depth=s.depth,
+            fulldepth=s.full_depth,
+            cgdepth=s.cg_depth,
+            scale=s.scale,
+            samplespernode=s.samples_per_node,
+            pointweight=s.point_weight,
+            iters=s.iters,
+            confidence=False,
+            preclean=s.preclean,
+            threads=s.num_threads,
+        )
+    except pymeshlab.PyMeshLabException as e:
+        raise MeshError(
+            f"Poisson reconstruction of {len(p)} points failed in pymeshlab: {e}"
+        ) from e
+    m = ms.current_mesh()
+    v = np.asarray(m.vertex_matrix(), dtype=np.float64)
+    f = np.asarray(m.face_matrix(), dtype=np.int64)
+    log.debug(
+        "Poisson depth %d: %d points -> %d vertices, %d faces", s.depth, len(p), len(v), len(f)
+    )
+    return v, f
+
+
+def _largest_component(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Keep the faces of the edge-connected component with the most faces; drop unused vertices."""
+    mesh = trimesh.Trimesh(v, f, process=False)
+    labels = trimesh.graph.connected_component_labels(mesh.face_adjacency, node_count=len(f))
+    counts = np.bincount(labels)
+    if len(counts) > 1:
+        log.debug(
+            "Poisson: keeping 1 of %d components (%d of %d faces)",
+            len(counts),
+            counts.max(),
+            len(f),
+        )
+    f = f[labels == counts.argmax()]
+    used = np.zeros(len(v), dtype=bool)
+    used[f.ravel()] = True
+    remap = np.cumsum(used) - 1
+    return v[used], remap[f]
+
+
+def _check_closed(v: np.ndarray, f: np.ndarray, depth: int) -> tuple[np.ndarray, np.ndarray]:
+    """Check watertightness and consistent winding, and orient outward."""
+    mesh = trimesh.Trimesh(v, f, process=False)
+    edges = np.sort(mesh.edges, axis=1)
+    _, edge_uses = np.unique(edges, axis=0, return_counts=True)
+    bad = int((edge_uses != 2).sum())
+    if bad:
+        raise MeshError(
+            f"Poisson reconstruction at depth {depth} is not watertight: {bad} of {len(edge_uses)} "
+            "edges are not shared by exactly two faces"
+        )
+    if not mesh.is_winding_consistent:
+        raise MeshError(
+            f"Poisson reconstruction at depth {depth} is not watertight: its faces are not "
+            "consistently oriented"
+        )
+    if mesh.volume < 0:  # signed volume: negative when the faces point inward
+        f = f[:, ::-1].copy()
+    elif mesh.volume == 0:
+        raise MeshError(f"Poisson reconstruction at depth {depth} encloses no volume")
+    return v, f
