@@ -3,7 +3,12 @@
 from __future__ import annotations
 
 from fite.data.frame import NEEDS, ScanFrame, frame_from_arrays, read_frame, write_frame
-from fite.data.occupancy import OccupancyQuery, inside_mask, winding_number, winding_number_reference
+from fite.data.occupancy import (
+    OccupancyQuery,
+    inside_mask,
+    winding_number,
+    winding_number_reference,
+)
 from fite.data.sampling import SurfaceSamples, face_areas_normals, sample_surface
 from fite.data.subject import SPLITS, Subject
 
