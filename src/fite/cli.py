@@ -25,6 +25,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "pose sequences: retarget a BVH file or make a procedural motion",
     ),
     "check": ("fite.data.commands", "validate a dataset folder: one line per problem, exit 2 if any"),
+    "import": (
+        "fite.data.importers.commands",
+        "bring CAPE, ReSynth or plain scan folders into data/<subject>",
+    ),
     "skinning": (
         "fite.skinning.commands",
         "stage 0: diffused skinning field of a subject's body (skinning.npz and PNG slices)",

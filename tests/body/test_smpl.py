@@ -151,9 +151,9 @@ def test_python2_style_pickle(tmp_path):
     path.write_bytes(_py2_array_pickle("v_template", arr))
     with pytest.raises(BodyModelError, match=r"py2\.pkl: missing field\(s\) shapedirs"):
         read_smpl_model(path)
-    from fite.body.smpl import _read_pickle
+    from fite.body.smpl import read_safe_pickle
 
-    np.testing.assert_array_equal(_read_pickle(path)["v_template"], arr)
+    np.testing.assert_array_equal(read_safe_pickle(path)["v_template"], arr)
 
 
 def test_joints_from_regressor_mean_shape_and_betas(pkl, model_arrays):
@@ -251,7 +251,7 @@ def test_other_classes_are_refused_and_never_run(tmp_path, kind):
     with pytest.raises(BodyModelError) as e:
         read_smpl_model(path)
     assert str(e.value) == (
-        f"{path}: refuses to unpickle class '{name}'; SMPL model files contain only arrays"
+        f"{path}: refuses to unpickle class '{name}'; SMPL-family files contain only arrays"
     )
     assert not marker.exists()
     pickle.loads(path.read_bytes())  # the payload is live: a plain unpickler runs it

@@ -18,7 +18,13 @@ from fite.body.rotations import (
     rotation_between,
 )
 from fite.body.skinned_body import SMPL_JOINT_NAMES, SMPL_PARENTS, SkinnedBody
-from fite.body.smpl import SmplModel, body_from_smpl, load_smpl_body, read_smpl_model
+from fite.body.smpl import (
+    SmplModel,
+    body_from_smpl,
+    load_smpl_body,
+    read_safe_pickle,
+    read_smpl_model,
+)
 
 __all__ = [
     "SkinnedBody",
@@ -39,4 +45,5 @@ __all__ = [
     "read_smpl_model",
     "body_from_smpl",
     "load_smpl_body",
+    "read_safe_pickle",
 ]

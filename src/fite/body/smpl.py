@@ -155,7 +155,7 @@ class _SmplUnpickler(pickle.Unpickler):
             return self._stub(module, name)
         raise BodyModelError(
             f"{self._path}: refuses to unpickle class '{module}.{name}'; "
-            "SMPL model files contain only arrays"
+            "SMPL-family files contain only arrays"
         )
 
 
@@ -194,14 +194,20 @@ def _to_array(obj, path: str, key: str):
         ) from e
 
 
-def _read_pickle(path: Path) -> dict:
+def read_safe_pickle(path: str | os.PathLike) -> dict:
+    """Read a dict-of-arrays pickle (SMPL models, SMPL-X parameter files) with the restricted unpickler.
+
+    Only numpy arrays, scipy sparse matrices and inert chumpy stand-ins are built; any other class is
+    refused with a BodyModelError naming the file and the class, and no code from the file runs.
+    """
+    path = Path(path)
     try:
         with open(path, "rb") as f:
             data = _SmplUnpickler(f, str(path)).load()
     except FiteError:
         raise
     except Exception as e:  # a corrupt or hostile pickle can raise almost anything
-        raise BodyModelError(f"{path}: not a readable SMPL pickle ({type(e).__name__}: {e})") from e
+        raise BodyModelError(f"{path}: not a readable SMPL-family pickle ({type(e).__name__}: {e})") from e
     if not isinstance(data, dict):
         raise BodyModelError(f"{path}: holds a {type(data).__name__}; expected a dict of model arrays")
     return {str(k): _to_array(v, str(path), str(k)) for k, v in data.items()}
@@ -303,7 +309,7 @@ def read_smpl_model(path: str | os.PathLike) -> SmplModel:
         raise BodyModelError(f"{where}: model file not found")
     suffix = p.suffix.lower()
     if suffix == ".pkl":
-        raw = _read_pickle(p)
+        raw = read_safe_pickle(p)
     elif suffix == ".npz":
         raw = _read_npz(p, _REQUIRED + ("posedirs", "faces"))
     else:
