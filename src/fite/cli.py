@@ -33,6 +33,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "fite.skinning.commands",
         "stage 0: diffused skinning field of a subject's body (skinning.npz and PNG slices)",
     ),
+    "template": (
+        "fite.template.commands",
+        "stage 1: implicit canonical template (occupancy through the fixed skinning) -> template.npz",
+    ),
     "render": (
         "fite.viz.commands",
         "PNG pictures of bodies, motions, PLY/OBJ meshes and point clouds",

@@ -1,0 +1,96 @@
+"""Stage 1 benchmark: a training step with the correspondence pool vs Broyden every step, pool build,
+and the compiled vs torch Broyden. Usage: ``python benchmarks/bench_template.py [data/<subject>]``
+(default: a posed smpl-like body as the scans, a 48³ field)."""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import time
+
+import torch
+from _common import HEADER, row, time_median
+
+from fite import runtime
+from fite.template import build as bd
+from fite.template import pool as pl
+from fite.template import train as tr
+from fite.template.config import preset
+from fite.template.correspondence import FieldSampler, find_correspondences, init_joint_indices
+from fite.template.hands import hand_regions
+from fite.template.network import OccupancyNetwork, pose_condition
+
+
+def _inputs(path: str | None):
+    from fite.data import NEEDS, ScanFrame, Subject
+    from fite.skinning import SkinningConfig, load_skinning_field, solve_skinning_field
+    from fite.testing import random_pose, smpl_like_body
+
+    if path:
+        s = Subject(path)
+        return s.body, load_skinning_field(s.artefact_dir / "skinning.npz", body=s.body), \
+            list(s.iter_frames("train", needs=NEEDS["template"]))
+    body = smpl_like_body()
+    field = solve_skinning_field(body, SkinningConfig(resolution=48)).field
+    frames = []
+    for k in range(4):
+        pose = random_pose(24, scale=0.4, rng=__import__("numpy").random.default_rng(k)).numpy()
+        frames.append(ScanFrame(pose=pose, transl=pose[0] * 0, scan_v=body.posed_vertices(
+            torch.from_numpy(pose)).numpy(), scan_f=body.faces.numpy(), name=str(k)))
+    return body, field, frames
+
+
+def main() -> None:
+    runtime.setup()
+    body, field, frames = _inputs(sys.argv[1] if len(sys.argv) > 1 else None)
+    cfg = preset("cpu-small")
+    print(f"torch threads {torch.get_num_threads()}; preset cpu-small; {len(frames)} frames")
+    print(HEADER)
+    tf = bd.prepare_frames(body, field, frames, cfg)
+    sampler = FieldSampler(field)
+    idx = init_joint_indices(body.joint_names, cfg.init_joints)
+    cp = field.canonical_pose.double()
+    hands = hand_regions(body, cp, cfg)
+    cond = pose_condition(torch.stack([f.pose for f in tf])).float()
+    model = OccupancyNetwork(body.num_joints, cfg, centre=field.centre.float())
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    g = torch.Generator().manual_seed(0)
+    n_pts = (cfg.points_per_frame + cfg.global_points_per_frame) * cfg.batch_size
+    x = torch.rand(20000, 3) - 0.5
+    B = tf[0].B[None]
+    t_t = time_median(lambda: find_correspondences(sampler, x[None], B, idx, backend="torch"),
+                      repeats=3)
+    t_n = time_median(lambda: find_correspondences(sampler, x[None], B, idx, backend="numba"),
+                      repeats=3)
+    print(row("template", "broyden torch", f"{20000 * len(idx)} starts", "cpu", t_t,
+              20000 * len(idx), None))
+    print(row("template", "broyden numba", f"{20000 * len(idx)} starts", "cpu", t_n,
+              20000 * len(idx), t_t))
+    pools = {}
+    for prune in (False, True):
+        c = dataclasses.replace(cfg, prune=prune)
+        t0 = time.perf_counter()
+        pools[prune] = pl.build_pool(tf, sampler, idx, hands, c, seed=1)
+        print(row("template", f"pool build prune={prune}", f"{len(tf)}x{cfg.pool_points} pts",
+                  "cpu", time.perf_counter() - t0, len(tf) * cfg.pool_points, "-"))
+
+    def step(make):
+        batch = make()
+        loss, _ = tr.step_loss(model, batch, cond[: cfg.batch_size], None, None, cfg)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+
+    items = list(range(min(cfg.batch_size, len(tf))))
+    t_naive = time_median(lambda: step(lambda: pl.per_step_batch(tf, items, sampler, idx, hands,
+                                                                 cfg, g)), repeats=5)
+    print(row("template", "step per-step broyden", f"{n_pts} pts", "cpu", t_naive, n_pts, None))
+    for prune in (False, True):
+        c = dataclasses.replace(cfg, prune=prune)
+        t = time_median(lambda c=c, prune=prune: step(lambda: pl.draw_batch(pools[prune], items,
+                                                                            c, g)), repeats=5)
+        print(row("template", f"step pool prune={prune}", f"{n_pts} pts", "cpu", t, n_pts, t_naive))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,197 @@
+"""Stage 1 entry: ``build_template`` trains the canonical occupancy and extracts the template (§3)."""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from fite.body import SkinnedBody, axis_angle_to_matrix, geodesic_angle
+from fite.data import OccupancyQuery, ScanFrame
+from fite.skinning import SkinningField
+from fite.template import extract as ex
+from fite.template import train as tr
+from fite.template.config import TemplateConfig
+from fite.template.correspondence import FieldSampler, bone_transforms, init_joint_indices
+from fite.template.hands import hand_regions, hand_samples
+from fite.template.network import OccupancyNetwork, pose_condition
+from fite.template.pool import TrainFrame, build_pool, draw_batch, per_step_batch
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class TemplateResult:
+    """The canonical template (published npz keys) and what was measured making it.
+
+    Attributes:
+        verts_mesh: (V, 3) float64; faces_mesh: (F, 3) int64; weights_mesh: (V, J) float32.
+        verts_downsampled: (N, 3) float32; normals_downsampled: (N, 3) float64;
+        weights_downsampled: (N, J) float32 — farthest-point samples of the mesh vertices.
+        extraction_frame: name of the least-posed training frame whose conditioning was used.
+        model: the trained network (CPU).
+        stats: timings (s) and counts.
+    """
+
+    verts_mesh: np.ndarray
+    faces_mesh: np.ndarray
+    weights_mesh: np.ndarray
+    verts_downsampled: np.ndarray
+    normals_downsampled: np.ndarray
+    weights_downsampled: np.ndarray
+    extraction_frame: str
+    model: OccupancyNetwork
+    stats: dict
+
+
+def least_posed(poses: Tensor, canonical_pose: Tensor) -> int:
+    """Index of the pose with the smallest summed geodesic angle to θ_c over non-root joints."""
+    R = axis_angle_to_matrix(poses[:, 1:].double())
+    Rc = axis_angle_to_matrix(canonical_pose[1:].double())
+    return int(geodesic_angle(R, Rc.expand_as(R)).sum(1).argmin())
+
+
+def prepare_frames(body: SkinnedBody, field: SkinningField, frames: list[ScanFrame],
+                   cfg: TemplateConfig) -> list[TrainFrame]:
+    """Scans minus translation, bone transforms and winding-number queries (built once)."""
+    out = []
+    for fr in frames:
+        pose = torch.as_tensor(fr.pose, dtype=torch.float64).reshape(body.num_joints, 3)
+        v = np.asarray(fr.scan_v, dtype=np.float64) - np.asarray(fr.transl, dtype=np.float64)
+        f = np.asarray(fr.scan_f, dtype=np.int64)
+        B = bone_transforms(body, pose, field.canonical_pose.to(torch.float64)).float()
+        occ = OccupancyQuery(v, f, accuracy=cfg.occupancy_accuracy)
+        out.append(TrainFrame(v, f, pose, B, occ, fr.name))
+    return out
+
+
+def build_template(
+    body: SkinnedBody,
+    field: SkinningField,
+    frames: list[ScanFrame],
+    cfg: TemplateConfig,
+    *,
+    out_dir: str | Path,
+    generator: torch.Generator,
+    progress: bool = False,
+    resume: bool = True,
+) -> TemplateResult:
+    """Train the occupancy network through the fixed field and extract the template (method §3).
+
+    Args:
+        body: the subject's body; field: its skinning field (same body hash).
+        frames: training frames with closed scan meshes (world space).
+        cfg: stage settings.
+        out_dir: where checkpoints, ``log.jsonl`` and ``loss.png`` go.
+        generator: seeds everything random (pool, steps, hands, init).
+        progress: tqdm bar.
+        resume: continue from the latest checkpoint in ``out_dir`` if there is one.
+    """
+    from tqdm import tqdm
+
+    cfg = cfg.validate()
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    stats: dict = {}
+    t0 = tr.timer()
+    cp = field.canonical_pose.to(torch.float64)
+    tf = prepare_frames(body, field, frames, cfg)
+    sampler = FieldSampler(field)
+    init_idx = init_joint_indices(body.joint_names, cfg.init_joints)
+    hands = hand_regions(body, cp, cfg) if cfg.hand_handling else None
+    base_seed = int(torch.randint(2**31 - 1, (1,), generator=generator))
+    torch.manual_seed(base_seed)  # network init
+    model = OccupancyNetwork(body.num_joints, cfg, centre=field.centre.float())
+    optimiser = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    state = tr.TrainState(model, optimiser, torch.Generator().manual_seed(base_seed + 1),
+                          base_seed=base_seed, losses=[])
+    ckpt = tr.latest_checkpoint(out_dir) if resume else None
+    if ckpt is not None:
+        tr.load_checkpoint(ckpt, state)
+        log.info("resumed from %s (step %d)", ckpt, state.step)
+    hs = None
+    if hands is not None:
+        hs = hand_samples(body, cp, hands, cfg,
+                          generator=torch.Generator().manual_seed(state.base_seed + 2))
+    stats["setup_s"] = tr.timer() - t0
+    cond_all = pose_condition(torch.stack([f.pose for f in tf])).float()  # (F, 3(J-1))
+    pools, pool_round = None, -1
+    stats["pool_build_s"] = 0.0
+    bar = tqdm(total=cfg.steps, initial=state.step, disable=not progress, desc="template")
+    t_train = tr.timer()
+    while state.step < cfg.steps:
+        step = state.step
+        if cfg.correspondences == "pool":
+            rnd = step // cfg.pool_refresh if cfg.pool_refresh else 0
+            if rnd != pool_round:
+                tp = tr.timer()
+                pools = build_pool(tf, sampler, init_idx, hands, cfg,
+                                   seed=state.base_seed + 1000 * (rnd + 1))
+                stats["pool_build_s"] += tr.timer() - tp
+                stats["pool_candidates_per_point"] = float(np.mean(
+                    [float(p.valid.sum()) / len(p.label) for p in pools]))
+                pool_round = rnd
+        items = tr.frame_order(len(tf), cfg.batch_size, step, state.base_seed)
+        if cfg.correspondences == "pool":
+            batch = draw_batch(pools, items, cfg, state.generator)
+        else:
+            batch = per_step_batch(tf, items, sampler, init_idx, hands, cfg, state.generator)
+        hx = hl = None
+        if hs is not None and len(hs.x_c):
+            pick = torch.randint(len(hs.x_c), (len(items) * cfg.hand_points,),
+                                 generator=state.generator)
+            hx, hl = hs.x_c[pick], hs.label[pick]
+        loss, parts = tr.step_loss(model, batch, cond_all[items], hx, hl, cfg)
+        optimiser.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+        optimiser.step()
+        state.step += 1
+        state.losses.append([state.step, parts["loss"], parts["occ"], parts.get("hand", 0.0)])
+        bar.update(1)
+        if state.step % cfg.log_every == 0 or state.step == cfg.steps:
+            bar.set_postfix(loss=f"{parts['loss']:.4f}")
+            tr.log_line(out_dir, {"step": state.step, **parts})
+        if state.step % cfg.checkpoint_every == 0 or state.step == cfg.steps:
+            tr.save_checkpoint(out_dir, state, dataclasses.asdict(cfg))
+    bar.close()
+    stats["train_s"] = tr.timer() - t_train
+    tr.save_loss_curve(out_dir / "loss.png", state.losses)
+    t_ex = tr.timer()
+    k = least_posed(torch.stack([f.pose for f in tf]), cp)
+    mesh = extract_template_mesh(model, field, cond_all[k : k + 1], cfg)
+    stats["extract_s"] = tr.timer() - t_ex
+    t_fps = tr.timer()
+    idx = ex.farthest_point_sampling(mesh.v, cfg.num_points, start=0)
+    stats["fps_s"] = tr.timer() - t_fps
+    normals = ex.vertex_normals(mesh.v, mesh.f)
+    w = ex.field_weights(sampler.query, mesh.v)
+    stats.update(total_s=tr.timer() - t0, num_evaluated=mesh.num_evaluated,
+                 num_vertices=len(mesh.v), steps=state.step)
+    return TemplateResult(
+        verts_mesh=mesh.v, faces_mesh=mesh.f, weights_mesh=w,
+        verts_downsampled=mesh.v[idx].astype(np.float32), normals_downsampled=normals[idx],
+        weights_downsampled=w[idx], extraction_frame=tf[k].name, model=model, stats=stats,
+    )
+
+
+def extract_template_mesh(model: OccupancyNetwork, field: SkinningField, cond: Tensor,
+                          cfg: TemplateConfig) -> ex.ExtractedMesh:
+    """Canonical occupancy (no deformer) with one pose condition, over the field's cube (§3.8)."""
+
+    def logit_fn(p: np.ndarray) -> np.ndarray:
+        out = []
+        with torch.no_grad():
+            for s in range(0, len(p), cfg.eval_chunk):
+                x = torch.from_numpy(p[s : s + cfg.eval_chunk])[None]
+                out.append(model(x, cond)[0])
+        return torch.cat(out).numpy()
+
+    lower = (field.centre - field.side / 2).numpy()
+    return ex.extract_levelset(logit_fn, lower, field.side, resolution=cfg.resolution,
+                               coarse_resolution=cfg.coarse_resolution)

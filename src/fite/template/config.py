@@ -1,0 +1,202 @@
+"""Settings of stage 1, the implicit canonical template (method §3), and its presets.
+
+``TemplateConfig`` holds every setting of the network (§3.4), the correspondence search (§3.5), the
+hand handling (§3.6), training (§3.3, §3.7) and extraction (§3.8). Its defaults are the published
+values; ``PRESETS`` maps a preset name to a complete config. (``fite/config.py`` can gather it into
+``FiteConfig`` as ``template``.)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+from fite.errors import ConfigError
+
+INIT_JOINTS = (
+    "pelvis",
+    "left_hip",
+    "right_hip",
+    "left_knee",
+    "right_knee",
+    "left_shoulder",
+    "right_shoulder",
+    "left_elbow",
+    "right_elbow",
+)
+"""Joints whose inverse rigid transforms start Broyden (method §3.5 ``init_bones``), by SMPL name.
+``left_shoulder`` is SMPL's shoulder (the upper-arm bone), never a collar/clavicle."""
+
+
+@dataclass(frozen=True)
+class TemplateConfig:
+    """Stage 1 settings; defaults are the published ones (method §3)."""
+
+    # ---------------------------------------------------------------- network (§3.4)
+    width: int = 256
+    """Hidden width of the occupancy MLP."""
+    depth: int = 8
+    """Hidden layers (the MLP has depth + 1 linear layers)."""
+    skip_layer: int = 4
+    """Layer that receives concat(h, cond embedding, xyz) / √2."""
+    cond_embed_dim: int = 8
+    """Pose-embedding width (Linear from the 3(J−1) non-root joint angles / π)."""
+    softplus_beta: float = 100.0
+    """Softplus β of the hidden activations."""
+    init_radius: float = 1.0
+    """Geometric init: the initial occupied sphere's radius scale (last-layer bias), metres."""
+
+    # ---------------------------------------------------------------- correspondences (§3.5)
+    init_joints: tuple[str, ...] = INIT_JOINTS
+    """Joints (by name) whose inverse bone transforms give the Broyden starts."""
+    max_iterations: int = 50
+    """Broyden iterations."""
+    convergence: float = 1e-5
+    """A start converged when its residual |x_d(x_c) − x_d| < this, metres."""
+    divergence: float = 1.0
+    """A start stops (diverged) when its residual exceeds this, metres."""
+    dedup_distance: float = 1e-3
+    """Valid candidates of one point closer than this are one candidate (pool), metres."""
+    correspondences: str = "pool"
+    """``pool``: solve once per frame's point pool; ``per-step``: Broyden on every batch."""
+    pool_points: int = 20_000
+    """Sample points per frame in the pool (near-surface and uniform in the published 8:1 ratio)."""
+    pool_refresh: int = 0
+    """Rebuild the pool with fresh samples every this many steps (0: never)."""
+    prune: bool = True
+    """Pool keeps only the valid, de-duplicated candidates (else all starts with a mask)."""
+    chunk_size: int = 200_000
+    """Broyden problems solved together (memory bound)."""
+
+    # ---------------------------------------------------------------- training data (§3.3)
+    batch_size: int = 8
+    """Frames per step."""
+    points_per_frame: int = 5000
+    """Near-surface points per frame per step."""
+    global_points_per_frame: int = 625
+    """Uniform box points per frame per step (published 5000 // 8)."""
+    local_sigma: float = 0.025
+    """Std of the Gaussian offsets of near-surface points, metres."""
+    global_scale: float = 2.0
+    """Box of the uniform points: the posed body's bbox centre ± this × its largest half extent
+    (≈ the published ±1.8 m for SMPL)."""
+    occupancy_accuracy: float = 1.0
+    """Winding-number accuracy for the labels (libigl Barnes–Hut)."""
+
+    # ---------------------------------------------------------------- hands (§3.6)
+    hand_handling: bool = True
+    """Invalidate candidates in the finger boxes and supervise the hands from the minimal body."""
+    palm_fraction: float = 0.5
+    """Palm centre = wrist + this × (hand joint − wrist), canonical pose."""
+    hand_box: tuple[float, float, float] = (0.2, 0.08, 0.1)
+    """Finger box: x from the palm centre outwards by [0], |y − y_palm| < [1], |z − z_palm| < [2]."""
+    hand_margin: float = 0.03
+    """Near-hand vertices: x beyond the palm centre minus this, metres."""
+    hand_sigma: float = 0.005
+    """Std of the near-hand offsets along the vertex normal, metres."""
+    hand_points: int = 1440
+    """Near-hand points per step (the published count of selected vertices)."""
+    hand_pool: int = 40_000
+    """Labelled near-hand points drawn once, from which each step takes ``hand_points``."""
+
+    # ---------------------------------------------------------------- optimisation (§3.7)
+    steps: int = 8000
+    """Optimiser steps (exact; the published loop rounds up to an epoch)."""
+    lr: float = 1e-3
+    """Adam learning rate."""
+    grad_clip: float = 0.1
+    """Gradient-norm clip before every step."""
+    soft_blend: float = 5.0
+    """Softmax aggregation sharpness over candidates."""
+    log_every: int = 50
+    """Steps between log.jsonl lines."""
+    checkpoint_every: int = 1000
+    """Steps between checkpoints."""
+
+    # ---------------------------------------------------------------- extraction (§3.8)
+    resolution: int = 512
+    """Marching-cubes cells per axis of the finest level (256 on CPU)."""
+    coarse_resolution: int = 32
+    """Cells per axis of the first, dense level; refinement doubles it up to ``resolution``."""
+    num_points: int = 50_000
+    """Points sampled on the template (farthest-point on the mesh vertices)."""
+    eval_chunk: int = 65_536
+    """Points per network call during extraction."""
+
+    def validate(self) -> TemplateConfig:
+        """Raise ConfigError for inconsistent settings; return self."""
+        if self.correspondences not in ("pool", "per-step"):
+            raise ConfigError(
+                f"template.correspondences {self.correspondences!r}: expected 'pool' or 'per-step'"
+            )
+        if not 0 < self.skip_layer < self.depth:
+            raise ConfigError(f"template.skip_layer {self.skip_layer}: expected 1..{self.depth - 1}")
+        r, c = self.resolution, self.coarse_resolution
+        if c < 2 or r < c or r % c or (r // c) & (r // c - 1):
+            raise ConfigError(
+                f"template.resolution {r} / coarse_resolution {c}: expected a power-of-two ratio"
+            )
+        for name in ("steps", "batch_size", "points_per_frame", "pool_points", "width"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"template.{name} {getattr(self, name)}: expected >= 1")
+        return self
+
+
+def paper() -> TemplateConfig:
+    """The published settings (method §3.1): batch 8, 5000 + 625 points, 8000 steps, 512³."""
+    return TemplateConfig()
+
+
+def cpu_small() -> TemplateConfig:
+    """Tuned for ≤ 10 min per outfit on 2 CPU cores, extraction included (issue 6 goals)."""
+    return TemplateConfig(
+        width=128,
+        batch_size=2,
+        points_per_frame=1500,
+        global_points_per_frame=190,
+        global_scale=1.2,
+        pool_points=20_000,
+        hand_points=360,
+        steps=2000,
+        lr=1e-3,
+        resolution=256,
+        coarse_resolution=64,
+        num_points=50_000,
+        checkpoint_every=500,
+    )
+
+
+def tiny() -> TemplateConfig:
+    """Test-only: a few seconds end to end on a tiny body."""
+    return TemplateConfig(
+        width=32,
+        depth=4,
+        skip_layer=2,
+        batch_size=2,
+        points_per_frame=200,
+        global_points_per_frame=25,
+        pool_points=500,
+        hand_points=50,
+        hand_pool=500,
+        steps=6,
+        log_every=2,
+        checkpoint_every=3,
+        resolution=32,
+        coarse_resolution=16,
+        num_points=200,
+    )
+
+
+PRESETS = {"paper": paper, "cpu-small": cpu_small, "tiny": tiny}
+
+
+def preset(name: str, **overrides) -> TemplateConfig:
+    """The named preset with ``overrides`` replaced; ConfigError for an unknown name or key."""
+    if name not in PRESETS:
+        raise ConfigError(f"preset {name!r}: expected one of {', '.join(PRESETS)}")
+    cfg = PRESETS[name]()
+    known = {f.name for f in dataclasses.fields(cfg)}
+    bad = [k for k in overrides if k not in known]
+    if bad:
+        raise ConfigError(f"template config has no setting {bad[0]!r}")
+    return dataclasses.replace(cfg, **overrides).validate()

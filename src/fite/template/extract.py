@@ -1,0 +1,182 @@
+"""Template extraction (method §3.8): coarse-to-fine occupancy, marching cubes, largest component,
+weights from the field, farthest-point samples with normals and weights.
+
+Deviation (method §6.6): instead of the Cython MISE, a dense first level at ``coarse_resolution`` is
+refined by doubling: values are trilinearly upsampled and re-evaluated exactly at the new grid points
+of every cell that straddles the iso-level (and its 26 neighbours). Far from the surface the
+upsampled values keep their sign, which is all marching cubes needs.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+import torch
+from torch import Tensor
+from torch.nn import functional as F
+
+from fite.errors import MeshError
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class ExtractedMesh:
+    """Canonical template surface.
+
+    Attributes:
+        v: (V, 3) float64 vertices, metres; f: (F, 3) int64 faces, outward.
+        num_evaluated: network evaluations used; resolution: finest cells per axis.
+    """
+
+    v: np.ndarray
+    f: np.ndarray
+    num_evaluated: int
+    resolution: int
+
+
+def _grid_points(lower: np.ndarray, side: float, R: int, idx: np.ndarray) -> np.ndarray:
+    return lower + idx * (side / R)
+
+
+def extract_levelset(
+    logit_fn: Callable[[np.ndarray], np.ndarray],
+    lower: np.ndarray,
+    side: float,
+    *,
+    resolution: int,
+    coarse_resolution: int,
+    level: float = 0.0,
+) -> ExtractedMesh:
+    """Iso-surface of a greater-inside field over a cube, coarse to fine.
+
+    Args:
+        logit_fn: (N, 3) float32 points → (N,) float values (logits: level 0 = probability 0.5).
+        lower: (3,) cube corner; side: cube side, metres.
+        resolution: finest cells per axis; coarse_resolution: first level's (power-of-two ratio).
+
+    Returns:
+        ExtractedMesh (largest component by area, outward faces).
+
+    Raises:
+        MeshError: when the field has no crossing of ``level`` in the cube.
+    """
+    from skimage.measure import marching_cubes
+
+    lower = np.asarray(lower, dtype=np.float64)
+    R = coarse_resolution
+    ax = np.arange(R + 1)
+    idx = np.stack(np.meshgrid(ax, ax, ax, indexing="ij"), -1).reshape(-1, 3)
+    vals = logit_fn(_grid_points(lower, side, R, idx).astype(np.float32)).reshape(R + 1, R + 1, R + 1)
+    count = len(idx)
+    while R < resolution:
+        corners = [vals[a : a + R, b : b + R, c : c + R] > level
+                   for a in (0, 1) for b in (0, 1) for c in (0, 1)]
+        anyin = np.logical_or.reduce(corners)
+        allin = np.logical_and.reduce(corners)
+        active = anyin & ~allin  # (R, R, R) cells straddling the level
+        active = F.max_pool3d(torch.from_numpy(active[None].astype(np.float32)), 3, 1, 1)[0] > 0
+        active = active.numpy()
+        up = F.interpolate(torch.from_numpy(vals)[None, None].float(), size=(2 * R + 1,) * 3,
+                           mode="trilinear", align_corners=True)[0, 0].numpy()
+        R *= 2
+        need = np.zeros((R + 1,) * 3, dtype=bool)
+        cells = np.argwhere(active)
+        _mark(need, cells)
+        pts = np.argwhere(need)
+        if len(pts):
+            up[need] = logit_fn(_grid_points(lower, side, R, pts).astype(np.float32))
+        count += len(pts)
+        vals = up
+    if not (vals.max() > level > vals.min()):
+        raise MeshError(f"occupancy has no {level} crossing in the extraction cube")
+    v, f, _, _ = marching_cubes(vals, level=level, gradient_direction="ascent", method="lewiner")
+    v = lower + v.astype(np.float64) * (side / R)
+    f = f.astype(np.int64)
+    v, f = largest_component(v, f)
+    if signed_volume(v, f) < 0:
+        f = f[:, ::-1].copy()
+    return ExtractedMesh(v, f, count, R)
+
+
+@numba.njit(cache=True)
+def _mark(need, cells):  # pragma: no cover - compiled
+    for k in range(cells.shape[0]):
+        i, j, m = 2 * cells[k, 0], 2 * cells[k, 1], 2 * cells[k, 2]
+        for a in range(3):
+            for b in range(3):
+                for c in range(3):
+                    need[i + a, j + b, m + c] = True
+
+
+def signed_volume(v: np.ndarray, f: np.ndarray) -> float:
+    """Volume enclosed by a closed mesh; positive for outward faces."""
+    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
+
+
+def largest_component(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Keep the connected component (shared vertices) of largest surface area; reindex."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    n = len(v)
+    rows = np.concatenate([f[:, 0], f[:, 1], f[:, 2]])
+    cols = np.concatenate([f[:, 1], f[:, 2], f[:, 0]])
+    adj = coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(n, n))
+    _, lab = connected_components(adj, directed=False)
+    area = 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1)
+    comp_area = np.bincount(lab[f[:, 0]], weights=area)
+    keep_f = lab[f[:, 0]] == int(np.argmax(comp_area))
+    f = f[keep_f]
+    used = np.unique(f)
+    remap = np.full(n, -1, dtype=np.int64)
+    remap[used] = np.arange(len(used))
+    return v[used], remap[f]
+
+
+@numba.njit(cache=True)
+def _fps_kernel(x, k, start):  # pragma: no cover - compiled
+    n = x.shape[0]
+    d = np.full(n, np.inf)
+    out = np.empty(k, np.int64)
+    cur = start
+    for i in range(k):
+        out[i] = cur
+        best, arg = -1.0, 0
+        for j in range(n):
+            dx = x[j, 0] - x[cur, 0]
+            dy = x[j, 1] - x[cur, 1]
+            dz = x[j, 2] - x[cur, 2]
+            dj = dx * dx + dy * dy + dz * dz
+            if dj < d[j]:
+                d[j] = dj
+            if d[j] > best:
+                best, arg = d[j], j
+        cur = arg
+    return out
+
+
+def farthest_point_sampling(x: np.ndarray, k: int, *, start: int = 0) -> np.ndarray:
+    """(k,) int64 indices of farthest-point samples of (N, 3) points, starting at ``start``."""
+    x = np.ascontiguousarray(x, dtype=np.float64)
+    if k >= len(x):
+        return np.arange(len(x), dtype=np.int64)
+    return _fps_kernel(x, int(k), int(start))
+
+
+def vertex_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """(V, 3) area-weighted unit vertex normals (trimesh's)."""
+    import trimesh
+
+    return np.asarray(trimesh.Trimesh(v, f, process=False).vertex_normals, dtype=np.float64)
+
+
+def field_weights(field_query: Callable[[Tensor], Tensor], v: np.ndarray) -> np.ndarray:
+    """(V, J) float32 skinning weights at template vertices, clamped to [0, 1] (method §3.8)."""
+    w = field_query(torch.from_numpy(v).float())
+    return w.clamp(0, 1).numpy().astype(np.float32)

@@ -1,0 +1,108 @@
+"""The pose-conditioned occupancy MLP of stage 1 (method §3.4, IDR/IGR style).
+
+``depth`` hidden layers of ``width`` units with Softplus(β) and weight normalisation, a skip at
+``skip_layer`` that concatenates the pose embedding and the input point and divides by √2, and one
+output logit (positive inside). The pose condition is the non-root joint angles / π (3(J − 1) values,
+root excluded whatever J is), embedded linearly to ``cond_embed_dim``. Geometric initialisation makes
+the initial field a sphere that is occupied inside.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor, nn
+from torch.nn.utils.parametrizations import weight_norm
+
+from fite._util.checks import check_shape
+from fite.template.config import TemplateConfig
+
+
+def pose_condition(pose: Tensor) -> Tensor:
+    """(..., J, 3) axis-angle poses → (..., 3(J − 1)) non-root angles / π (method §3.4)."""
+    return pose[..., 1:, :].flatten(-2) / math.pi
+
+
+class OccupancyNetwork(nn.Module):
+    """Occupancy logits of canonical points given a pose condition.
+
+    Args:
+        num_joints: J of the body (the condition has 3(J − 1) values).
+        cfg: network settings (width, depth, skip_layer, cond_embed_dim, softplus_beta, init_radius).
+        centre: (3,) canonical point subtracted from the inputs (the field's cube centre), metres.
+    """
+
+    def __init__(self, num_joints: int, cfg: TemplateConfig, centre: Tensor | None = None) -> None:
+        super().__init__()
+        if num_joints < 2:
+            raise ValueError(f"num_joints must be >= 2, got {num_joints}")
+        self.num_joints = int(num_joints)
+        self.skip = int(cfg.skip_layer)
+        w, d_in, e = int(cfg.width), 3, int(cfg.cond_embed_dim)
+        self.cond_dim = 3 * (num_joints - 1)
+        self.register_buffer(
+            "centre", torch.zeros(3) if centre is None else centre.detach().float().reshape(3)
+        )
+        self.embed = nn.Linear(self.cond_dim, e)  # method §3.4: no activation, no weight norm
+        dims_in = [d_in] + [w] * cfg.depth
+        dims_out = [w] * cfg.depth + [1]
+        dims_out[self.skip - 1] = w - d_in  # the skip adds xyz back
+        dims_in[self.skip] = w - d_in + e + d_in
+        layers = []
+        for k, (a, b) in enumerate(zip(dims_in, dims_out, strict=True)):
+            lin = nn.Linear(a, b)
+            last = k == len(dims_in) - 1
+            if last:
+                nn.init.normal_(lin.weight, mean=-math.sqrt(math.pi) / math.sqrt(a), std=1e-4)
+                nn.init.constant_(lin.bias, float(cfg.init_radius))
+            else:
+                nn.init.normal_(lin.weight, 0.0, math.sqrt(2) / math.sqrt(b))
+                nn.init.zeros_(lin.bias)
+                if k == self.skip:
+                    # Deviation (method §3.4): the embedding's columns start at zero, so the initial
+                    # sphere is the same for every pose.
+                    with torch.no_grad():
+                        lin.weight[:, w - d_in : w - d_in + e] = 0.0
+            layers.append(weight_norm(lin))
+        self.layers = nn.ModuleList(layers)
+        self.act = nn.Softplus(beta=float(cfg.softplus_beta))
+
+    def forward(self, x_c: Tensor, cond: Tensor) -> Tensor:
+        """Occupancy logits.
+
+        Args:
+            x_c: (B, N, 3) float32 canonical points, metres.
+            cond: (B, 3(J − 1)) float32 pose conditions (``pose_condition``).
+
+        Returns:
+            logit: (B, N) float32, positive inside.
+        """
+        check_shape("x_c", x_c, "B N 3", kind="float")
+        check_shape("cond", cond, f"B {self.cond_dim}", dims={"B": x_c.shape[0]}, kind="float")
+        x = x_c - self.centre.to(x_c.dtype)
+        z = self.embed(cond)[:, None, :].expand(-1, x.shape[1], -1)  # (B, N, E)
+        h = x
+        for k, lin in enumerate(self.layers):
+            if k == self.skip:
+                h = torch.cat([h, z, x], dim=-1) / math.sqrt(2)
+            h = lin(h)
+            if k < len(self.layers) - 1:
+                h = self.act(h)
+        return h[..., 0]
+
+    def flat(self, x_c: Tensor, cond: Tensor, frame: Tensor) -> Tensor:
+        """Logits of points that each name their frame: (C, 3), (F, D), (C,) int64 → (C,).
+
+        One network call over all points, with each point's own pose embedding.
+        """
+        x = x_c - self.centre.to(x_c.dtype)
+        z = self.embed(cond)[frame]  # (C, E)
+        h = x
+        for k, lin in enumerate(self.layers):
+            if k == self.skip:
+                h = torch.cat([h, z, x], dim=-1) / math.sqrt(2)
+            h = lin(h)
+            if k < len(self.layers) - 1:
+                h = self.act(h)
+        return h[:, 0]

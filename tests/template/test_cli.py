@@ -1,0 +1,70 @@
+"""``fite template`` end to end on a tiny subject (tiny preset), resume included."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from fite.data import ScanFrame, write_frame
+from fite.errors import DataError
+from fite.skinning import SkinningConfig, solve_skinning_field
+from fite.skinning.io import save_skinning_field
+from fite.template.commands import HELP, add_arguments, run
+from fite.testing import random_pose
+
+
+@pytest.fixture
+def tiny_subject(tmp_path, tiny):
+    root = tmp_path / "subj"
+    root.mkdir()
+    tiny.save(root / "body.npz")
+    field = solve_skinning_field(tiny, SkinningConfig(resolution=32)).field
+    v_c = tiny.posed_vertices(field.canonical_pose).numpy()
+    save_skinning_field(root / "fite" / "skinning.npz", field, v_c)
+    for k in range(3):
+        pose = random_pose(tiny.num_joints, scale=0.3, rng=np.random.default_rng(k)).numpy()
+        pose[0] = 0
+        v = tiny.posed_vertices(torch.from_numpy(pose)).numpy()
+        write_frame(root / "train" / f"{k:05d}.npz",
+                    ScanFrame(pose=pose, transl=np.array([0.0, 0.1, 0.0]), scan_v=v + [0, 0.1, 0],
+                              scan_f=tiny.faces.numpy(), name=f"{k:05d}"))
+    return root
+
+
+def _main(argv):
+    import argparse
+
+    p = argparse.ArgumentParser()
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--no-progress", action="store_true", default=True)
+    add_arguments(p)
+    return run(p.parse_args(argv))
+
+
+@pytest.mark.slow
+def test_template_command_end_to_end_and_resume(tiny_subject):
+    assert HELP.startswith("stage 1")
+    assert _main([str(tiny_subject), "--preset", "tiny"]) == 0
+    z = np.load(tiny_subject / "fite" / "template.npz")
+    for k in ("verts_mesh", "faces_mesh", "weights_mesh", "verts_downsampled",
+              "normals_downsampled", "weights_downsampled", "body_hash"):
+        assert k in z
+    assert z["weights_mesh"].shape == (len(z["verts_mesh"]), 6)
+    assert (tiny_subject / "fite" / "template.png").is_file()
+    run_dir = tiny_subject / "fite" / "template_run"
+    ckpts = sorted((run_dir / "checkpoints").glob("step-*.pt"))
+    assert [c.name for c in ckpts] == ["step-000000003.pt", "step-000000006.pt"]
+    full = torch.load(ckpts[-1], weights_only=True)["model"]
+    # resume from step 3 reproduces step 6 exactly
+    ckpts[-1].unlink()
+    assert _main([str(tiny_subject), "--preset", "tiny", "--resume"]) == 0
+    again = torch.load(ckpts[-1], weights_only=True)["model"]
+    for k in full:
+        torch.testing.assert_close(again[k], full[k], rtol=0, atol=0)
+
+
+def test_template_refuses_a_field_of_another_body(tiny_subject, smpl_like):
+    smpl_like.save(tiny_subject / "body.npz")
+    with pytest.raises(DataError, match="body_hash"):
+        _main([str(tiny_subject), "--preset", "tiny"])

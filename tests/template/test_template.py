@@ -1,0 +1,140 @@
+"""Stage 1 tests: Broyden on analytic warps, extraction of a sphere, network init, aggregation,
+checkpoint resume and the CLI end to end on a tiny subject."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from fite.body import axis_angle_to_matrix
+from fite.skinning import SkinningField
+from fite.template import OccupancyNetwork, find_correspondences, preset
+from fite.template.extract import extract_levelset, farthest_point_sampling, signed_volume
+from fite.template.train import aggregate_logits, max_logits
+
+ATOL_X = 1e-4  # metres: the 1e-5 residual criterion through a well-conditioned 3×3 warp
+
+
+def _field(weights_fn, R: int = 16) -> SkinningField:
+    """A synthetic field on the cube [-1, 1]³ (bbox side 2/1.1) from a function of cell centres."""
+    half = 1.0 / 1.1
+    bbox = torch.tensor([[-half] * 3, [half] * 3], dtype=torch.float64)
+    c = (torch.arange(R, dtype=torch.float64) + 0.5) / R * 2 - 1  # cell centres in [-1, 1]
+    z, y, x = torch.meshgrid(c, c, c, indexing="ij")
+    grid = weights_fn(torch.stack([x, y, z], -1)).permute(3, 0, 1, 2).float().contiguous()
+    J = grid.shape[0]
+    return SkinningField(grid=grid, bbox=bbox, canonical_pose=torch.zeros(J, 3, dtype=torch.float64),
+                         body_hash="test", leg_angle_deg=15.0, joint_names=tuple(f"j{i}" for i in range(J)))
+
+
+def _rigid(aa, t) -> torch.Tensor:
+    T = torch.eye(4, dtype=torch.float64)
+    T[:3, :3] = axis_angle_to_matrix(torch.tensor(aa, dtype=torch.float64))
+    T[:3, 3] = torch.tensor(t, dtype=torch.float64)
+    return T
+
+
+def _skin(field, x_c, B):
+    w = field.query(x_c)
+    T = (w @ B.float().reshape(-1, 16)).reshape(-1, 4, 4)
+    return (T[:, :3, :3] @ x_c[:, :, None])[..., 0] + T[:, :3, 3]
+
+
+@pytest.mark.parametrize("backend", ["torch", "numba"])
+def test_broyden_rigid_one_bone_gives_exact_inverse(backend, rng):
+    field = _field(lambda p: torch.stack([torch.ones(p.shape[:-1]), torch.zeros(p.shape[:-1])], -1))
+    B = torch.stack([_rigid([0.3, -0.5, 0.2], [0.1, 0.05, -0.1]), torch.eye(4, dtype=torch.float64)])
+    x_c = torch.from_numpy(rng.uniform(-0.5, 0.5, (200, 3))).float()
+    x_d = _skin(field, x_c, B)
+    c = find_correspondences(field, x_d[None], B[None], [0, 1], backend=backend)
+    assert c.x_c.shape == (1, 200, 2, 3) and c.valid.dtype == torch.bool
+    assert bool(c.valid.all())
+    exact = (torch.linalg.inv(B[0])[:3, :3].float() @ x_d.T).T + torch.linalg.inv(B[0])[:3, 3].float()
+    torch.testing.assert_close(c.x_c[0, :, 0], exact, atol=ATOL_X, rtol=0)
+    torch.testing.assert_close(c.x_c[0, :, 1], exact, atol=ATOL_X, rtol=0)
+
+
+@pytest.mark.parametrize("backend", ["torch", "numba"])
+def test_broyden_two_bone_blend_recovers_the_canonical_point(backend, rng):
+    def weights(p):  # linear in x: trilinear interpolation reproduces it exactly
+        w0 = (0.5 - 0.4 * p[..., 0]).clamp(0, 1)
+        return torch.stack([w0, 1 - w0], -1)
+
+    field = _field(weights)
+    B = torch.stack([torch.eye(4, dtype=torch.float64), _rigid([0.0, 0.0, 0.6], [0.0, 0.1, 0.0])])
+    x_c = torch.from_numpy(rng.uniform(-0.6, 0.6, (300, 3))).float()
+    x_d = _skin(field, x_c, B)
+    c = find_correspondences(field, x_d[None], B[None], [0, 1], backend=backend)
+    err = (c.x_c[0] - x_c[:, None]).norm(dim=-1)
+    assert bool(((err < ATOL_X) & c.valid[0]).any(-1).all())
+    # every valid candidate really solves the warp
+    fwd = _skin(field, c.x_c[0].reshape(-1, 3), B).reshape(300, 2, 3)
+    res = (fwd - x_d[:, None]).norm(dim=-1)
+    assert bool((res[c.valid[0]] < 2e-5).all())
+
+
+def test_numba_and_torch_broyden_agree(rng):
+    def weights(p):
+        w0 = torch.sigmoid(4 * p[..., 1])
+        return torch.stack([w0, 1 - w0], -1)
+
+    field = _field(weights, R=24)
+    B = torch.stack([_rigid([0.2, 0.1, 0.0], [0, 0, 0]), _rigid([0.0, -0.3, 0.4], [0.05, 0, 0])])
+    x_d = torch.from_numpy(rng.uniform(-0.5, 0.5, (400, 3))).float()
+    a = find_correspondences(field, x_d[None], B[None], [0, 1], backend="torch")
+    b = find_correspondences(field, x_d[None], B[None], [0, 1], backend="numba")
+    both = a.valid & b.valid
+    assert float(both.float().mean()) > 0.9
+    torch.testing.assert_close(a.x_c[both], b.x_c[both], atol=1e-4, rtol=0)
+
+
+def test_extraction_of_a_sphere_gives_the_sphere():
+    r = 0.6
+
+    def logit_fn(p):
+        return (r - np.linalg.norm(p, axis=1)) * 50.0
+
+    m = extract_levelset(logit_fn, np.array([-1.0, -1.0, -1.0]), 2.0, resolution=64,
+                         coarse_resolution=16)
+    radii = np.linalg.norm(m.v, axis=1)
+    assert abs(radii.mean() - r) < 2e-3 and radii.std() < 5e-3
+    assert signed_volume(m.v, m.f) == pytest.approx(4 / 3 * math.pi * r**3, rel=0.02)
+    assert m.num_evaluated < 65**3  # refinement only near the surface
+
+
+def test_network_shapes_and_geometric_init_is_a_sphere():
+    cfg = preset("tiny", width=64, depth=8, skip_layer=4)
+    net = OccupancyNetwork(24, cfg)
+    x = torch.randn(2, 500, 3)
+    cond = torch.randn(2, 69)
+    logit = net(x, cond)
+    assert logit.shape == (2, 500) and logit.dtype == torch.float32
+    r = x.norm(dim=-1)
+    inside = logit > 0
+    assert bool(inside[r < 0.5].all()) and not bool(inside[r > 2.0].any())
+    # the initial field does not depend on the pose
+    torch.testing.assert_close(net(x, torch.zeros(2, 69)), logit)
+
+
+def test_aggregation_softmax_and_max():
+    logit = torch.tensor([2.0, -1.0, 5.0, 0.0])
+    owner = torch.tensor([0, 0, 1, 2])
+    valid = torch.tensor([True, True, False, True])
+    agg = aggregate_logits(logit, owner, valid, 4, 5.0)
+    p = torch.sigmoid(logit[:2])
+    a = torch.exp(5 * p)
+    expect = (a * p).sum() / a.sum()
+    assert float(torch.sigmoid(agg[0])) == pytest.approx(float(expect), rel=1e-5)
+    assert float(agg[1]) < -15 and float(agg[3]) < -15  # no valid candidate: p = 0
+    mx = max_logits(logit, owner, valid, 4)
+    assert float(mx[0]) == 2.0 and math.isinf(float(mx[1]))
+
+
+def test_farthest_point_sampling_is_deterministic_and_spread(rng):
+    x = rng.random((2000, 3))
+    a = farthest_point_sampling(x, 50)
+    assert a[0] == 0 and len(set(a.tolist())) == 50
+    np.testing.assert_array_equal(a, farthest_point_sampling(x, 50))
