@@ -37,6 +37,18 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "fite.template.commands",
         "stage 1: implicit canonical template (occupancy through the fixed skinning) -> template.npz",
     ),
+    "train": (
+        "fite.avatar.train_command",
+        "stage 2: train the shared point avatar on one or more subjects (runs/<name>)",
+    ),
+    "animate": (
+        "fite.avatar.animate_command",
+        "stage 2: posed point clouds (PLY + GIF, optional meshes) of a trained avatar for a motion",
+    ),
+    "fit": (
+        "fite.avatar.fit_command",
+        "stage 2: fit a new outfit's features to one scan with the networks frozen, then animate",
+    ),
     "render": (
         "fite.viz.commands",
         "PNG pictures of bodies, motions, PLY/OBJ meshes and point clouds",

@@ -1,0 +1,128 @@
+"""Stage 2 point avatar: training step time and inference frames/s at 50k points, per preset.
+
+Subject: the SMPL-like test body with a stand-in template (canonical minimal body, area-uniform
+points). Cases per preset (``paper``, ``cpu-small``):
+  - ``train step (B=4)``: posmap gather + forward + losses + backward + Adam, at the preset's own
+    posmap size and point count (``items_per_s`` = frames per second);
+  - ``infer batched (B=4)`` vs ``infer per-frame`` (naive): eval-mode forward at 50k points;
+  - ``nn kdtree`` vs ``nn cdist-chunked`` (naive): the nearest-neighbour indices of the two
+    Chamfer directions for 50k predicted and 40k scan points.
+Median of ``--repeats`` (default 5; ``--quick`` 2 and cpu-small only) after one warm-up;
+``--threads N`` sets torch's thread count (default 2). Other jobs on the machine add noise.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).parent))
+from _common import print_header, row, time_median  # noqa: E402
+
+from fite import runtime  # noqa: E402
+from fite.avatar.config import preset  # noqa: E402
+from fite.avatar.io import standin_template, subject_data  # noqa: E402
+from fite.avatar.losses import avatar_losses, nearest_indices, nearest_indices_cdist  # noqa: E402
+from fite.avatar.model import prepare_inputs  # noqa: E402
+from fite.avatar.train import new_state  # noqa: E402
+from fite.testing import random_pose, smpl_like_body  # noqa: E402
+
+INFER_POINTS = 50_000
+
+
+def _subject(body, cfg):
+    return subject_data("bench", body, standin_template(body, cfg.num_points), cfg)
+
+
+def bench_preset(name: str, repeats: int, body) -> list[str]:
+    cfg = preset(name)
+    rows = []
+    sd = _subject(body, cfg)
+    state = new_state(cfg, 1, seed=0)
+    B = cfg.batch_size
+    poses = random_pose(body.num_joints, batch=B, scale=0.5).float()
+    ids = torch.zeros(B, dtype=torch.long)
+    scan_n = cfg.scan_points or 40_000
+    scans = []
+    for _ in range(B):
+        x = sd.points[torch.randint(cfg.num_points, (scan_n,))] + 0.01 * torch.randn(scan_n, 3)
+        scans.append((x, sd.normals[:scan_n] if scan_n <= cfg.num_points else
+                      torch.nn.functional.normalize(torch.randn(scan_n, 3), dim=-1)))
+
+    def step():
+        posmaps, grid, p, M = prepare_inputs([sd], ids.tolist(), poses)
+        g = state.features(ids)
+        out = state.model(posmaps, grid, g, p, M)
+        t = avatar_losses(out, g, scans, cfg, 0)
+        state.optimiser.zero_grad()
+        t.total.backward()
+        state.optimiser.step()
+
+    state.model.train()
+    s = time_median(step, repeats=repeats)
+    size = f"{cfg.posmap_size}²/{cfg.num_points // 1000}k"
+    rows.append(row("avatar", f"{name}: train step (B={B})", size, "cpu", s, B, "-"))
+
+    cfg50 = dataclasses.replace(cfg, num_points=INFER_POINTS)
+    sd50 = _subject(body, cfg50)
+    g = torch.randn(1, cfg.c_geom, INFER_POINTS) * 0.01
+    model = state.model.eval()
+
+    @torch.no_grad()
+    def infer(batch):
+        for i in range(0, 4, batch):
+            posmaps, grid, p, M = prepare_inputs([sd50], [0] * batch, poses[i:i + batch])
+            model(posmaps, grid, g.expand(batch, -1, -1), p, M)
+
+    naive = time_median(lambda: infer(1), repeats=repeats)
+    fast = time_median(lambda: infer(4), repeats=repeats)
+    size = f"{cfg.posmap_size}²/50k"
+    rows.append(row("avatar", f"{name}: infer per-frame", size, "cpu", naive, 4, None))
+    rows.append(row("avatar", f"{name}: infer batched (B=4)", size, "cpu", fast, 4, naive))
+    return rows
+
+
+def bench_nn(repeats: int) -> list[str]:
+    g = torch.Generator().manual_seed(0)
+    x = torch.rand(INFER_POINTS, 3, generator=g)
+    gt = torch.rand(40_000, 3, generator=g)
+
+    def kd():
+        nearest_indices(gt, x)
+        nearest_indices(x, gt)
+
+    def cd():
+        nearest_indices_cdist(gt, x)
+        nearest_indices_cdist(x, gt)
+
+    naive = time_median(cd, repeats=max(1, repeats // 2))
+    fast = time_median(kd, repeats=repeats)
+    return [row("avatar", "nn cdist-chunked (2 dirs)", "50k<->40k", "cpu", naive, 1, None),
+            row("avatar", "nn kdtree (2 dirs)", "50k<->40k", "cpu", fast, 1, naive)]
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--presets", nargs="+", default=None)
+    args = ap.parse_args(argv)
+    runtime.setup(num_threads=args.threads)
+    repeats = 2 if args.quick else args.repeats
+    presets = args.presets or (["cpu-small"] if args.quick else ["cpu-small", "paper"])
+    print_header()
+    body = smpl_like_body()
+    for line in bench_nn(repeats):
+        print(line, flush=True)
+    for name in presets:
+        for line in bench_preset(name, repeats, body):
+            print(line, flush=True)
+
+
+if __name__ == "__main__":
+    main()

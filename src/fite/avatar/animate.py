@@ -1,0 +1,171 @@
+"""Animation and evaluation of a trained avatar (method §4.7): any pose sequence → posed point clouds.
+
+Inference runs the networks in eval mode (BN running statistics), in batches of frames of one subject.
+Outputs are in the scan's frame (translation restored). Poses never seen in training work as long
+as they are poses of the subject's body (a BVH is retargeted to it first, ``fite.motion``).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from fite.avatar.io import write_points_ply
+from fite.avatar.model import AvatarModel, SubjectData, base_output, prepare_inputs
+from fite.avatar.train import TrainFrame
+from fite.errors import MeshError
+
+log = logging.getLogger(__name__)
+
+__all__ = ["Prediction", "predict", "animate_sequence", "evaluate_frames", "render_pair"]
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """Posed point clouds of T frames, scan frame (translation added), metres.
+
+    Attributes:
+        x: (T, N, 3) float32 points. n: (T, N, 3) float32 unit normals.
+    """
+
+    x: Tensor
+    n: Tensor
+
+
+@torch.no_grad()
+def predict(model: AvatarModel, g: Tensor, sd: SubjectData, poses: Tensor, transl: Tensor, *,
+            batch_size: int = 4, base: bool = False) -> Prediction:
+    """Run the avatar (or the "base" output) for a sequence of poses of one subject.
+
+    Args:
+        model: trained networks (switched to eval mode here).
+        g: (C, N) the subject's geometric features.
+        sd: the subject.
+        poses: (T, J, 3) float poses. transl: (T, 3) float translations.
+        batch_size: frames per forward.
+        base: return the LBS-posed template instead (no corrector, no residual).
+    """
+    model.eval()
+    xs, ns = [], []
+    for i in range(0, len(poses), batch_size):
+        pose = poses[i:i + batch_size].float()
+        if base:
+            x, n = base_output(sd, pose)
+        else:
+            ids = [0] * len(pose)
+            posmaps, grid, p, M = prepare_inputs([sd], ids, pose)
+            out = model(posmaps, grid, g[None].expand(len(pose), -1, -1), p, M)
+            x, n = out.x, out.n
+        xs.append(x + transl[i:i + batch_size, None].float())
+        ns.append(n)
+    return Prediction(torch.cat(xs), torch.cat(ns))
+
+
+def render_pair(pred: np.ndarray, pred_n: np.ndarray, gt: np.ndarray | None, gt_n: np.ndarray | None,
+                *, size: int = 256) -> list[np.ndarray]:
+    """Front renders of a prediction (and its GT), sharing one framing."""
+    from fite.viz import render_points
+    from fite.viz.camera import frame_views, parse_views
+
+    view = parse_views("front")[0]
+    clouds = [pred] + ([gt] if gt is not None else [])
+    framing = frame_views(np.concatenate(clouds), [view], size)
+    imgs = [render_points(pred, pred_n, view=view, size=size, framing=framing)]
+    if gt is not None:
+        imgs.append(render_points(gt, gt_n, view=view, size=size, framing=framing))
+    return imgs
+
+
+def animate_sequence(model: AvatarModel, g: Tensor, sd: SubjectData, poses: Tensor, transl: Tensor,
+                     out_dir: str | Path, *, meshes: bool = False, gif: bool = True, fps: float = 10.0,
+                     batch_size: int = 4, progress: bool = False) -> list[Path]:
+    """Write ``frame-00000.ply`` (points + normals, translation restored) per pose, and a GIF.
+
+    Args:
+        model, g, sd: the trained avatar, the subject's features (C, N), the subject.
+        poses: (T, J, 3) poses of ``sd.body``. transl: (T, 3).
+        out_dir: output folder.
+        meshes: also write screened-Poisson meshes ``frame-00000_poisson.ply``.
+        gif: write ``animation.gif`` (front view, one framing for the whole sequence).
+        fps: GIF frame rate.
+
+    Returns:
+        the written PLY paths.
+    """
+    from tqdm import tqdm
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths, frames = [], []
+    pred_all = predict(model, g, sd, poses, transl, batch_size=batch_size)
+    x_all, n_all = pred_all.x.numpy(), pred_all.n.numpy()
+    framing = None
+    if gif:
+        from fite.viz import render_points
+        from fite.viz.camera import frame_views, parse_views
+
+        view = parse_views("front")[0]
+        framing = frame_views(x_all[:, ::10].reshape(-1, 3), [view], 256)
+    for t in tqdm(range(len(x_all)), disable=not progress, desc="fite animate", unit="frame"):
+        path = out_dir / f"frame-{t:05d}.ply"
+        write_points_ply(path, x_all[t], n_all[t])
+        paths.append(path)
+        if meshes:
+            from fite.eval import poisson_mesh
+            from fite.template.io import save_ply
+
+            v, f = poisson_mesh(x_all[t], n_all[t])
+            save_ply(out_dir / f"frame-{t:05d}_poisson.ply", v, f)
+        if gif:
+            frames.append(render_points(x_all[t], n_all[t], view=view, size=256, framing=framing))
+    if gif and frames:
+        from fite.viz import save_gif
+
+        save_gif(out_dir / "animation.gif", frames, fps)
+    return paths
+
+
+def evaluate_frames(model: AvatarModel, g: Tensor, sd: SubjectData, frames: list[TrainFrame], *,
+                    num_samples: int = 200_000, max_frames: int | None = None, seed: int = 0,
+                    poisson=None) -> dict:
+    """Paper-protocol Chamfer (Poisson meshes, bbox-normalised, method §5) of avatar and base.
+
+    Args:
+        frames: the subject's test frames (points with translation removed; it is re-added).
+        max_frames: evaluate only the first frames (evenly spaced) when set.
+
+    Returns:
+        dict with per-frame lists ``chamfer``, ``chamfer_base``, ``cos``, ``cos_base`` and their means.
+    """
+    from fite.eval import paper_metrics_points
+
+    if max_frames and len(frames) > max_frames:
+        frames = [frames[i] for i in np.linspace(0, len(frames) - 1, max_frames).round().astype(int)]
+    poses = torch.stack([f.pose for f in frames])
+    transl = torch.stack([f.transl for f in frames])
+    pred = predict(model, g, sd, poses, transl)
+    base = predict(model, g, sd, poses, transl, base=True)
+    res: dict[str, list] = {"frames": [], "chamfer": [], "chamfer_base": [], "cos": [], "cos_base": []}
+    for t, fr in enumerate(frames):
+        gt = (fr.points + fr.transl).numpy()
+        gt_n = fr.normals.numpy()
+        kw = {"num_samples": num_samples, "rng": seed, "poisson": poisson}
+        try:
+            m = paper_metrics_points(gt, gt_n, pred.x[t].numpy(), pred.n[t].numpy(), **kw)
+            mb = paper_metrics_points(gt, gt_n, base.x[t].numpy(), base.n[t].numpy(), **kw)
+        except MeshError as e:  # e.g. an untrained avatar whose Poisson mesh is not watertight
+            log.warning("%s: frame %s not evaluated (%s)", sd.name, fr.name, e)
+            continue
+        res["frames"].append(fr.name)
+        res["chamfer"].append(m.chamfer)
+        res["chamfer_base"].append(mb.chamfer)
+        res["cos"].append(m.cos_sim)
+        res["cos_base"].append(mb.cos_sim)
+    for k in ("chamfer", "chamfer_base", "cos", "cos_base"):
+        res[f"mean_{k}"] = float(np.mean(res[k])) if res[k] else float("nan")
+    return res

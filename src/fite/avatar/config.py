@@ -1,0 +1,235 @@
+"""Settings of stage 2, the point avatar (method §4.4–§4.6, §7.2), its presets and YAML round trip.
+
+``AvatarConfig`` holds every setting of the networks (§4.4), the forward pass (§4.5), the losses and
+their schedules (§4.6), optimisation, checkpointing and novel-scan fitting (§7.2). Its defaults are the
+published values; ``PRESETS`` maps a preset name to a complete config. YAML is plain data: dumped
+from ``dataclasses.asdict`` and read back with ``yaml.safe_load`` + :func:`from_dict`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+from fite.errors import ConfigError
+
+WIRINGS = ("corrected", "published")
+UP_MODES = ("upconv", "upsample")
+FIT_INITS = ("nearest", "zeros", "mean")
+
+
+@dataclass(frozen=True)
+class AvatarConfig:
+    """Stage 2 settings; defaults are the published ones (method §4, ``configs/step3.yaml``)."""
+
+    # ---------------------------------------------------------------- data (§4.2, §4.3)
+    posmap_size: int = 256
+    """Posmap height and width, pixels (published 256)."""
+    num_points: int = 50_000
+    """Template points per subject (``verts_downsampled``; published 50000)."""
+    scan_points: int = 0
+    """Scan points per frame used by the losses, a fixed subset drawn once (0: all points)."""
+    leg_angle_deg: float = 15.0
+    """Canonical (Da-pose) hip spread, degrees (method §1.2); templates must match."""
+    # ---------------------------------------------------------------- networks (§4.4)
+    nf: int = 16
+    """U-Net base width."""
+    c_pose: int = 64
+    """Pose-feature channels, all views together (each U-Net outputs c_pose / views)."""
+    c_geom: int = 64
+    """Geometric-feature channels per point."""
+    hidden: int = 256
+    """Decoder width."""
+    corrector_hidden: int = 64
+    """Corrector width."""
+    up_mode: str = "upconv"
+    """Up-op of the inner U-Net up blocks: ``upconv`` (transposed conv) or ``upsample``."""
+    unet_wiring: str = "corrected"
+    """``corrected`` (POP's fix, default) or ``published`` (upconv3 reused, C5 input 12·nf)."""
+    use_dropout: bool = False
+    """Dropout 0.5 in the U-Net up blocks (published false)."""
+    # ---------------------------------------------------------------- forward (§4.5)
+    residual_scaling: float = 0.01
+    """Scale of the rotated decoder residual, metres per unit."""
+    predeform: bool = True
+    """Use the template corrector C."""
+    predeform_scaling: float = 0.005
+    """Scale of the corrector offset, metres per unit."""
+    feature_init_std: float = 0.01
+    """Std of the N(0, σ²) initial geometric features."""
+    # ---------------------------------------------------------------- losses (§4.6)
+    w_s2m: float = 1e4
+    """Weight of the scan-to-model Chamfer term."""
+    w_m2s: float = 1e4
+    """Weight of the point-to-plane model-to-scan term."""
+    w_normal: float = 1.0
+    """Weight of the normal L1 term once it is on."""
+    w_rgl: float = 2000.0
+    """Residual regulariser weight (corrector regulariser gets w_rgl / 5)."""
+    w_latent: float = 1.0
+    """Geometric-feature regulariser weight."""
+    normal_start_epoch: int = 250
+    """Epoch from which the normal loss has its full weight (1e-6 × before; published 250)."""
+    decay_start: int = 250
+    """First epoch of the w_rgl decay (× 0.85 every ``decay_every``)."""
+    decay_every: int = 400
+    """Epochs per w_rgl decay step."""
+    rise_every: int = 400
+    """Epochs per w_normal rise step (× 1.05) after ``normal_start_epoch``."""
+    # ---------------------------------------------------------------- optimisation
+    lr: float = 3e-4
+    """Adam learning rate of the networks."""
+    lr_geomfeat: float = 5e-4
+    """Adam learning rate of the geometric features."""
+    epochs: int = 401
+    """Training epochs (an epoch is every training frame of every subject once)."""
+    batch_size: int = 4
+    """Frames per step (mixed subjects; drop_last)."""
+    checkpoint_every: int = 1000
+    """Steps between checkpoints (the last step is always saved)."""
+    log_every: int = 10
+    """Steps between log.jsonl lines."""
+    preview_every: int = 500
+    """Steps between PNG previews of predictions (0: never)."""
+    # ---------------------------------------------------------------- novel scan (§7.2)
+    fit_iterations: int = 401
+    """Feature-only optimisation steps against one scan."""
+    fit_lr: float = 5e-4
+    """Adam lr of the fitted features (÷10 after half the iterations)."""
+    fit_init: str = "nearest"
+    """Initial features: ``nearest`` (canonical NN transfer), ``zeros`` or ``mean``."""
+
+    def validate(self) -> AvatarConfig:
+        """Raise ConfigError for inconsistent settings; returns self."""
+        checks = [
+            (self.posmap_size >= 32 and self.posmap_size & (self.posmap_size - 1) == 0,
+             "posmap_size", "a power of two ≥ 32"),
+            (self.num_points > 0, "num_points", "positive"),
+            (self.scan_points >= 0, "scan_points", "≥ 0"),
+            (self.c_pose % 4 == 0 and self.c_pose > 0, "c_pose", "a positive multiple of 4"),
+            (self.unet_wiring in WIRINGS, "unet_wiring", f"one of {WIRINGS}"),
+            (self.up_mode in UP_MODES, "up_mode", f"one of {UP_MODES}"),
+            (self.fit_init in FIT_INITS, "fit_init", f"one of {FIT_INITS}"),
+            (self.batch_size > 0 and self.epochs >= 0, "batch_size/epochs", "positive"),
+            (self.checkpoint_every > 0 and self.log_every > 0, "checkpoint_every/log_every",
+             "positive"),
+            (self.unet_wiring != "published" or self.posmap_size >= 128, "unet_wiring",
+             "'corrected' for posmaps below 128² (the published reuse needs ≥ 6 levels)"),
+        ]
+        for ok, name, expected in checks:
+            if not ok:
+                raise ConfigError(f"avatar config: field {name!r} is {getattr(self, name.split('/')[0])!r}; "
+                                  f"expected {expected}")
+        return self
+
+
+def paper() -> AvatarConfig:
+    """The published settings (method §4, ``configs/step3.yaml``)."""
+    return AvatarConfig()
+
+
+def cpu_small() -> AvatarConfig:
+    """CPU-scale settings for the 2-core goals: 128² posmaps, 10k points, narrower networks.
+
+    Loss weights keep their published values; the schedules are scaled to the shorter run (the
+    normal loss turns on at ~60% of training, as 250/401 does in the paper).
+    """
+    return AvatarConfig(
+        posmap_size=128, num_points=10_000, scan_points=10_000, nf=8, c_pose=32, c_geom=32,
+        hidden=128, corrector_hidden=32, epochs=60, normal_start_epoch=36, decay_start=36,
+        decay_every=400, rise_every=400, checkpoint_every=500, log_every=10, preview_every=500,
+        fit_iterations=300,
+    )
+
+
+def tiny() -> AvatarConfig:
+    """Test-only settings: seconds per run on tiny subjects."""
+    return AvatarConfig(
+        posmap_size=32, num_points=400, scan_points=400, nf=4, c_pose=8, c_geom=8, hidden=32,
+        corrector_hidden=8, epochs=2, batch_size=2, normal_start_epoch=1, decay_start=1,
+        checkpoint_every=2, log_every=1, preview_every=0, fit_iterations=4,
+    )
+
+
+PRESETS = {"paper": paper, "cpu-small": cpu_small, "tiny": tiny}
+
+
+def preset(name: str) -> AvatarConfig:
+    """The named preset's complete config."""
+    if name not in PRESETS:
+        raise ConfigError(f"unknown preset {name!r}; expected one of {', '.join(PRESETS)}")
+    return PRESETS[name]()
+
+
+def _nearest_key(key: str) -> str:
+    names = [f.name for f in dataclasses.fields(AvatarConfig)]
+    close = difflib.get_close_matches(key, names, n=1)
+    return f"; did you mean {close[0]!r}?" if close else ""
+
+
+def _coerce(name: str, value, where: str):
+    field_type = {f.name: f.type for f in dataclasses.fields(AvatarConfig)}[name]
+    kind = {"int": int, "float": float, "bool": bool, "str": str}[field_type]
+    if kind is bool and isinstance(value, str):
+        if value.lower() not in ("true", "false", "1", "0", "yes", "no"):
+            raise ConfigError(f"{where}: key {name!r} is {value!r}; expected true or false")
+        return value.lower() in ("true", "1", "yes")
+    try:
+        return kind(value)
+    except (TypeError, ValueError) as e:
+        raise ConfigError(f"{where}: key {name!r} is {value!r}; expected {field_type}") from e
+
+
+def from_dict(d: dict, *, base: AvatarConfig | None = None, where: str = "config") -> AvatarConfig:
+    """Rebuild a config from plain data over ``base``; unknown keys raise ConfigError."""
+    base = AvatarConfig() if base is None else base
+    names = {f.name for f in dataclasses.fields(AvatarConfig)}
+    changes = {}
+    for key, value in d.items():
+        if key not in names:
+            raise ConfigError(f"{where}: unknown key {key!r}{_nearest_key(key)}")
+        changes[key] = _coerce(key, value, where)
+    return dataclasses.replace(base, **changes).validate()
+
+
+def apply_sets(cfg: AvatarConfig, sets: list[str] | None) -> AvatarConfig:
+    """Apply ``--set key=value`` overrides (the key may carry an ``avatar.`` prefix)."""
+    d = {}
+    for item in sets or []:
+        if "=" not in item:
+            raise ConfigError(f"--set {item!r}: expected key=value")
+        key, value = item.split("=", 1)
+        d[key.strip().removeprefix("avatar.")] = value.strip()
+    return from_dict(d, base=cfg, where="--set")
+
+
+def save_config(path: str | os.PathLike, cfg: AvatarConfig, extra: dict) -> None:
+    """Write ``config.yaml``: the resolved avatar config plus run facts (preset, subjects, version)."""
+    import yaml
+
+    from fite._util.io import atomic_write
+
+    blob = dict(extra)
+    blob["avatar"] = dataclasses.asdict(cfg)
+    with atomic_write(path, "w") as f:
+        yaml.safe_dump(blob, f, sort_keys=False)
+
+
+def load_config(path: str | os.PathLike) -> tuple[AvatarConfig, dict]:
+    """Read ``config.yaml`` written by :func:`save_config` → (config, the other entries)."""
+    import yaml
+
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"{path}: file not found; is this a fite run folder?")
+    try:
+        blob = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as e:
+        raise ConfigError(f"{path}: not valid YAML ({e})") from e
+    if not isinstance(blob, dict) or "avatar" not in blob:
+        raise ConfigError(f"{path}: missing key 'avatar'; not a fite avatar run config")
+    cfg = from_dict(blob.pop("avatar"), where=str(path))
+    return cfg, blob

@@ -1,0 +1,253 @@
+"""Training the shared point avatar on several subjects (method §4.2, §4.6), resumable bit for bit.
+
+Frames are preloaded (pose, translation, a fixed subset of scan points minus the translation); each
+step's posmaps are gathered on the fly from the posed template (no renderer). Batches mix subjects;
+the networks are shared and each subject has its own feature slice. The data order of epoch e is a
+permutation drawn from a generator seeded with (seed, e), stored in every checkpoint; with fixed
+threads and in-process loading a resumed run reproduces the uninterrupted one exactly.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from fite.avatar import io
+from fite.avatar.config import AvatarConfig
+from fite.avatar.losses import avatar_losses
+from fite.avatar.model import AvatarModel, GeomFeatures, SubjectData, prepare_inputs
+from fite.data import NEEDS, ScanFrame, Subject, read_frame
+from fite.errors import DataError
+
+log = logging.getLogger(__name__)
+
+__all__ = ["TrainFrame", "TrainState", "load_frames", "to_train_frame", "new_state", "train_avatar", "epoch_order"]
+
+
+@dataclass(frozen=True)
+class TrainFrame:
+    """One preloaded training frame.
+
+    Attributes:
+        subject_id: index into the run's subjects.
+        pose: (J, 3) float32 full pose. transl: (3,) float32.
+        points: (M, 3) float32 scan points minus transl. normals: (M, 3) float32 unit normals.
+        name: frame name.
+    """
+
+    subject_id: int
+    pose: Tensor
+    transl: Tensor
+    points: Tensor
+    normals: Tensor
+    name: str
+
+
+def to_train_frame(fr: ScanFrame, subject_id: int, cfg: AvatarConfig,
+                   rng: np.random.Generator) -> TrainFrame:
+    """A read frame → TrainFrame: ``cfg.scan_points`` scan points kept, translation removed."""
+    pc, n = fr.scan_pc, fr.scan_n
+    if cfg.scan_points and len(pc) > cfg.scan_points:
+        keep = np.sort(rng.choice(len(pc), cfg.scan_points, replace=False))
+        pc, n = pc[keep], n[keep]
+    t = torch.as_tensor(fr.transl, dtype=torch.float32)
+    n = torch.nn.functional.normalize(torch.as_tensor(n, dtype=torch.float32), dim=-1)
+    return TrainFrame(subject_id, torch.as_tensor(fr.pose, dtype=torch.float32), t,
+                      torch.as_tensor(pc, dtype=torch.float32) - t, n, fr.name)
+
+
+def load_frames(subject: Subject, subject_id: int, cfg: AvatarConfig, *, split: str = "train",
+                seed: int = 0) -> list[TrainFrame]:
+    """Read a split's frames; keep ``cfg.scan_points`` scan points per frame (fixed, seeded)."""
+    paths = subject.frame_paths(split)
+    if not paths:
+        raise DataError(f"{subject.root / split}: no frames; stage 2 needs {split} scans")
+    rng = np.random.default_rng(seed)
+    return [to_train_frame(read_frame(p, needs=NEEDS["avatar"]), subject_id, cfg, rng)
+            for p in paths]
+
+
+@dataclass
+class TrainState:
+    """Mutable training state; a checkpoint restores all of it."""
+
+    model: AvatarModel
+    features: GeomFeatures
+    optimiser: torch.optim.Optimizer
+    step: int = 0
+    seed: int = 0
+    history: list = field(default_factory=list)
+
+
+def new_state(cfg: AvatarConfig, num_subjects: int, *, seed: int = 0) -> TrainState:
+    """Fresh networks, N(0, σ²) features and Adam with the two published learning rates."""
+    torch.manual_seed(seed)
+    model = AvatarModel(cfg)
+    gen = torch.Generator().manual_seed(seed + 1)
+    feats = GeomFeatures(num_subjects, cfg.c_geom, cfg.num_points, std=cfg.feature_init_std,
+                         generator=gen)
+    opt = torch.optim.Adam([{"params": model.parameters(), "lr": cfg.lr},
+                            {"params": feats.parameters(), "lr": cfg.lr_geomfeat}])
+    return TrainState(model, feats, opt, 0, seed)
+
+
+def epoch_order(num_frames: int, epoch: int, seed: int) -> Tensor:
+    """(num_frames,) int64 shuffled frame order of one epoch (deterministic in seed and epoch)."""
+    g = torch.Generator().manual_seed(seed * 1_000_003 + epoch)
+    return torch.randperm(num_frames, generator=g)
+
+
+def state_blob(state: TrainState, order: Tensor, subjects: Sequence[str], cfg_json: str) -> dict:
+    return {
+        "model": state.model.state_dict(), "features": state.features.g.detach().clone(),
+        "optimiser": state.optimiser.state_dict(), "step": state.step, "seed": state.seed,
+        "torch_rng": torch.get_rng_state(), "data_order": order.clone(),
+        "subjects": list(subjects), "config": cfg_json,
+        "history": torch.tensor(state.history, dtype=torch.float64).reshape(-1, 8),
+    }
+
+
+def restore_state(state: TrainState, blob: dict) -> Tensor:
+    """Load a checkpoint blob into ``state`` in place; returns the stored data order."""
+    state.model.load_state_dict(blob["model"])
+    with torch.no_grad():
+        state.features.g.copy_(blob["features"])
+    state.optimiser.load_state_dict(blob["optimiser"])
+    state.step, state.seed = int(blob["step"]), int(blob["seed"])
+    torch.set_rng_state(blob["torch_rng"])
+    state.history = blob["history"].tolist()
+    return blob["data_order"]
+
+
+def _truncate_log(path: Path, step: int) -> None:
+    """Drop log lines written after the checkpoint a run resumes from."""
+    if not path.is_file():
+        return
+    keep = [ln for ln in path.read_text().splitlines() if ln and json.loads(ln)["step"] <= step]
+    with io.atomic_write(path, "w") as f:
+        f.write("".join(ln + "\n" for ln in keep))
+
+
+def train_avatar(
+    subjects: Sequence[SubjectData],
+    frames: Sequence[TrainFrame],
+    cfg: AvatarConfig,
+    *,
+    run_dir: str | Path,
+    seed: int = 0,
+    resume: bool = False,
+    progress: bool = False,
+    stop_after: int | None = None,
+    preview: Callable[[int, object, list], None] | None = None,
+) -> TrainState:
+    """Stage 2 entry: train (or resume) the shared avatar; writes checkpoints and ``log.jsonl``.
+
+    Args:
+        subjects: the run's subjects (same number of points).
+        frames: every training frame of every subject.
+        cfg: the avatar config.
+        run_dir: ``runs/<name>``.
+        seed: seeds initialisation and the data order.
+        resume: continue from the latest checkpoint in ``run_dir``.
+        progress: show a tqdm bar with ETA and the loss.
+        stop_after: stop (without saving) after this global step — simulates a kill in tests.
+        preview: called as ``preview(step, output, batch_frames)`` every ``cfg.preview_every`` steps.
+
+    Returns:
+        the final TrainState.
+    """
+    from tqdm import tqdm
+
+    run_dir = Path(run_dir)
+    B = min(cfg.batch_size, len(frames))
+    per_epoch = max(1, len(frames) // B)  # drop_last
+    total = cfg.epochs * per_epoch
+    state = new_state(cfg, len(subjects), seed=seed)
+    cfg_json = json.dumps(cfg.__dict__, sort_keys=True)
+    names = [s.name for s in subjects]
+    order = epoch_order(len(frames), 0, seed)
+    log_path = run_dir / "log.jsonl"
+    run_dir.mkdir(parents=True, exist_ok=True)
+    if resume and (ckpt := io.latest_checkpoint(run_dir)) is not None:
+        blob = io.load_checkpoint(ckpt)
+        if blob["subjects"] != names:
+            raise DataError(f"{ckpt}: trained on subjects {blob['subjects']}, not {names}")
+        order = restore_state(state, blob)
+        _truncate_log(log_path, state.step)
+        log.info("resumed from %s (step %d of %d)", ckpt, state.step, total)
+    elif log_path.exists():
+        log_path.unlink()
+    state.model.train()
+    bar = tqdm(total=total, initial=state.step, disable=not progress, desc="fite train",
+               unit="step", dynamic_ncols=True)
+    t0 = time.perf_counter()
+    while state.step < total:
+        epoch, k = divmod(state.step, per_epoch)
+        if k == 0:
+            order = epoch_order(len(frames), epoch, seed)
+        batch = [frames[int(i)] for i in order[k * B:(k + 1) * B]]
+        ids = torch.tensor([f.subject_id for f in batch])
+        posmaps, grid, p, M = prepare_inputs(subjects, ids.tolist(), torch.stack([f.pose for f in batch]))
+        g = state.features(ids)
+        out = state.model(posmaps, grid, g, p, M)
+        terms = avatar_losses(out, g, [(f.points, f.normals) for f in batch], cfg, epoch)
+        state.optimiser.zero_grad(set_to_none=True)
+        terms.total.backward()
+        state.optimiser.step()
+        state.step += 1
+        vals = terms.as_floats()
+        state.history.append([state.step, epoch] + [vals[k] for k in
+                             ("total", "s2m", "m2s", "normal", "rgl", "latent")])
+        bar.update(1)
+        bar.set_postfix(loss=f"{vals['total']:.4g}", s2m=f"{vals['s2m']:.2e}")
+        if state.step % cfg.log_every == 0 or state.step == total:
+            line = {"step": state.step, "epoch": epoch, **vals,
+                    "elapsed_s": round(time.perf_counter() - t0, 3)}
+            with open(log_path, "a") as f:
+                f.write(json.dumps(line) + "\n")
+        if preview is not None and cfg.preview_every and state.step % cfg.preview_every == 0:
+            preview(state.step, out, batch)
+        if stop_after is not None and state.step >= stop_after:
+            break
+        if state.step % cfg.checkpoint_every == 0 or state.step == total:
+            io.save_checkpoint(run_dir, state_blob(state, order, names, cfg_json))
+    bar.close()
+    return state
+
+
+def save_loss_curves(path: str | Path, history: list) -> None:
+    """PNG of the loss terms per step (log scale)."""
+    from fite._util.deps import require
+
+    require("matplotlib", feature="loss curves")
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    if not history:
+        return
+    h = np.asarray(history, dtype=np.float64)
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.5), dpi=100)
+    for c, name in ((2, "total"),):
+        axes[0].plot(h[:, 0], h[:, c], lw=0.6, label=name)
+    for c, name in ((3, "s2m"), (4, "m2s (plane)"), (5, "normal L1"), (6, "rgl"), (7, "latent")):
+        axes[1].plot(h[:, 0], np.maximum(h[:, c], 1e-12), lw=0.6, label=name)
+    for ax in axes:
+        ax.set_yscale("log")
+        ax.set_xlabel("step")
+        ax.legend(fontsize=7)
+    axes[0].set_title("total loss")
+    axes[1].set_title("terms (unweighted)")
+    fig.tight_layout()
+    with io.atomic_write(Path(path)) as f:
+        fig.savefig(f, format="png")
+    plt.close(fig)

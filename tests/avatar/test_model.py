@@ -1,0 +1,125 @@
+"""Local transformations vs a per-point loop, the forward of §4.5, and the losses vs brute force."""
+
+from __future__ import annotations
+
+import torch
+
+from fite.avatar.config import tiny
+from fite.avatar.io import standin_template, subject_data
+from fite.avatar.losses import avatar_losses, loss_weights, nearest_indices, point_losses
+from fite.avatar.model import AvatarModel, base_output, local_transforms, prepare_inputs
+from fite.body import forward_kinematics
+from fite.testing import random_pose
+
+ATOL_F32 = 2e-5  # float32 through chained 4×4 products
+
+
+def _subject(body, cfg):
+    return subject_data("a", body, standin_template(body, cfg.num_points), cfg)
+
+
+def test_local_transforms_match_per_point_loop(avatar_body):
+    cfg = tiny()
+    sd = _subject(avatar_body, cfg)
+    pose = random_pose(avatar_body.num_joints, batch=2, scale=0.5).float()
+    M = local_transforms(sd, pose)
+    assert M.shape == (2, cfg.num_points, 4, 4)
+    A = forward_kinematics(pose.double(), avatar_body.joints.double(), avatar_body.parents).A
+    pc = avatar_body.canonical_pose(15.0).double()
+    Ac = forward_kinematics(pc[None], avatar_body.joints.double(), avatar_body.parents).A[0]
+    w = sd.weights.double()
+    for b in range(2):
+        for k in range(0, cfg.num_points, 37):
+            Tp = sum(w[k, j] * A[b, j] for j in range(avatar_body.num_joints))
+            Tc = sum(w[k, j] * Ac[j] for j in range(avatar_body.num_joints))
+            ref = Tp @ torch.linalg.inv(Tc)
+            torch.testing.assert_close(M[b, k].double(), ref, atol=ATOL_F32, rtol=0)
+
+
+def test_forward_shapes_and_zero_residual_is_base(avatar_body):
+    cfg = tiny()
+    sd = _subject(avatar_body, cfg)
+    torch.manual_seed(0)
+    model = AvatarModel(cfg)
+    pose = random_pose(avatar_body.num_joints, batch=2, scale=0.5).float()
+    posmaps, grid, p, M = prepare_inputs([sd], [0, 0], pose)
+    assert posmaps.shape == (2, 4, 3, 32, 32) and grid.shape == (2, 4, cfg.num_points, 2)
+    g = torch.randn(2, cfg.c_geom, cfg.num_points) * 0.01
+    out = model(posmaps, grid, g, p, M)
+    for t in (out.x, out.n, out.x_base, out.residual, out.delta):
+        assert t.shape == (2, cfg.num_points, 3) and t.dtype == torch.float32
+    torch.testing.assert_close(out.n.norm(dim=-1), torch.ones(2, cfg.num_points))
+    # With the corrector and the residual head zeroed, the output is the published "base".
+    with torch.no_grad():
+        model.decoder.residual_head[-1].weight.zero_()
+        model.decoder.residual_head[-1].bias.zero_()
+        model.corrector.net[-1].weight.zero_()
+        model.corrector.net[-1].bias.zero_()
+    out = model(posmaps, grid, g, p, M)
+    xb, _ = base_output(sd, pose)
+    torch.testing.assert_close(out.x, xb, atol=ATOL_F32, rtol=0)
+    # The residual is rotated by R and then scaled by 0.01 (method §4.5).
+    r = torch.tensor([1.0, -2.0, 0.5])
+    with torch.no_grad():
+        model.decoder.residual_head[-1].bias.copy_(r)
+    out = model(posmaps, grid, g, p, M)
+    ref = cfg.residual_scaling * (M[..., :3, :3] @ r)
+    torch.testing.assert_close(out.residual, ref, atol=ATOL_F32, rtol=0)
+
+
+def _brute(x, n, gt, gt_n):
+    d = ((gt[:, None] - x[None]) ** 2).sum(-1)  # (M, P)
+    s2m = d.min(1).values.mean()
+    j = d.argmin(0)  # nearest GT of each prediction
+    m2s = (((gt[j] - x) * gt_n[j]).sum(-1) ** 2).mean()
+    normal = (n - gt_n[j]).abs().mean()
+    return s2m, m2s, normal
+
+
+def test_point_losses_vs_brute_force_values_and_gradients():
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(200, 3, generator=g, dtype=torch.float64, requires_grad=True)
+    n = torch.nn.functional.normalize(torch.randn(200, 3, generator=g, dtype=torch.float64), dim=-1)
+    gt = torch.randn(150, 3, generator=g, dtype=torch.float64)
+    gt_n = torch.nn.functional.normalize(torch.randn(150, 3, generator=g, dtype=torch.float64), dim=-1)
+    t = point_losses(x, n, gt, gt_n)
+    s2m, m2s, normal = _brute(x, n, gt, gt_n)
+    torch.testing.assert_close(t.s2m / 150, s2m)
+    torch.testing.assert_close(t.m2s / 200, m2s)
+    torch.testing.assert_close(t.normal / 600, normal)
+    ga = torch.autograd.grad(t.s2m / 150 + t.m2s / 200, x)[0]
+    gb = torch.autograd.grad(s2m + m2s, x)[0]
+    torch.testing.assert_close(ga, gb)
+    # KD-tree indices equal brute-force argmin.
+    assert torch.equal(nearest_indices(gt, x), ((gt[:, None] - x[None]) ** 2).sum(-1).argmin(1))
+
+
+def test_loss_weights_schedule():
+    cfg = tiny()
+    import dataclasses
+
+    cfg = dataclasses.replace(cfg, normal_start_epoch=250, decay_start=250, decay_every=400,
+                              rise_every=400)
+    assert loss_weights(0, cfg) == (1e-6, 2000.0)
+    assert loss_weights(249, cfg) == (1e-6, 2000.0)
+    assert loss_weights(400, cfg) == (1.0, 2000.0)  # published: constant w_rgl, step normal
+    w_n, w_r = loss_weights(650, cfg)
+    assert abs(w_n - 1.05) < 1e-12 and abs(w_r - 2000 * 0.85) < 1e-9
+
+
+def test_avatar_losses_total_is_weighted_sum(avatar_body):
+    cfg = tiny()
+    sd = _subject(avatar_body, cfg)
+    torch.manual_seed(0)
+    model = AvatarModel(cfg)
+    pose = random_pose(avatar_body.num_joints, batch=2, scale=0.5).float()
+    posmaps, grid, p, M = prepare_inputs([sd], [0, 0], pose)
+    g = torch.randn(2, cfg.c_geom, cfg.num_points) * 0.01
+    out = model(posmaps, grid, g, p, M)
+    scans = [(out.x[b].detach() + 0.01, out.n[b].detach()) for b in range(2)]
+    t = avatar_losses(out, g, scans, cfg, epoch=5)
+    w_n, w_r = loss_weights(5, cfg)
+    ref = (cfg.w_s2m * t.s2m + cfg.w_m2s * t.m2s + w_n * t.normal + w_r * t.rgl
+           + cfg.w_latent * t.latent + w_r / 5 * t.predef)
+    torch.testing.assert_close(t.total, ref)
+    torch.testing.assert_close(t.latent, (g**2).mean())

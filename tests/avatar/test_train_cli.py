@@ -1,0 +1,84 @@
+"""Resume bitwise equality, CLI end to end on tiny subjects, refusal of a mismatched template."""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+import pytest
+import torch
+
+from fite.avatar import animate_command, fit_command, io, train_command
+from fite.avatar.config import tiny
+from fite.avatar.train import load_frames, train_avatar
+from fite.cli import _common_parser
+from fite.data import Subject
+from fite.errors import DataError
+from fite.testing import tiny_body
+
+
+def _setup(paths, cfg):
+    datas, frames = [], []
+    for i, p in enumerate(paths):
+        s = Subject(p)
+        datas.append(io.subject_data(s.name, s.body, io.load_subject_template(s, cfg, stand_in=True),
+                                     cfg))
+        frames += load_frames(s, i, cfg)
+    return datas, frames
+
+
+def test_resume_is_bitwise_equal(tmp_path, tiny_subjects):
+    import dataclasses
+
+    cfg = dataclasses.replace(tiny(), epochs=3, checkpoint_every=2)  # 4 steps/epoch → 12 steps
+    datas, frames = _setup(tiny_subjects, cfg)
+    full = train_avatar(datas, frames, cfg, run_dir=tmp_path / "full", seed=3)
+    # Killed at step 5 (after the step-4 checkpoint, before step 6), then resumed.
+    part = train_avatar(datas, frames, cfg, run_dir=tmp_path / "part", seed=3, stop_after=5)
+    assert part.step == 5 and io.latest_checkpoint(tmp_path / "part").name == "step-000000004.pt"
+    res = train_avatar(datas, frames, cfg, run_dir=tmp_path / "part", seed=3, resume=True)
+    assert res.step == full.step == 12
+    for (k, a), (_, b) in zip(full.model.state_dict().items(), res.model.state_dict().items(),
+                              strict=True):
+        assert torch.equal(a, b), k
+    assert torch.equal(full.features.g, res.features.g)
+    lines = (tmp_path / "part" / "log.jsonl").read_text().splitlines()
+    assert len(lines) == 12  # lines written after the checkpoint were dropped on resume
+
+
+def _run(mod, argv):
+    p = argparse.ArgumentParser(parents=[_common_parser()])
+    mod.add_arguments(p)
+    return mod.run(p.parse_args(argv))
+
+
+def test_cli_train_animate_fit_end_to_end(tmp_path, tiny_subjects):
+    from conftest import make_subject
+
+    run = tmp_path / "runs" / "r"
+    a, b = (str(p) for p in tiny_subjects)
+    assert _run(train_command, [str(run), "--subjects", a, b, "--preset", "tiny", "--stand-in",
+                                "--no-progress", "--epochs", "1"]) == 0
+    assert (run / "config.yaml").is_file() and (run / "report" / "loss_curves.png").is_file()
+    assert _run(train_command, [str(run), "--resume", "--epochs", "2", "--no-progress"]) == 0
+    assert io.latest_checkpoint(run).name == "step-000000008.pt"
+    out = tmp_path / "anim"
+    assert _run(animate_command, [str(run), "--subject", "a", "--out", str(out), "--no-progress"]) == 0
+    x, n = io.read_points_ply(out / "frame-00000.ply")
+    assert x.shape == (tiny().num_points, 3) and (out / "animation.gif").is_file()
+    np.testing.assert_allclose(np.linalg.norm(n, axis=1), 1.0, atol=1e-5)
+    new = make_subject(tmp_path / "data" / "c", Subject(a).body, seed=5, offset=0.02)
+    assert _run(fit_command, [str(run), "--subject", str(new), "--scan", str(new / "train" / "0000.npz"),
+                              "--stand-in", "--no-progress"]) == 0
+    assert (run / "fits" / "c" / "features.pt").is_file()
+    assert _run(animate_command, [str(run), "--subject", "c", "--out", str(tmp_path / "c"),
+                                  "--no-progress", "--no-gif"]) == 0
+
+
+def test_mismatched_template_is_refused(tmp_path, tiny_subjects):
+    s = Subject(tiny_subjects[0])
+    tpl = io.standin_template(tiny_body(), 500)  # made for another body
+    with pytest.raises(DataError, match="body_hash"):
+        io.subject_data(s.name, s.body, tpl, tiny())
+    with pytest.raises(DataError, match="template"):
+        io.load_subject_template(s, tiny())  # no stage-1 template on disk
