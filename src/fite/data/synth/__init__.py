@@ -1,5 +1,6 @@
 """Synthetic clothed scans (issue 4): garments and outfits fitted on the Anny body, and their
-pose-dependent deformation (hanging skirts, folds, collision with the body)."""
+pose-dependent deformation (hanging skirts, folds, collision with the body), the simulated scanner
+and the `fite synth` driver."""
 
 from __future__ import annotations
 
@@ -22,6 +23,20 @@ from fite.data.synth.garments import (
     outfit_from_files,
     read_mhclo,
 )
+from fite.data.synth.generate import (
+    SynthReport,
+    frame_quality,
+    generate_subject,
+    pick_frames,
+    resolve_motion,
+)
+from fite.data.synth.scanner import (
+    ScannerSettings,
+    ScanResult,
+    scan_frame,
+    scan_visible_surface,
+    scanner_views,
+)
 
 __all__ = [
     "DeformOptions",
@@ -39,4 +54,14 @@ __all__ = [
     "mhclo_garment",
     "outfit_from_files",
     "read_mhclo",
+    "ScannerSettings",
+    "ScanResult",
+    "scan_frame",
+    "scan_visible_surface",
+    "scanner_views",
+    "SynthReport",
+    "frame_quality",
+    "generate_subject",
+    "pick_frames",
+    "resolve_motion",
 ]

@@ -1,0 +1,81 @@
+"""``fite synth``: generate a synthetic clothed-scan subject (issue 4).
+
+    fite synth --out data/<subject> [--outfit tights|skirt|long-dress|FILE.mhclo ...]
+               [--motion FILE.bvh|motion.npz | --procedural walk [--seconds S]] [--fps 30] [--frames N]
+               [--split interpolation|extrapolation] [--every 2] [--test-motion ...]
+               [--gender 1 --age 0.667 ...] [--poisson-depth 8] [--points 40000] [--body-surface full|visible]
+               [--workers 2] [--fresh]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+from pathlib import Path
+
+from fite.errors import ConfigError
+
+HELP = "synthetic clothed scans: Anny body + garments + motion -> a subject folder (train/test scans)"
+PHENOTYPE_KEYS = ("gender", "age", "muscle", "weight", "height", "proportions", "cupsize", "firmness",
+                  "african", "asian", "caucasian")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", type=Path, required=True, help="subject folder to write (data/<subject>)")
+    p.add_argument("--outfit", nargs="+", default=["tights"], metavar="NAME|FILE.mhclo",
+                   help="tights, skirt, long-dress, or one or more MakeHuman .mhclo files (default tights)")
+    m = p.add_mutually_exclusive_group()
+    m.add_argument("--motion", metavar="FILE", help="a BVH file (retargeted) or a motion .npz of this body")
+    m.add_argument("--procedural", metavar="NAME", help="a procedural motion (default walk; `fite motion --list`)")
+    p.add_argument("--seconds", type=float, default=4.0, help="procedural motion length (default 4)")
+    p.add_argument("--fps", type=float, default=30.0, help="frame rate the motion is resampled to (default 30)")
+    p.add_argument("--frames", type=int, metavar="N", help="N frames spread evenly over the motion (default all)")
+    p.add_argument("--split", choices=("interpolation", "extrapolation"), default="interpolation",
+                   help="interpolation: every k-th frame trains, the rest test; extrapolation: test on "
+                        "--test-motion")
+    p.add_argument("--every", type=int, default=2, help="k of the interpolation split (default 2)")
+    p.add_argument("--test-motion", metavar="FILE|NAME", help="BVH, motion .npz or procedural name to test on")
+    p.add_argument("--test-frames", type=int, metavar="N", help="test frames of --test-motion (default --frames)")
+    for key in PHENOTYPE_KEYS:
+        p.add_argument(f"--{key}", type=float, help=f"Anny phenotype {key} (default: the adult default)")
+    p.add_argument("--poisson-depth", type=int, default=8, help="screened Poisson octree depth (default 8)")
+    p.add_argument("--points", type=int, default=40000, help="points sampled per scan (default 40000)")
+    p.add_argument("--views", type=int, default=32, help="scanner view directions (default 32)")
+    p.add_argument("--pixel-mm", type=float, default=4.0, help="scanner pixel size in mm (default 4)")
+    p.add_argument("--body-surface", choices=("full", "visible"), default="full",
+                   help="skin the scanner sees: full (skin inside the clothes is dropped, skin pushed out "
+                        "through them stays) or visible (rest-pose hidden faces removed)")
+    p.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
+    p.add_argument("--fresh", action="store_true", help="delete existing frames instead of resuming")
+
+
+def run(args: argparse.Namespace) -> int:
+    from fite.data.synth.generate import generate_subject
+    from fite.data.synth.scanner import ScannerSettings
+
+    if not 4 <= args.poisson_depth <= 12:
+        raise ConfigError(f"--poisson-depth {args.poisson_depth}: expected an integer in 4..12")
+    if args.split == "extrapolation" and not args.test_motion:
+        raise ConfigError("--split extrapolation needs --test-motion FILE|NAME")
+    if args.test_motion and args.split != "extrapolation":
+        raise ConfigError("--test-motion is only used with --split extrapolation")
+    outfit = ",".join(args.outfit)
+    if len(args.outfit) > 1 and not all(o.endswith(".mhclo") for o in args.outfit):
+        raise ConfigError(f"--outfit {' '.join(args.outfit)}: several garments must all be .mhclo files")
+    for o in args.outfit:
+        if o.endswith(".mhclo") and not Path(o).is_file():
+            raise ConfigError(f"--outfit {o}: file not found")
+    phenotype = {k: getattr(args, k) for k in PHENOTYPE_KEYS if getattr(args, k) is not None}
+    scanner = ScannerSettings(
+        num_views=args.views, pixel_m=args.pixel_mm / 1e3, num_points=args.points,
+        poisson=dataclasses.replace(ScannerSettings().poisson, depth=args.poisson_depth),
+    )
+    report = generate_subject(
+        args.out, phenotype=phenotype, outfit_spec=outfit, motion=args.motion or args.procedural or "walk",
+        split=args.split, every=args.every, test_motion=args.test_motion, frames=args.frames,
+        test_frames=args.test_frames, fps=args.fps, seconds=args.seconds, scanner=scanner, seed=args.seed,
+        workers=args.workers, body_surface=args.body_surface, fresh=args.fresh, progress=not args.no_progress,
+    )
+    for line in report.summary_lines():
+        print(line)
+    return 0

@@ -1,0 +1,387 @@
+"""The synthetic clothed-scan generator (`fite synth`, issue 4 Deliver 5–6): body, motion, splits, scans.
+
+:func:`generate_subject` writes a subject folder: ``body.npz`` (Anny of the given phenotype),
+``train/`` and ``test/`` frames (pose, transl and a closed scan from :mod:`.scanner` for every frame),
+``fite/gt_canonical.npz`` (the outfit evaluated at ``body.canonical_pose(15)``, no translation,
+scanned and closed the same way, plus the raw posed garments), ``subject.json`` (every setting and the
+split) and ``preview.png`` (front and side views of a few scans). Splits: ``interpolation`` takes
+every ``every``-th of the chosen frames for training and the others for testing (as the paper does
+for ReSynth); ``extrapolation`` trains on the motion and tests on ``test_motion``. ``frames=N`` takes N
+frames evenly spread over the whole motion (first and last included). Frames run in ``workers``
+spawned processes (each builds the body and outfit once), are written atomically and are skipped
+when already present (``fresh`` deletes them first). Each worker also measures the frame
+(:func:`frame_quality`): garment penetration into the posed body, scan points inside it (hands
+apart) and, for hanging garments, whether the space between the legs is inside the scan.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+import logging
+import multiprocessing
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from pathlib import Path
+
+import igl
+import numpy as np
+import torch
+
+from fite import __version__
+from fite._util.io import load_npz, save_npz
+from fite.data.frame import ScanFrame, write_frame
+from fite.data.subject import SPLITS, Subject
+from fite.data.synth.deform import DeformOptions, pose_body_visible, pose_outfit
+from fite.data.synth.scanner import ScannerSettings, scan_frame
+from fite.errors import ConfigError, DataError
+from fite.motion.sequence import MotionSequence
+
+log = logging.getLogger(__name__)
+
+__all__ = ["SynthReport", "generate_subject", "resolve_motion", "pick_frames", "frame_quality"]
+
+STAGES = ("posing", "ray_casting", "poisson", "sampling", "writing")
+HAND_JOINTS = ("left_wrist", "right_wrist", "left_hand", "right_hand")
+INSIDE_M = -0.002  # issue 4: scan points more than 2 mm inside the posed body
+PENETRATION_M = -0.001  # issue 4: garment vertices more than 1 mm inside the posed body
+GAP_SAMPLES = 9  # points on each leg-gap segment (inner 80% of it)
+PREVIEW_FRAMES = 6
+
+
+@dataclass(frozen=True)
+class SynthReport:
+    """What :func:`generate_subject` did.
+
+    Attributes:
+        out_dir: the subject folder.
+        written: frames written per split in this run.
+        skipped: frames already present (resume).
+        timings: seconds summed over the frames of this run, per stage (see STAGES).
+        quality: per-frame measurements (see :func:`frame_quality`), keyed by ``split/name``.
+        wall_s: wall time of the whole run.
+    """
+
+    out_dir: Path
+    written: dict[str, int]
+    skipped: int
+    timings: dict[str, float]
+    quality: dict[str, dict]
+    wall_s: float
+
+    def summary_lines(self) -> list[str]:
+        n = max(1, sum(self.written.values()))
+        split = ", ".join(f"{k} {v / n:.2f}" for k, v in self.timings.items())
+        q = list(self.quality.values())
+        lines = [f"subject  {self.out_dir}",
+                 "frames   " + ", ".join(f"{k} {v}" for k, v in self.written.items())
+                 + f" written, {self.skipped} skipped",
+                 f"time     {self.wall_s:.1f} s wall; per frame (s): {split}"]
+        if q:
+            worst = min(x["garment_ok_frac"] for x in q)
+            lines.append(f"quality  garment vertices ≥ −1 mm: worst frame {100 * worst:.2f}%, max penetration "
+                         f"{1e3 * max(0.0, -min(x['garment_min_sd_m'] for x in q)):.1f} mm; scan points > 2 mm inside "
+                         f"the body: worst {100 * max(x['inside_frac'] for x in q):.2f}% "
+                         f"(hands {100 * max(x['inside_frac_hands'] for x in q):.2f}%)")
+            gaps = [x["gap_inside_frac"] for x in q if "gap_inside_frac" in x]
+            if gaps:
+                lines.append(f"legs     gap points inside the scan: worst frame {100 * min(gaps):.1f}%")
+        return lines
+
+
+# ----------------------------------------------------------------------------------------- inputs
+def resolve_motion(motion, body, *, fps: float = 30.0, seconds: float = 4.0) -> MotionSequence:
+    """A MotionSequence for ``body``: as given, a ``.bvh`` (retargeted, resampled to ``fps``), a motion
+    ``.npz`` made for this body, or a procedural motion name."""
+    from fite.motion.procedural import list_procedural, procedural_motion
+
+    if isinstance(motion, MotionSequence):
+        motion.validate()
+        motion.check_body(body)
+        return motion
+    text = str(motion)
+    if text.endswith(".bvh"):
+        from fite.motion.bvh import read_bvh
+        from fite.motion.retarget import retarget_bvh
+
+        if not Path(text).is_file():
+            raise DataError(f"{text}: BVH file not found")
+        return retarget_bvh(read_bvh(text), body, fps=fps)
+    if text.endswith(".npz"):
+        return MotionSequence.load(text, body=body)
+    if text in list_procedural():
+        return procedural_motion(text, body, seconds=seconds, fps=fps)
+    raise ConfigError(f"motion {text!r}: expected a .bvh file, a motion .npz or a procedural name "
+                      f"({', '.join(list_procedural())})")
+
+
+def pick_frames(num_frames: int, count: int | None) -> np.ndarray:
+    """(n,) int64 frame indices: ``count`` spread evenly over the sequence (ends included), or all."""
+    if count is not None and count < 1:
+        raise ConfigError(f"--frames {count}: expected a positive count")
+    if count is None or count >= num_frames:
+        return np.arange(num_frames, dtype=np.int64)
+    return np.unique(np.round(np.linspace(0, num_frames - 1, count)).astype(np.int64))
+
+
+def _jobs(seq, test_seq, split: str, every: int, frames, test_frames) -> list[tuple[str, str, int, bool]]:
+    """(split, name, source index, from the test motion) per frame."""
+    idx = pick_frames(seq.num_frames, frames)
+    if split == "interpolation":
+        if every < 2:
+            raise ConfigError(f"--every {every}: expected an integer ≥ 2 (1 would leave no test frame)")
+        return [("train" if i % every == 0 else "test", f"{s:05d}", int(s), False) for i, s in enumerate(idx)]
+    if split != "extrapolation":
+        raise ConfigError(f"--split {split!r}: expected interpolation or extrapolation")
+    if test_seq is None:
+        raise ConfigError("--split extrapolation needs --test-motion (a .bvh, .npz or procedural name)")
+    test_idx = pick_frames(test_seq.num_frames, test_frames or frames)
+    return ([("train", f"{s:05d}", int(s), False) for s in idx]
+            + [("test", f"{s:05d}", int(s), True) for s in test_idx])
+
+
+# ----------------------------------------------------------------------------------------- workers
+@functools.lru_cache(maxsize=2)  # per worker process: build the body and the outfit once
+def _scene(phenotype_json: str, outfit_spec: str):
+    from fite.body.anny import build_anny
+    from fite.data.synth.garments import make_outfit
+
+    build = build_anny(**json.loads(phenotype_json))
+    return build, make_outfit(outfit_spec, build)
+
+
+def frame_quality(body, pose, transl, garments, body_full: tuple, result, *, hanging: bool) -> dict:
+    """Measurements of one frame (issue 4, Must show).
+
+    Args:
+        body: the SkinnedBody; pose (J, 3), transl (3,) float64 arrays.
+        garments: posed ``(v, faces)`` per garment; body_full: the whole posed body ``(v, faces)``.
+        result: the frame's ScanResult.
+        hanging: measure the leg gap (skirts and dresses).
+
+    Returns:
+        ``garment_ok_frac`` (garment vertices at signed distance ≥ −1 mm), ``garment_min_sd_m``,
+        ``inside_frac``/``inside_frac_hands`` (scan points > 2 mm inside the body, away from / at the
+        hands: closest body vertex dominated by a wrist or hand joint) and ``gap_inside_frac``
+        (points between the knees and between the mid-thighs inside the scan).
+    """
+    bv, bf = body_full
+    sign = igl.SignedDistanceType.SIGNED_DISTANCE_TYPE_FAST_WINDING_NUMBER
+    gv = np.concatenate([v for v, _ in garments])
+    sd_g = igl.signed_distance(gv, bv, bf, sign)[0]
+    pc = result.scan_pc.astype(np.float64)
+    sd_s, face, _, _ = igl.signed_distance(pc, bv, bf, sign)
+    hand_ids = [body.joint_index(n) for n in HAND_JOINTS if n in body.joint_names]
+    dominant = body.weights.detach().cpu().numpy().argmax(1)  # (V,)
+    hands = np.isin(dominant[bf[face, 0]], hand_ids)
+    inside = sd_s < INSIDE_M
+    q = {"garment_ok_frac": float((sd_g >= PENETRATION_M).mean()), "garment_min_sd_m": float(sd_g.min()),
+         "inside_frac": float(inside[~hands].mean()) if (~hands).any() else 0.0,
+         "inside_frac_hands": float(inside[hands].mean()) if hands.any() else 0.0}
+    if hanging:
+        J = body.kinematics(torch.as_tensor(pose), torch.as_tensor(transl)).joints[0].detach().cpu().numpy()
+        at = {n: J[body.joint_index(n)] for n in ("left_hip", "right_hip", "left_knee", "right_knee")}
+        t = np.linspace(0.1, 0.9, GAP_SAMPLES)[:, None]
+        thigh = [0.5 * (at[f"{s}_hip"] + at[f"{s}_knee"]) for s in ("left", "right")]
+        pts = np.concatenate([at["left_knee"] + t * (at["right_knee"] - at["left_knee"]),
+                              thigh[0] + t * (thigh[1] - thigh[0])])
+        w = igl.fast_winding_number(result.scan_v, result.scan_f, pts)
+        q["gap_inside_frac"] = float((w > 0.5).mean())
+        q["gap_inside_frac_knees"] = float((w[:GAP_SAMPLES] > 0.5).mean())
+        q["gap_inside_frac_thighs"] = float((w[GAP_SAMPLES:] > 0.5).mean())
+    return q
+
+
+def _run_job(job: dict) -> dict:
+    """Pose, scan, write one frame (or the canonical ground truth); runs in a worker process."""
+    if multiprocessing.parent_process() is not None:  # a worker of ours: one thread, the pool parallelises
+        torch.set_num_threads(1)
+    t0 = time.perf_counter()
+    build, outfit = _scene(job["phenotype"], job["outfit"])
+    body = build.body
+    pose, transl = job["pose"], job["transl"]
+    garments = pose_outfit(outfit, body, pose, transl, job["deform"])
+    visible = pose_body_visible(outfit, body, pose, transl)
+    full = (visible[0], body.faces.detach().cpu().numpy().astype(np.int64))
+    skin = full if job.get("body_surface", "full") == "full" else visible
+    t1 = time.perf_counter()
+    rng = np.random.default_rng(job["seed"])
+    result = scan_frame([skin] + garments, job["scanner"], rng)
+    t2 = time.perf_counter()
+    path = Path(job["path"])
+    if job["kind"] == "canonical":
+        arrays = {"scan_v": result.scan_v, "scan_f": result.scan_f, "scan_pc": result.scan_pc,
+                  "scan_n": result.scan_n, "pose": pose, "transl": transl,
+                  "garment_names": np.array([g.name for g in outfit.garments])}
+        for i, (v, f) in enumerate(garments):
+            arrays[f"garment{i}_v"], arrays[f"garment{i}_f"] = v, f
+        save_npz(path, arrays)
+    else:
+        write_frame(path, ScanFrame(pose, transl, result.scan_v, result.scan_f, result.scan_pc, result.scan_n))
+    t3 = time.perf_counter()
+    quality = {}
+    if job["measure"] and job["kind"] == "frame":
+        hanging = any(float(g.hang.max()) > 0 for g in outfit.garments)
+        quality = frame_quality(body, pose, transl, garments, full, result, hanging=hanging)
+    timings = {"posing": t1 - t0, **result.timings, "writing": t3 - t2}
+    return {"key": job["key"], "timings": timings, "quality": quality, "num_raw_points": result.num_raw_points}
+
+
+# ----------------------------------------------------------------------------------------- driver
+def _settings_record(phenotype, outfit_spec, seq, test_seq, split, every, scanner, deform, seed, jobs) -> dict:
+    def motion_info(s):
+        return None if s is None else {"name": s.name, "fps": s.fps, "num_frames": s.num_frames}
+
+    return {
+        "generator": f"fite synth {__version__}", "phenotype": phenotype, "outfit": outfit_spec,
+        "motion": motion_info(seq), "test_motion": motion_info(test_seq), "seed": seed,
+        "split": {"kind": split, "every": every if split == "interpolation" else None,
+                  **{s: [n for sp, n, _, _ in jobs if sp == s] for s in SPLITS},
+                  "source_frames": {s: [i for sp, _, i, _ in jobs if sp == s] for s in SPLITS}},
+        "scanner": dataclasses.asdict(scanner), "deform": dataclasses.asdict(deform),
+        "gt_canonical": {"file": "fite/gt_canonical.npz", "leg_angle_deg": 15.0},
+    }
+
+
+def _preview(out: Path, paths: list[Path]) -> None:
+    from fite.viz import View, contact_sheet, render_mesh, save_png
+    from fite.viz.camera import Framing
+
+    pick = [paths[i] for i in pick_frames(len(paths), PREVIEW_FRAMES)]
+    scans = [load_npz(p) for p in pick]
+    size = 220
+    height = max(float(np.ptp(z["scan_v"][:, 1])) for z in scans)
+    ppm = 0.9 * size / height
+    images, labels = [], []
+    for view in (View.named("front"), View.named("side")):
+        for p, z in zip(pick, scans, strict=True):
+            v = z["scan_v"]
+            framing = Framing(0.5 * (v.min(0) + v.max(0)), ppm)
+            images.append(render_mesh(v, z["scan_f"], view, size=size, framing=framing, supersample=2))
+            labels.append(f"{p.parent.name}/{p.stem} {view.name}")
+    save_png(out / "preview.png", contact_sheet(images, len(pick), labels, title=f"{out.name}: scans"))
+
+
+def _prepare(out: Path, fresh: bool, record: dict) -> None:
+    subject_file = out / "subject.json"
+    if fresh:
+        for split in SPLITS:
+            for p in (out / split).glob("*.npz") if (out / split).is_dir() else ():
+                p.unlink()
+        (out / "fite" / "gt_canonical.npz").unlink(missing_ok=True)
+    elif subject_file.is_file():
+        old = Subject(out).info.get("settings")
+        if old is not None and json.loads(json.dumps(record)) != old:
+            raise ConfigError(f"{subject_file}: the folder was generated with other settings; pass --fresh "
+                              "to regenerate it, or choose another --out")
+
+
+def generate_subject(out_dir: str | os.PathLike, *, phenotype: dict | None = None, outfit_spec: str = "tights",
+                     motion="walk", split: str = "interpolation", every: int = 2, test_motion=None,
+                     frames: int | None = None, test_frames: int | None = None, fps: float = 30.0,
+                     seconds: float = 4.0, scanner: ScannerSettings | None = None,
+                     deform: DeformOptions | None = None, seed: int = 0, workers: int = 2,
+                     body_surface: str = "full", fresh: bool = False, measure: bool = True, preview: bool = True,
+                     progress: bool = False) -> SynthReport:
+    """Generate a synthetic clothed subject (see the module docstring).
+
+    Args:
+        out_dir: the subject folder (created).
+        phenotype: Anny phenotype keywords (:func:`fite.body.anny.build_anny`); None: the adult default.
+        outfit_spec: ``tights`` | ``skirt`` | ``long-dress`` | ``.mhclo`` paths joined by commas.
+        motion: a MotionSequence, ``.bvh``/``.npz`` path or procedural name; fps/seconds as in
+            :func:`resolve_motion`.
+        split, every, test_motion: the split (see the module docstring).
+        frames, test_frames: frames taken evenly from the motion (None: all); test_frames defaults to frames.
+        scanner, deform: scanner and garment deformation settings (None: the defaults).
+        body_surface: the skin the scanner sees: ``full`` (the whole posed body; skin inside the clothes
+            is dropped by the scanner's winding test or hidden by the cloth, and skin that a deep bend
+            pushes out through the cloth stays visible) or ``visible`` (:func:`pose_body_visible`: the
+            faces hidden in the rest pose are removed, so cloth pushed into a limb is scanned).
+        seed: seeds every frame's scanner and sampler (frame-wise, so results do not depend on workers).
+        workers: worker processes (1: run in this process).
+        fresh: delete existing frames first instead of skipping them.
+        measure: record :func:`frame_quality` per frame in ``subject.json``.
+        preview: write ``preview.png``.
+        progress: tqdm bar on stderr.
+
+    Raises:
+        ConfigError: bad settings, or an existing folder made with other settings (without ``fresh``).
+    """
+    from tqdm import tqdm
+
+    from fite.body.anny import build_anny
+
+    t_start = time.perf_counter()
+    scanner = (scanner or ScannerSettings()).validate()
+    deform = deform or DeformOptions()
+    if body_surface not in ("full", "visible"):
+        raise ConfigError(f"body_surface {body_surface!r}: expected 'full' or 'visible'")
+    if workers < 1:
+        raise ConfigError(f"--workers {workers}: expected a positive count")
+    phenotype = dict(phenotype or {})
+    build = build_anny(**phenotype)
+    body = build.body
+    seq = resolve_motion(motion, body, fps=fps, seconds=seconds)
+    test_seq = None if test_motion is None else resolve_motion(test_motion, body, fps=fps, seconds=seconds)
+    jobs = _jobs(seq, test_seq, split, every, frames, test_frames)
+    from fite.data.synth.garments import make_outfit
+
+    make_outfit(outfit_spec, build)  # fail early, here, on a bad outfit
+    out = Path(out_dir)
+    record = _settings_record(phenotype, outfit_spec, seq, test_seq, split, every, scanner, deform, seed, jobs)
+    record["body_surface"] = body_surface
+    out.mkdir(parents=True, exist_ok=True)
+    _prepare(out, fresh, record)
+    body.save(out / "body.npz")
+    info = {} if fresh else Subject(out).info  # resuming keeps the measurements of earlier runs
+    Subject(out).write_info({**info, "settings": record})
+    common = {"phenotype": json.dumps(phenotype, sort_keys=True), "outfit": outfit_spec, "deform": deform,
+              "scanner": scanner, "measure": measure,
+              "body_surface": body_surface}
+    todo, skipped = [], 0
+    canonical = out / "fite" / "gt_canonical.npz"
+    if not canonical.is_file():
+        todo.append({**common, "kind": "canonical", "key": "fite/gt_canonical", "path": str(canonical),
+                     "pose": body.canonical_pose(15.0).detach().cpu().numpy().astype(np.float64),
+                     "transl": np.zeros(3), "seed": [seed, 2, 0]})
+    for sp, name, i, from_test in jobs:
+        path = out / sp / f"{name}.npz"
+        if path.is_file():
+            skipped += 1
+            continue
+        s = test_seq if from_test else seq
+        todo.append({**common, "kind": "frame", "key": f"{sp}/{name}", "path": str(path),
+                     "pose": s.poses[i].detach().cpu().numpy().astype(np.float64),
+                     "transl": s.transl[i].detach().cpu().numpy().astype(np.float64),
+                     "seed": [seed, int(from_test), i]})
+    results = []
+    with tqdm(total=len(todo), desc=f"synth {out.name}", unit="frame", disable=not progress) as bar:
+        if workers == 1 or len(todo) <= 1:
+            for job in todo:
+                results.append(_run_job(job))
+                bar.update()
+        else:
+            ctx = multiprocessing.get_context("spawn")
+            with ProcessPoolExecutor(min(workers, len(todo)), mp_context=ctx) as pool:
+                for fut in as_completed([pool.submit(_run_job, job) for job in todo]):
+                    results.append(fut.result())
+                    bar.set_postfix_str(f"poisson {results[-1]['timings']['poisson']:.1f}s")
+                    bar.update()
+    frames_done = [r for r in results if r["key"] != "fite/gt_canonical"]
+    timings = {k: float(sum(r["timings"].get(k, 0.0) for r in frames_done)) for k in STAGES}
+    written = {s: sum(r["key"].startswith(s + "/") for r in frames_done) for s in SPLITS}
+    quality = {r["key"]: r["quality"] for r in frames_done if r["quality"]}
+    info = Subject(out).info
+    info.setdefault("quality", {}).update(quality)
+    info["timings_last_run"] = {"frames": len(frames_done), "seconds": timings}
+    Subject(out).write_info(info)
+    if preview:
+        paths = sorted(Subject(out).frame_paths("train") + Subject(out).frame_paths("test"),
+                       key=lambda p: (p.stem, p.parent.name))  # in motion order
+        if paths:
+            _preview(out, paths)
+    return SynthReport(out, written, skipped, timings, quality, time.perf_counter() - t_start)
