@@ -29,6 +29,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "fite.data.importers.commands",
         "bring CAPE, ReSynth or plain scan folders into data/<subject>",
     ),
+    "synth": (
+        "fite.data.synth.commands",
+        "synthetic clothed scans: Anny body + garments + motion -> a subject folder (train/test scans)",
+    ),
     "skinning": (
         "fite.skinning.commands",
         "stage 0: diffused skinning field of a subject's body (skinning.npz and PNG slices)",

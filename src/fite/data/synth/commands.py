@@ -13,7 +13,7 @@ import argparse
 import dataclasses
 from pathlib import Path
 
-from fite.errors import ConfigError
+from fite.errors import ConfigError, MeshError
 
 HELP = "synthetic clothed scans: Anny body + garments + motion -> a subject folder (train/test scans)"
 PHENOTYPE_KEYS = ("gender", "age", "muscle", "weight", "height", "proportions", "cupsize", "firmness",
@@ -78,4 +78,7 @@ def run(args: argparse.Namespace) -> int:
     )
     for line in report.summary_lines():
         print(line)
+    if report.failed:
+        raise MeshError(f"{args.out}: {len(report.failed)} frame(s) could not be closed by Poisson "
+                        f"({', '.join(report.failed)}); the others are written")
     return 0

@@ -37,7 +37,7 @@ from fite.data.frame import ScanFrame, write_frame
 from fite.data.subject import SPLITS, Subject
 from fite.data.synth.deform import DeformOptions, pose_body_visible, pose_outfit
 from fite.data.synth.scanner import ScannerSettings, scan_frame
-from fite.errors import ConfigError, DataError
+from fite.errors import ConfigError, DataError, MeshError
 from fite.motion.sequence import MotionSequence
 
 log = logging.getLogger(__name__)
@@ -63,6 +63,7 @@ class SynthReport:
         timings: seconds summed over the frames of this run, per stage (see STAGES).
         quality: per-frame measurements (see :func:`frame_quality`), keyed by ``split/name``.
         wall_s: wall time of the whole run.
+        failed: ``split/name`` → error of the frames whose scan could not be closed (not written).
     """
 
     out_dir: Path
@@ -71,6 +72,7 @@ class SynthReport:
     timings: dict[str, float]
     quality: dict[str, dict]
     wall_s: float
+    failed: dict[str, str] = dataclasses.field(default_factory=dict)
 
     def summary_lines(self) -> list[str]:
         n = max(1, sum(self.written.values()))
@@ -89,6 +91,7 @@ class SynthReport:
             gaps = [x["gap_inside_frac"] for x in q if "gap_inside_frac" in x]
             if gaps:
                 lines.append(f"legs     gap points inside the scan: worst frame {100 * min(gaps):.1f}%")
+        lines += [f"failed   {k}: {v}" for k, v in self.failed.items()]
         return lines
 
 
@@ -209,7 +212,10 @@ def _run_job(job: dict) -> dict:
     skin = full if job.get("body_surface", "full") == "full" else visible
     t1 = time.perf_counter()
     rng = np.random.default_rng(job["seed"])
-    result = scan_frame([skin] + garments, job["scanner"], rng)
+    try:
+        result = scan_frame([skin] + garments, job["scanner"], rng)
+    except MeshError as e:  # one bad frame must not lose the others: reported, retried on the next run
+        return {"key": job["key"], "error": str(e), "timings": {}, "quality": {}}
     t2 = time.perf_counter()
     path = Path(job["path"])
     if job["kind"] == "canonical":
@@ -371,17 +377,19 @@ def generate_subject(out_dir: str | os.PathLike, *, phenotype: dict | None = Non
                     results.append(fut.result())
                     bar.set_postfix_str(f"poisson {results[-1]['timings']['poisson']:.1f}s")
                     bar.update()
-    frames_done = [r for r in results if r["key"] != "fite/gt_canonical"]
+    failed = {r["key"]: r["error"] for r in results if "error" in r}
+    frames_done = [r for r in results if r["key"] != "fite/gt_canonical" and "error" not in r]
     timings = {k: float(sum(r["timings"].get(k, 0.0) for r in frames_done)) for k in STAGES}
     written = {s: sum(r["key"].startswith(s + "/") for r in frames_done) for s in SPLITS}
     quality = {r["key"]: r["quality"] for r in frames_done if r["quality"]}
     info = Subject(out).info
     info.setdefault("quality", {}).update(quality)
     info["timings_last_run"] = {"frames": len(frames_done), "seconds": timings}
+    info["failed_last_run"] = failed
     Subject(out).write_info(info)
     if preview:
         paths = sorted(Subject(out).frame_paths("train") + Subject(out).frame_paths("test"),
                        key=lambda p: (p.stem, p.parent.name))  # in motion order
         if paths:
             _preview(out, paths)
-    return SynthReport(out, written, skipped, timings, quality, time.perf_counter() - t_start)
+    return SynthReport(out, written, skipped, timings, quality, time.perf_counter() - t_start, failed)

@@ -39,7 +39,7 @@ __all__ = ["ScannerSettings", "ScanResult", "scanner_views", "scan_visible_surfa
 
 log = logging.getLogger(__name__)
 
-POISSON_ATTEMPTS = 3
+POISSON_ATTEMPTS = 4
 POISSON_SCALE_STEP = 0.013  # a retry grows the Poisson cube by this share: the grid shifts by ~1/3 cell
 GOLDEN_ANGLE_DEG = 180.0 * (3.0 - math.sqrt(5.0))  # azimuth step of the Fibonacci spiral
 
@@ -243,16 +243,19 @@ def scan_visible_surface(
 
 
 def _closed_poisson(p: np.ndarray, n: np.ndarray, poisson: PoissonSettings) -> tuple[np.ndarray, np.ndarray]:
-    """Poisson, retried on a shifted grid when MeshLab's marching cubes leaves a non-manifold edge
-    (seen once in 180 CMU frames at depth 8)."""
-    for attempt in range(POISSON_ATTEMPTS):
-        settings = dataclasses.replace(poisson, scale=poisson.scale + POISSON_SCALE_STEP * attempt)
+    """Poisson, retried when MeshLab's marching cubes leaves non-manifold edges (a few CMU frames of the
+    long dress at depth 8): on a shifted grid, then smoother (3 points per node), then one level
+    coarser (logged)."""
+    retries = (dataclasses.replace(poisson, scale=poisson.scale + POISSON_SCALE_STEP),
+               dataclasses.replace(poisson, samples_per_node=3.0),
+               dataclasses.replace(poisson, depth=max(1, poisson.depth - 1)))
+    for attempt, settings in enumerate((poisson, *retries)):
         try:
             v, f = poisson_mesh(p, n, settings)
         except MeshError as e:
             if attempt + 1 == POISSON_ATTEMPTS:
                 raise
-            log.warning("scanner: %s; retrying with scale %.3f", e, settings.scale + POISSON_SCALE_STEP)
+            log.warning("scanner: %s; retrying (%d of %d)", e, attempt + 1, POISSON_ATTEMPTS - 1)
             continue
         bad, parts = boundary_edge_count(f), face_component_count(len(v), f)
         if bad == 0 and parts == 1:
