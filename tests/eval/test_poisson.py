@@ -122,3 +122,20 @@ def test_posed_anny_body_depth9(anny_body):
     assert d.mean() <= 1.5e-3 and np.percentile(d, 99) <= 5e-3
     assert body_mean <= 1.5e-3 and body_p99 <= 5e-3
     assert hand_mean <= 3e-3 and hand_p99 <= 10e-3  # fingers are thinner than a depth-9 cell
+
+
+def test_touching_surfaces_stay_closed():
+    """Two spheres touching at a point and a thin gap: marching cubes may join them along edges or
+    vertices; the repair keeps the largest component watertight."""
+    import trimesh
+
+    from fite.data import sample_surface
+    from fite.eval.poisson import PoissonSettings, poisson_mesh
+
+    a = trimesh.creation.icosphere(subdivisions=4, radius=0.3)
+    b = trimesh.creation.icosphere(subdivisions=4, radius=0.3).apply_translation([0.601, 0, 0])
+    m = trimesh.util.concatenate([a, b])
+    s = sample_surface(m.vertices, m.faces, 20000, rng=0)
+    v, f = poisson_mesh(s.points, s.normals, PoissonSettings(depth=7))
+    out = trimesh.Trimesh(v, f, process=False)
+    assert out.is_watertight and out.volume > 0

@@ -148,6 +148,10 @@ def _run_pymeshlab(
         raise MeshError(
             f"Poisson reconstruction of {len(p)} points failed in pymeshlab: {e}"
         ) from e
+    # Marching cubes on the implicit function can make the surface touch itself along an edge (four
+    # faces on one edge) or at a vertex; splitting the shared vertices keeps the mesh closed.
+    ms.meshing_repair_non_manifold_edges(method="Split Vertices")
+    ms.meshing_repair_non_manifold_vertices(vertdispratio=0.0)
     m = ms.current_mesh()
     v = np.asarray(m.vertex_matrix(), dtype=np.float64)
     f = np.asarray(m.face_matrix(), dtype=np.int64)
