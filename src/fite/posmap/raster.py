@@ -3,7 +3,7 @@
 The published script draws the canonical template with OpenGL for every frame, colouring each
 vertex with its posed position. Which surface point a pixel sees depends only on the canonical mesh
 and the view, so fite rasterises once per subject into (face id, barycentrics, mask) and each pose's
-posmap is a gather (:mod:`fite.posmap.gather`). The kernel is a numba z-buffer on the CPU: each pixel
+posmap is a gather (:mod:`fite.posmap.gather`). The kernel is fite.viz's numba z-buffer (all views at once): each pixel
 is sampled once at its centre, the nearest surface (largest z') wins, a depth tie goes to the lower
 face index, nothing is culled, no near/far clipping. :func:`rasterize_template_reference` is a slow
 numpy reference that intersects one ray per pixel with every triangle (Möller–Trumbore, in the
@@ -15,7 +15,6 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-import numba
 import numpy as np
 import torch
 from torch import Tensor
@@ -31,10 +30,10 @@ from fite.posmap.views import (
     ndc_to_pixels,
     view_matrices,
 )
+from fite.viz.raster import rasterize_views
 
 __all__ = ["PosmapRaster", "rasterize_template", "rasterize_template_reference"]
 
-DEGENERATE_AREA = 1e-12  # squared pixels; thinner triangles cover no pixel centre
 RAY_PARALLEL = 1e-12  # |det| below this: the ray runs inside the triangle's plane (reference only)
 REFERENCE_CHUNK = 1 << 22  # rays × faces per block in the reference
 
@@ -93,44 +92,6 @@ class PosmapRaster:
         if not torch.equal(self.mask, self.pix_to_face >= 0):
             raise ShapeError(f"{where}: field 'mask' differs from pix_to_face >= 0")
         return self
-
-
-@numba.njit(cache=True, nogil=True, parallel=True)
-def _raster_kernel(uvz, faces, pix_to_face, bary, depth):  # pragma: no cover - compiled
-    K, H, W = depth.shape
-    for k in numba.prange(K):
-        for f in range(faces.shape[0]):
-            a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
-            x0, y0, z0 = uvz[k, a, 0], uvz[k, a, 1], uvz[k, a, 2]
-            x1, y1, z1 = uvz[k, b, 0], uvz[k, b, 1], uvz[k, b, 2]
-            x2, y2, z2 = uvz[k, c, 0], uvz[k, c, 1], uvz[k, c, 2]
-            area = (x1 - x0) * (y2 - y0) - (x2 - x0) * (y1 - y0)
-            if abs(area) < DEGENERATE_AREA:
-                continue
-            inv = 1.0 / area
-            # Pixel j has its centre at j + 0.5: columns ceil(xmin − 0.5) .. floor(xmax − 0.5).
-            j0 = max(int(np.ceil(min(x0, x1, x2) - 0.5)), 0)
-            j1 = min(int(np.floor(max(x0, x1, x2) - 0.5)), W - 1)
-            i0 = max(int(np.ceil(min(y0, y1, y2) - 0.5)), 0)
-            i1 = min(int(np.floor(max(y0, y1, y2) - 0.5)), H - 1)
-            for i in range(i0, i1 + 1):
-                py = i + 0.5
-                for j in range(j0, j1 + 1):
-                    px = j + 0.5
-                    w0 = ((x1 - px) * (y2 - py) - (x2 - px) * (y1 - py)) * inv
-                    if w0 < 0.0:
-                        continue
-                    w1 = ((x2 - px) * (y0 - py) - (x0 - px) * (y2 - py)) * inv
-                    w2 = 1.0 - w0 - w1
-                    if w1 < 0.0 or w2 < 0.0:
-                        continue
-                    z = w0 * z0 + w1 * z1 + w2 * z2
-                    if z < depth[k, i, j]:
-                        depth[k, i, j] = z
-                        pix_to_face[k, i, j] = f
-                        bary[k, i, j, 0] = w0
-                        bary[k, i, j, 1] = w1
-                        bary[k, i, j, 2] = w2
 
 
 def _check_mesh(v_c, faces, size) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
@@ -198,11 +159,7 @@ def rasterize_template(
     v, f, (H, W) = _check_mesh(v_c, faces, size)
     views = _as_views(views)
     uvz = np.ascontiguousarray(ndc_to_pixels(_ndc(v, views, framing), (H, W)))  # (K, V, 3)
-    K = len(views)
-    pix_to_face = np.full((K, H, W), -1, dtype=np.int64)
-    bary = np.zeros((K, H, W, 3), dtype=np.float64)
-    depth = np.full((K, H, W), np.inf, dtype=np.float64)
-    _raster_kernel(uvz, f, pix_to_face, bary, depth)
+    pix_to_face, bary, _ = rasterize_views(uvz, f, (H, W))  # the viz z-buffer, all views at once
     return _assemble(pix_to_face, bary, f)
 
 

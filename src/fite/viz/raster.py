@@ -42,41 +42,65 @@ class Fragments:
         return self.pix_to_face >= 0
 
 
-@numba.njit(cache=True, nogil=True)
-def _raster_kernel(uvz, faces, pix_to_face, bary, depth):  # pragma: no cover - compiled
-    H, W = depth.shape
-    for f in range(faces.shape[0]):
-        a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
-        x0, y0, z0 = uvz[a, 0], uvz[a, 1], uvz[a, 2]
-        x1, y1, z1 = uvz[b, 0], uvz[b, 1], uvz[b, 2]
-        x2, y2, z2 = uvz[c, 0], uvz[c, 1], uvz[c, 2]
-        area = (x1 - x0) * (y2 - y0) - (x2 - x0) * (y1 - y0)
-        if abs(area) < DEGENERATE_AREA:
-            continue
-        inv = 1.0 / area
-        # Pixel j covers centre j + 0.5: columns ceil(xmin - 0.5) .. floor(xmax - 0.5).
-        j0 = max(int(np.ceil(min(x0, x1, x2) - 0.5)), 0)
-        j1 = min(int(np.floor(max(x0, x1, x2) - 0.5)), W - 1)
-        i0 = max(int(np.ceil(min(y0, y1, y2) - 0.5)), 0)
-        i1 = min(int(np.floor(max(y0, y1, y2) - 0.5)), H - 1)
-        for i in range(i0, i1 + 1):
-            py = i + 0.5
-            for j in range(j0, j1 + 1):
-                px = j + 0.5
-                w0 = ((x1 - px) * (y2 - py) - (x2 - px) * (y1 - py)) * inv
-                if w0 < 0.0:
-                    continue
-                w1 = ((x2 - px) * (y0 - py) - (x0 - px) * (y2 - py)) * inv
-                w2 = 1.0 - w0 - w1
-                if w1 < 0.0 or w2 < 0.0:
-                    continue
-                z = w0 * z0 + w1 * z1 + w2 * z2
-                if z < depth[i, j]:
-                    depth[i, j] = z
-                    pix_to_face[i, j] = f
-                    bary[i, j, 0] = w0
-                    bary[i, j, 1] = w1
-                    bary[i, j, 2] = w2
+@numba.njit(cache=True, nogil=True, parallel=True)
+def _raster_views_kernel(uvz, faces, pix_to_face, bary, depth):  # pragma: no cover - compiled
+    """Z-buffer K views of one mesh at once; views run in parallel (one z-buffer each)."""
+    K, H, W = depth.shape
+    for k in numba.prange(K):
+        for f in range(faces.shape[0]):
+            a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
+            x0, y0, z0 = uvz[k, a, 0], uvz[k, a, 1], uvz[k, a, 2]
+            x1, y1, z1 = uvz[k, b, 0], uvz[k, b, 1], uvz[k, b, 2]
+            x2, y2, z2 = uvz[k, c, 0], uvz[k, c, 1], uvz[k, c, 2]
+            area = (x1 - x0) * (y2 - y0) - (x2 - x0) * (y1 - y0)
+            if abs(area) < DEGENERATE_AREA:
+                continue
+            inv = 1.0 / area
+            # Pixel j covers centre j + 0.5: columns ceil(xmin - 0.5) .. floor(xmax - 0.5).
+            j0 = max(int(np.ceil(min(x0, x1, x2) - 0.5)), 0)
+            j1 = min(int(np.floor(max(x0, x1, x2) - 0.5)), W - 1)
+            i0 = max(int(np.ceil(min(y0, y1, y2) - 0.5)), 0)
+            i1 = min(int(np.floor(max(y0, y1, y2) - 0.5)), H - 1)
+            for i in range(i0, i1 + 1):
+                py = i + 0.5
+                for j in range(j0, j1 + 1):
+                    px = j + 0.5
+                    w0 = ((x1 - px) * (y2 - py) - (x2 - px) * (y1 - py)) * inv
+                    if w0 < 0.0:
+                        continue
+                    w1 = ((x2 - px) * (y0 - py) - (x0 - px) * (y2 - py)) * inv
+                    w2 = 1.0 - w0 - w1
+                    if w1 < 0.0 or w2 < 0.0:
+                        continue
+                    z = w0 * z0 + w1 * z1 + w2 * z2
+                    if z < depth[k, i, j]:
+                        depth[k, i, j] = z
+                        pix_to_face[k, i, j] = f
+                        bary[k, i, j, 0] = w0
+                        bary[k, i, j, 1] = w1
+                        bary[k, i, j, 2] = w2
+
+
+def rasterize_views(uvz: np.ndarray, faces: np.ndarray, size: int | Sequence[int]):
+    """Z-buffer one mesh in K views at once (numba, views in parallel).
+
+    Args:
+        uvz: (K, V, 3) float64 screen coordinates per view (u column, v row, depth; smaller depth
+            is nearer), pixel centres at +0.5, row 0 at the top.
+        faces: (F, 3) int64 vertex indices; nothing is culled.
+        size: picture size, an int or (H, W).
+
+    Returns:
+        pix_to_face (K, H, W) int64 (−1 = none), bary (K, H, W, 3) float64, depth (K, H, W) float64.
+    """
+    H, W = as_size(size)
+    K = uvz.shape[0]
+    pix_to_face = np.full((K, H, W), -1, dtype=np.int64)
+    bary = np.zeros((K, H, W, 3), dtype=np.float64)
+    depth = np.full((K, H, W), np.inf, dtype=np.float64)
+    _raster_views_kernel(np.ascontiguousarray(uvz, dtype=np.float64),
+                         np.ascontiguousarray(faces, dtype=np.int64), pix_to_face, bary, depth)
+    return pix_to_face, bary, depth
 
 
 @numba.njit(cache=True, nogil=True)
@@ -142,12 +166,8 @@ def rasterize_triangles(uvz: np.ndarray, faces: np.ndarray, size: int | Sequence
         Fragments with face ids, barycentrics (weights of ``faces[f, 0..2]``) and depth.
     """
     uvz, faces = _check_screen(uvz, faces)
-    H, W = as_size(size)
-    pix_to_face = np.full((H, W), -1, dtype=np.int64)
-    bary = np.zeros((H, W, 3), dtype=np.float64)
-    depth = np.full((H, W), np.inf, dtype=np.float64)
-    _raster_kernel(uvz, faces, pix_to_face, bary, depth)
-    return Fragments(pix_to_face, bary, depth)
+    pix_to_face, bary, depth = rasterize_views(uvz[None], faces, size)
+    return Fragments(pix_to_face[0], bary[0], depth[0])
 
 
 def rasterize_triangles_reference(
