@@ -1,6 +1,10 @@
 """Stage 1 benchmark: a training step with the correspondence pool vs Broyden every step, pool build,
-and the compiled vs torch Broyden. Usage: ``python benchmarks/bench_template.py [data/<subject>]``
-(default: a posed smpl-like body as the scans, a 48³ field)."""
+and the compiled vs torch Broyden. Usage: ``python benchmarks/bench_template.py [data/<subject>] [--threads N]``
+(default: a posed smpl-like body as the scans, a 48³ field; torch's thread count unless given).
+Both step cases evaluate the MLP on the same candidates (every start, with its mask; the per-step
+case solves all frames of the step in one batched Broyden call), so their ratio is
+(sampling + labelling + Broyden + MLP) / MLP; the pruned pool case evaluates only the valid,
+de-duplicated candidates."""
 
 from __future__ import annotations
 
@@ -41,8 +45,14 @@ def _inputs(path: str | None):
 
 
 def main() -> None:
-    runtime.setup()
-    body, field, frames = _inputs(sys.argv[1] if len(sys.argv) > 1 else None)
+    argv = sys.argv[1:]
+    threads = None
+    if "--threads" in argv:
+        k = argv.index("--threads")
+        threads = int(argv[k + 1])
+        del argv[k : k + 2]
+    runtime.setup(num_threads=threads)
+    body, field, frames = _inputs(argv[0] if argv else None)
     cfg = preset("cpu-small")
     print(f"torch threads {torch.get_num_threads()}; preset cpu-small; {len(frames)} frames")
     print(HEADER)

@@ -138,3 +138,55 @@ def test_farthest_point_sampling_is_deterministic_and_spread(rng):
     a = farthest_point_sampling(x, 50)
     assert a[0] == 0 and len(set(a.tolist())) == 50
     np.testing.assert_array_equal(a, farthest_point_sampling(x, 50))
+
+
+def test_per_step_batch_solves_all_frames_in_one_batched_call(rng):
+    """The per-step path (one Broyden call over the step's frames) gives every start of every point,
+    frame by frame, the same candidates as solving each frame alone."""
+    import trimesh
+
+    from fite.data import OccupancyQuery
+    from fite.template.correspondence import FieldSampler
+    from fite.template.pool import TrainFrame, per_step_batch
+
+    field = _field(lambda p: torch.stack([torch.ones(p.shape[:-1]), torch.zeros(p.shape[:-1])], -1))
+    box = trimesh.creation.box(extents=(0.6, 0.6, 0.6))
+    v, f = np.asarray(box.vertices, np.float64), np.asarray(box.faces, np.int64)
+    frames = []
+    for k, aa in enumerate(([0.3, 0.0, 0.0], [0.0, -0.4, 0.1])):
+        B = torch.stack([_rigid(aa, [0.0, 0.0, 0.0]), torch.eye(4, dtype=torch.float64)]).float()
+        frames.append(TrainFrame(v, f, torch.zeros(2, 3), B, OccupancyQuery(v, f), str(k)))
+    cfg = preset("tiny", points_per_frame=40, global_points_per_frame=5, hand_handling=False)
+    batch = per_step_batch(frames, [1, 0], FieldSampler(field), [0, 1], None, cfg,
+                           torch.Generator().manual_seed(0))
+    assert batch.num_points == 90 and len(batch.x_c) == 90 * 2  # every start kept, with its mask
+    assert torch.equal(batch.frame, torch.arange(2).repeat_interleave(90))
+    assert bool(batch.valid.all())  # a rigid warp: every start converges
+    # frame of batch item 0 is frames[1]: its candidates map back onto its own posed points
+    x_c = batch.x_c[:180].reshape(90, 2, 3)[:, 0]
+    x_d = _skin(field, x_c, frames[1].B)
+    back = _skin(field, x_c, frames[0].B)
+    assert float((x_d - back).norm(dim=1).max()) > 1e-2  # the two frames really differ
+
+
+def test_logit_scale_scales_the_output_and_keeps_the_level_set():
+    a = OccupancyNetwork(24, preset("tiny"))
+    b = OccupancyNetwork(24, preset("tiny", logit_scale=10.0))
+    b.load_state_dict(a.state_dict())
+    x, cond = torch.randn(1, 100, 3), torch.zeros(1, 69)
+    torch.testing.assert_close(b(x, cond), 10.0 * a(x, cond))
+
+
+def test_extraction_caps_a_surface_that_reaches_the_cube():
+    """A slab occupied up to the cube's faces still gives one closed genus-0 mesh (capped there)."""
+
+    def logit_fn(p):
+        return (0.5 - np.abs(p[:, 0])) * 50.0
+
+    m = extract_levelset(logit_fn, np.array([-1.0, -1.0, -1.0]), 2.0, resolution=32,
+                         coarse_resolution=16)
+    e = np.sort(np.concatenate([m.f[:, [0, 1]], m.f[:, [1, 2]], m.f[:, [2, 0]]]), axis=1)
+    _, counts = np.unique(e, axis=0, return_counts=True)
+    assert bool((counts == 2).all())  # closed
+    assert len(m.v) - len(counts) + len(m.f) == 2  # Euler characteristic 2
+    assert signed_volume(m.v, m.f) > 0

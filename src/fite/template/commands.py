@@ -1,7 +1,7 @@
 """``fite template``: train the implicit canonical template of a subject and extract it (stage 1, §3).
 
     fite template data/<subject> [--preset cpu-small|paper] [--steps N] [--correspondences pool|per-step]
-                  [--resume] [--fresh]
+                  [--threads N] [--resume] [--fresh]
 
 Reads ``body.npz``, ``fite/skinning.npz`` (refused if made for another body or leg angle) and the
 training scans; writes ``fite/template.npz`` (published keys + provenance), ``fite/template.ply``,
@@ -12,10 +12,12 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
 import shutil
 
 import torch
 
+from fite import runtime
 from fite.data import NEEDS, Subject
 from fite.errors import DataError
 
@@ -32,6 +34,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--steps", type=int, help="optimiser steps (default: the preset's)")
     p.add_argument("--correspondences", choices=("pool", "per-step"),
                    help="reuse a per-frame correspondence pool (default) or solve every step")
+    p.add_argument("--threads", type=int,
+                   help="torch threads (default: 1 on a machine with <= 4 cores, where one thread "
+                        "runs the small MLP 3-5x faster than two under load; else torch's)")
     p.add_argument("--leg-angle", type=float, default=15.0, help="canonical hip spread, degrees")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--resume", action="store_true", help="continue from the latest checkpoint")
@@ -44,6 +49,11 @@ def run(args: argparse.Namespace) -> int:
     from fite.template.build import build_template, prepare_frames
     from fite.template.config import preset
 
+    threads = args.threads
+    if threads is None and (os.cpu_count() or 1) <= 4:
+        threads = 1
+    if threads is not None:
+        runtime.setup(num_threads=threads)
     subject = Subject(args.subject)
     body = subject.body
     field_path = subject.artefact_dir / "skinning.npz"

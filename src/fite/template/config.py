@@ -45,6 +45,11 @@ class TemplateConfig:
     """Softplus β of the hidden activations."""
     init_radius: float = 1.0
     """Geometric init: the initial occupied sphere's radius scale (last-layer bias), metres."""
+    logit_scale: float = 1.0
+    """Fixed factor on the output logit (1 = published). Geometric init gives a logit of about one
+    per metre, so telling the ±5 mm near-hand points apart (logit ≈ ±5) needs a ~1000× sharper
+    field; Adam reaches that only after thousands of steps. Deviation (cpu-small): a factor here
+    starts the field that sharp, the same zero level set, and scales Adam's steps in logit space."""
 
     # ---------------------------------------------------------------- correspondences (§3.5)
     init_joints: tuple[str, ...] = INIT_JOINTS
@@ -148,16 +153,23 @@ def paper() -> TemplateConfig:
 
 
 def cpu_small() -> TemplateConfig:
-    """Tuned for ≤ 10 min per outfit on 2 CPU cores, extraction included (issue 6 goals)."""
+    """Tuned for ≤ 10 min per outfit on 2 busy CPU cores, pool and extraction included (issue 6).
+
+    6×128 (skip at 3), batch 2 × (1000 + 125) points, 200 near-hand points per frame, 3000 steps at
+    the published learning rate: a step costs about 0.1–0.3 s on one torch thread under load 3–5,
+    about 6 min per outfit.
+    """
     return TemplateConfig(
         width=128,
+        depth=6,
+        skip_layer=3,
         batch_size=2,
-        points_per_frame=1500,
-        global_points_per_frame=190,
+        points_per_frame=1000,
+        global_points_per_frame=125,
         global_scale=1.2,
         pool_points=20_000,
-        hand_points=360,
-        steps=2000,
+        hand_points=200,
+        steps=3000,
         lr=1e-3,
         resolution=256,
         coarse_resolution=64,

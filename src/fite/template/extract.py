@@ -94,6 +94,14 @@ def extract_levelset(
         vals = up
     if not (vals.max() > level > vals.min()):
         raise MeshError(f"occupancy has no {level} crossing in the extraction cube")
+    # The cube's faces count as outside, so a surface that reaches them is capped there and the
+    # mesh is always closed (marching cubes leaves it open at the grid boundary otherwise).
+    outside = min(float(vals.min()), level) - 1.0
+    for a in range(3):
+        sl = [slice(None)] * 3
+        for end in (0, -1):
+            sl[a] = end
+            vals[tuple(sl)] = outside
     v, f, _, _ = marching_cubes(vals, level=level, gradient_direction="ascent", method="lewiner")
     v = lower + v.astype(np.float64) * (side / R)
     f = f.astype(np.int64)

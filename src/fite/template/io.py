@@ -2,7 +2,7 @@
 
 The npz holds the published keys (``verts_mesh``, ``faces_mesh``, ``weights_mesh``,
 ``verts_downsampled``, ``normals_downsampled``, ``weights_downsampled``; the T-pose body is in
-``body.npz``) plus provenance: the body hash, the skinning field's settings and the stage settings.
+``body.npz``) plus provenance: the body hash, the skinning field's settings, the stage settings and the timings.
 A PLY of the mesh and a PNG (canonical + a few LBS-posed) go beside it.
 """
 
@@ -33,6 +33,7 @@ def save_template(path: str | os.PathLike, result, *, body_hash: str, field_head
         field=np.array(json.dumps(field_header, sort_keys=True), dtype=np.str_),
         settings=np.array(json.dumps(settings, sort_keys=True), dtype=np.str_),
         extraction_frame=np.array(result.extraction_frame, dtype=np.str_),
+        stats=np.array(json.dumps(result.stats, sort_keys=True), dtype=np.str_),
         format_version=np.int64(FORMAT_VERSION),
     )
     save_npz(path, arrays)

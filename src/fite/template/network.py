@@ -67,6 +67,7 @@ class OccupancyNetwork(nn.Module):
             layers.append(weight_norm(lin))
         self.layers = nn.ModuleList(layers)
         self.act = nn.Softplus(beta=float(cfg.softplus_beta))
+        self.logit_scale = float(cfg.logit_scale)
 
     def forward(self, x_c: Tensor, cond: Tensor) -> Tensor:
         """Occupancy logits.
@@ -89,7 +90,7 @@ class OccupancyNetwork(nn.Module):
             h = lin(h)
             if k < len(self.layers) - 1:
                 h = self.act(h)
-        return h[..., 0]
+        return h[..., 0] * self.logit_scale
 
     def flat(self, x_c: Tensor, cond: Tensor, frame: Tensor) -> Tensor:
         """Logits of points that each name their frame: (C, 3), (F, D), (C,) int64 → (C,).
@@ -105,4 +106,4 @@ class OccupancyNetwork(nn.Module):
             h = lin(h)
             if k < len(self.layers) - 1:
                 h = self.act(h)
-        return h[:, 0]
+        return h[:, 0] * self.logit_scale

@@ -161,13 +161,20 @@ def draw_batch(pools: list[FramePool], items: list[int], cfg: TemplateConfig,
 def per_step_batch(frames: list[TrainFrame], items: list[int], sampler: FieldSampler,
                    init_idx: list[int], hands: HandRegions | None, cfg: TemplateConfig,
                    generator: torch.Generator) -> Batch:
-    """Fresh points for frames ``items``, labelled and solved now (the published per-step way)."""
-    x_c, valid, labels = [], [], []
-    for k in items:
-        pts = sample_points(frames[k], cfg.points_per_frame, cfg.global_points_per_frame, cfg,
-                            generator)
-        lab, xc, va = solve_frame(pts, frames[k], sampler, init_idx, hands, cfg)
-        x_c.append(xc)
-        valid.append(va)
-        labels.append(lab)
-    return _flatten(x_c, valid, labels, prune=False)
+    """Fresh points for frames ``items``, labelled and solved now (the published per-step way).
+
+    All frames' points go through one batched Broyden call, as the pool's do; the candidates are not
+    pruned (every start is evaluated, with its validity mask), as published.
+    """
+    pts = [sample_points(frames[k], cfg.points_per_frame, cfg.global_points_per_frame, cfg,
+                         generator) for k in items]
+    labels = [torch.from_numpy(frames[k].occupancy.inside(p.double().numpy())).float()
+              for k, p in zip(items, pts, strict=True)]
+    B = torch.stack([frames[k].B for k in items])
+    c = find_correspondences(sampler, torch.stack(pts), B, init_idx,
+                             max_iterations=cfg.max_iterations, convergence=cfg.convergence,
+                             divergence=cfg.divergence, chunk_size=cfg.chunk_size)
+    valid = c.valid
+    if hands is not None and cfg.hand_handling:
+        valid = valid & ~hands.contains(c.x_c)
+    return _flatten(list(c.x_c), list(valid), labels, prune=False)
