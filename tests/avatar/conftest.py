@@ -46,6 +46,12 @@ def tiny_subjects(tmp_path, avatar_body) -> list[Path]:
 
 
 @pytest.fixture
+def subject_factory():
+    """``make_subject`` as a fixture, so tests need not import this conftest by name."""
+    return make_subject
+
+
+@pytest.fixture
 def tiny_cfg():
     return tiny()
 

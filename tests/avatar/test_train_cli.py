@@ -52,8 +52,8 @@ def _run(mod, argv):
     return mod.run(p.parse_args(argv))
 
 
-def test_cli_train_animate_fit_end_to_end(tmp_path, tiny_subjects):
-    from conftest import make_subject
+def test_cli_train_animate_fit_end_to_end(tmp_path, tiny_subjects, subject_factory):
+    make_subject = subject_factory
 
     run = tmp_path / "runs" / "r"
     a, b = (str(p) for p in tiny_subjects)
