@@ -123,3 +123,19 @@ def test_body_visible_removes_hidden(anny_build, skirt):
     hidden = np.zeros(body.num_vertices, bool)
     hidden[skirt.hidden_body_vertices] = True
     assert not hidden[f].all(1).any()
+
+
+@pytest.mark.parametrize("outfit", ["tights", "skirt"])
+def test_collision_in_a_self_intersecting_squat(anny_build, outfit):
+    """A deep squat makes the skinned body self-intersect (thighs into the belly): the garment stays
+    outside the body's volume (winding-number sign), not only outside the nearest face."""
+    body = anny_build.body
+    pose = torch.zeros(body.num_joints, 3, dtype=torch.float64)
+    for side in ("left", "right"):
+        pose[body.joint_index(f"{side}_hip")] = torch.tensor([-2.2, 0.0, 0.0])
+        pose[body.joint_index(f"{side}_knee")] = torch.tensor([2.3, 0.0, 0.0])
+    v, f = _posed_body(body, pose, torch.zeros(3))
+    X = np.concatenate([x for x, _ in pose_outfit(embedded_outfit(outfit, anny_build), body, pose)])
+    sign = igl.SignedDistanceType.SIGNED_DISTANCE_TYPE_FAST_WINDING_NUMBER
+    s = igl.signed_distance(X, v, f, sign)[0]
+    assert np.mean(s >= PENETRATION_M) >= 0.99, f"{outfit}: max penetration {-s.min() * 1000:.1f} mm"

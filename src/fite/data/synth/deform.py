@@ -16,9 +16,13 @@ default steps, each a pure function of the current pose (history only through ``
    rest offset from the joint, s its component along the bone, u the swing direction (cloth bunches
    on the inner side), g a Gaussian of radius ``fold_radius_m``, m the weight of the two bones meeting
    at the joint. Displacements are outwards only.
-4. ``collision_step`` (c): vertices inside the posed body or within ``clearance_m`` of it move to the
-   closest body point plus ``clearance_m`` along that face's normal; the correction is smoothed over
-   the garment (so a pushed skirt drapes instead of denting) and the push repeated on the moved part.
+4. ``collision_step`` (c): vertices inside the posed body (generalized winding number > 1/2: a deep
+   bend makes the skinned body self-intersect, so the nearest face alone cannot tell inside from
+   outside) or within ``clearance_m`` of it move to the closest point of the body's outer surface (the
+   faces not inside another body part) plus ``clearance_m`` along that face's normal; hanging skirt
+   vertices are first marched away from the pelvis' vertical line (a raised thigh lifts the skirt
+   instead of coming through). Push → smooth the correction over the garment (a pushed region drapes
+   instead of denting) → push, a few rounds, and the last operation is an exact push.
    A physical cloth simulator would replace steps 2–4 (same signature).
 
 # Deviation (issue 4): bend angles are measured from the body's rest pose (anny's A-pose, in which the
@@ -53,6 +57,9 @@ FOLD_JOINTS = {  # joint -> child whose bone direction measures the bend
 
 RADIAL_ITERATIONS = 8
 HANG_RADIAL_MIN = 0.05  # vertices hanging at least this much are pushed radially, not to the closest point
+COLLISION_ROUNDS = 3  # push → smooth rounds before the exact pushes
+FINAL_PUSHES = 4  # at most this many exact pushes at the end (creases: see collision_step)
+EXTERIOR_PROBE_M = 1e-4  # a face is on the body's outer surface when this far outside it is outside the body
 
 
 @dataclass(frozen=True)
@@ -193,12 +200,40 @@ def fold_step(outfit: Outfit, xs: list, ctx: FrameContext) -> list:
     return out
 
 
-def _push(X: np.ndarray, ctx: FrameContext, fn: np.ndarray, clearance: float) -> tuple[np.ndarray, np.ndarray]:
-    s, i, c, _ = igl.signed_distance(X, ctx.body_v, ctx.body_f, sign_type=igl.SIGNED_DISTANCE_TYPE_PSEUDONORMAL)
-    bad = s < clearance
+def _exterior_faces(bv: np.ndarray, bf: np.ndarray, fn: np.ndarray) -> np.ndarray:
+    """Faces on the outer boundary of the posed body's volume: a deep bend makes the skinned body
+    self-intersect (a thigh pushed into the belly), and the faces of one part that lie inside the other
+    (winding number ~1 just outside them) are not the body's surface: a point pushed out of them is
+    still inside the body."""
+    c = bv[bf].mean(1) + EXTERIOR_PROBE_M * fn
+    return np.flatnonzero(igl.fast_winding_number(bv, bf, c) < 0.5)
+
+
+def _push(X: np.ndarray, ctx: FrameContext, ext: tuple, clearance) -> tuple[np.ndarray, np.ndarray]:
+    """Move the points inside the body (winding number > 1/2) or within ``clearance`` (a scalar or one
+    per point) of its outer surface to the closest outer-surface point plus ``clearance`` along that
+    face's normal."""
+    ev, ef, efn = ext
+    inside = igl.fast_winding_number(ctx.body_v, ctx.body_f, X) > 0.5
+    d2, i, c = igl.point_mesh_squared_distance(X, ev, ef)
+    clearance = np.broadcast_to(np.asarray(clearance, dtype=np.float64), (len(X),))
+    bad = inside | (d2 < clearance * clearance)
     Y = X.copy()
-    Y[bad] = c[bad] + clearance * fn[i[bad]]
+    Y[bad] = c[bad] + clearance[bad, None] * efn[i[bad]]
     return Y, bad
+
+
+def _outside_anchors(ctx: FrameContext, ext_faces: np.ndarray, clearance: float, X: np.ndarray) -> np.ndarray:
+    """For each point of X, the nearest of the outer-surface body vertices offset by ``clearance``
+    along their normals that lie outside the body (winding number < 1/2)."""
+    from pykdtree.kdtree import KDTree
+
+    bv, bf = ctx.body_v, ctx.body_f
+    ids = np.unique(bf[ext_faces])
+    P = bv[ids] + clearance * _normals(bv, bf)[ids]
+    P = P[igl.fast_winding_number(bv, bf, P) < 0.5]
+    _, j = KDTree(P).query(X, k=1)
+    return P[j]
 
 
 def _radial_push(X: np.ndarray, ctx: FrameContext, clearance: float) -> np.ndarray:
@@ -224,6 +259,22 @@ def _radial_push(X: np.ndarray, ctx: FrameContext, clearance: float) -> np.ndarr
     return X
 
 
+def _smooth_correction(outfit: Outfit, X: np.ndarray, Y: np.ndarray, sizes: list, iterations: int) -> np.ndarray:
+    """X plus the correction Y − X smoothed over each garment (pushed vertices keep their own
+    correction where it is larger than their neighbours' mean): a pushed region drapes."""
+    D = np.split(Y - X, np.cumsum(sizes)[:-1])
+    out = []
+    for g, d in zip(outfit.garments, D, strict=True):
+        if iterations > 0 and np.any(d):
+            M = _adjacency(g.faces, g.num_vertices)
+            pinned = np.linalg.norm(d, axis=1) > 0
+            for _ in range(iterations):
+                avg = M @ d
+                d = np.where(pinned[:, None] & (np.sum(d * d, 1) >= np.sum(avg * avg, 1))[:, None], d, avg)
+        out.append(d)
+    return X + np.concatenate(out)
+
+
 def collision_step(outfit: Outfit, xs: list, ctx: FrameContext) -> list:
     opt = ctx.options
     if not opt.collision:
@@ -231,30 +282,36 @@ def collision_step(outfit: Outfit, xs: list, ctx: FrameContext) -> list:
     bv, bf = ctx.body_v, ctx.body_f
     fn = np.cross(bv[bf[:, 1]] - bv[bf[:, 0]], bv[bf[:, 2]] - bv[bf[:, 0]])
     fn /= np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-15)
+    keep = _exterior_faces(bv, bf, fn)
+    ext = (bv, bf[keep], fn[keep])
     sizes = [len(x) for x in xs]
     X = np.concatenate(xs)
-    Y, bad = _push(X, ctx, fn, opt.clearance_m)
+    Y, bad = _push(X, ctx, ext, opt.clearance_m)
     if not bad.any():
         return xs
     hanging = bad & (np.concatenate([g.hang for g in outfit.garments]) > HANG_RADIAL_MIN)
-    if hanging.any():
-        Y[hanging] = _radial_push(X[hanging], ctx, opt.clearance_m)
-    # Smooth the correction over each garment, so a pushed region drapes; then push what moved again.
-    D = np.split(Y - X, np.cumsum(sizes)[:-1])
-    smoothed = []
-    for g, d in zip(outfit.garments, D, strict=True):
-        if opt.smooth_iterations > 0 and np.any(d):
-            M = _adjacency(g.faces, g.num_vertices)
-            pinned = np.linalg.norm(d, axis=1) > 0
-            for _ in range(opt.smooth_iterations):
-                avg = M @ d
-                d = np.where(pinned[:, None] & (np.sum(d * d, 1) >= np.sum(avg * avg, 1))[:, None], d, avg)
-        smoothed.append(d)
-    Z = X + np.concatenate(smoothed)
-    moved = np.flatnonzero(np.any(Z != Y, axis=1) | bad)
-    if len(moved):
-        Z[moved] = _push(Z[moved], ctx, fn, opt.clearance_m)[0]
-    return np.split(Z, np.cumsum(sizes)[:-1])
+    if hanging.any():  # a skirt is pushed away from the pelvis' vertical line: it drapes over a thigh
+        Y[hanging] = _push(_radial_push(X[hanging], ctx, opt.clearance_m), ctx, ext, opt.clearance_m)[0]
+    # push → smooth → push: the smoothed correction drapes; the last operation is an exact push.
+    for _ in range(COLLISION_ROUNDS):
+        X = _smooth_correction(outfit, X, Y, sizes, opt.smooth_iterations)
+        Y, bad = _push(X, ctx, ext, opt.clearance_m)
+        if not bad.any():
+            break
+    # In a crease (where one body part meets another, e.g. the belly and a raised thigh) a push along
+    # one side's normal can land inside the other side: push again from there (alternating pushes off
+    # both sides converge into the crease's offset); a vertex still inside after that snaps to the
+    # nearest body vertex offset by the clearance along its normal that is outside the body.
+    for _ in range(FINAL_PUSHES - 1):
+        Z, again = _push(Y, ctx, ext, opt.clearance_m)
+        Y = Z
+        if not again.any():
+            break
+    else:
+        inside = np.flatnonzero(igl.fast_winding_number(bv, bf, Y) > 0.5)
+        if len(inside):
+            Y[inside] = _outside_anchors(ctx, keep, opt.clearance_m, Y[inside])
+    return np.split(Y, np.cumsum(sizes)[:-1])
 
 
 def default_steps() -> tuple[Step, ...]:

@@ -375,7 +375,7 @@ def generate_subject(out_dir: str | os.PathLike, *, phenotype: dict | None = Non
             with ProcessPoolExecutor(min(workers, len(todo)), mp_context=ctx) as pool:
                 for fut in as_completed([pool.submit(_run_job, job) for job in todo]):
                     results.append(fut.result())
-                    bar.set_postfix_str(f"poisson {results[-1]['timings']['poisson']:.1f}s")
+                    bar.set_postfix_str(f"poisson {results[-1]['timings'].get('poisson', 0.0):.1f}s")  # 0: failed
                     bar.update()
     failed = {r["key"]: r["error"] for r in results if "error" in r}
     frames_done = [r for r in results if r["key"] != "fite/gt_canonical" and "error" not in r]
