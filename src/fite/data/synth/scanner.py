@@ -40,7 +40,6 @@ __all__ = ["ScannerSettings", "ScanResult", "scanner_views", "scan_visible_surfa
 log = logging.getLogger(__name__)
 
 POISSON_ATTEMPTS = 4
-POISSON_SCALE_STEP = 0.013  # a retry grows the Poisson cube by this share: the grid shifts by ~1/3 cell
 GOLDEN_ANGLE_DEG = 180.0 * (3.0 - math.sqrt(5.0))  # azimuth step of the Fibonacci spiral
 
 
@@ -247,12 +246,13 @@ def scan_visible_surface(
 
 
 def _closed_poisson(p: np.ndarray, n: np.ndarray, poisson: PoissonSettings) -> tuple[np.ndarray, np.ndarray]:
-    """Poisson, retried when MeshLab's marching cubes leaves non-manifold edges (a few CMU frames of the
-    long dress at depth 8): on a shifted grid, then smoother (3 points per node), then one level
-    coarser (logged)."""
-    retries = (dataclasses.replace(poisson, scale=poisson.scale + POISSON_SCALE_STEP),
-               dataclasses.replace(poisson, samples_per_node=3.0),
-               dataclasses.replace(poisson, depth=max(1, poisson.depth - 1)))
+    """Poisson, retried when the surface does not close. The usual cause is an open hem: Poisson closes
+    it with a dome that can bulge out of the reconstruction cube (1.1 × the points' extent), where
+    marching cubes leaves boundary edges (measured on CMU frames of the long dress). So the retries
+    grow the cube (1.3×, then 1.6×), then go one level coarser (logged)."""
+    retries = (dataclasses.replace(poisson, scale=max(poisson.scale, 1.3)),
+               dataclasses.replace(poisson, scale=max(poisson.scale, 1.6)),
+               dataclasses.replace(poisson, scale=max(poisson.scale, 1.6), depth=max(1, poisson.depth - 1)))
     for attempt, settings in enumerate((poisson, *retries)):
         try:
             v, f = poisson_mesh(p, n, settings)
