@@ -4,9 +4,9 @@ PYTHON ?= python3
 VENV ?= .venv
 TORCH_SPEC ?= torch==2.13.0
 PY := $(VENV)/bin/python
-PYTEST_ARGS ?=
+PYTEST_ARGS ?= -m "not slow"
 
-.PHONY: install install-test demo test test-fast lint bench clean
+.PHONY: install install-test demo test test-all lint bench clean
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -32,8 +32,8 @@ demo: install
 test: install-test
 	$(PY) -m pytest $(PYTEST_ARGS)
 
-test-fast: install-test
-	$(PY) -m pytest -m "not slow"
+test-all: install-test
+	$(PY) -m pytest
 
 lint: install-test
 	$(VENV)/bin/ruff check src tests benchmarks
