@@ -184,7 +184,7 @@ def _check_closed(v: np.ndarray, f: np.ndarray, depth: int) -> tuple[np.ndarray,
     """Check watertightness and consistent winding, and orient outward."""
     mesh = trimesh.Trimesh(v, f, process=False)
     edges = np.sort(mesh.edges, axis=1)
-    _, edge_uses = np.unique(edges, axis=0, return_counts=True)
+    _, edge_uses = np.unique(edges[:, 0] * (len(v) + 1) + edges[:, 1], return_counts=True)  # 1-D keys
     bad = int((edge_uses != 2).sum())
     if bad:
         raise MeshError(

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import igl
 import numpy as np
 import pytest
@@ -13,7 +14,7 @@ from fite.data.synth import (
     mhclo_garment,
     read_mhclo,
 )
-from fite.data.synth.garments import body_levels
+from fite.data.synth.garments import KNEE_COVER_M, body_levels
 from fite.errors import ConfigError, DataError
 
 SUM_TOL = 1e-9  # float64 weight rows
@@ -52,7 +53,7 @@ def test_skirt_lengths(outfits, anny_build):
     lv = body_levels(anny_build)
     skirt = outfits["skirt"].garments[1].vertices
     dress = outfits["long-dress"].garments[1].vertices
-    assert abs(skirt[:, 1].min() - lv.knee_y) < 0.02
+    assert abs(skirt[:, 1].min() - (lv.knee_y - KNEE_COVER_M)) < 0.02  # knee length: covers the knee
     assert abs(dress[:, 1].min() - lv.ankle_y) < 0.1
     assert outfits["skirt"].garments[1].hang.max() == pytest.approx(1.0)
 
@@ -114,3 +115,19 @@ def test_malformed_lines(tmp_path, bad, match):
         read_mhclo(p)
     with pytest.raises(DataError, match=match):
         read_mhclo(p)
+
+
+def test_gap_segments_follow_the_hem(outfits, anny_build):
+    from fite.data.synth.generate import gap_segments
+
+    body = anny_build.body
+    assert gap_segments(body, outfits["tights"]) == ()  # nothing hangs
+    assert gap_segments(body, outfits["skirt"]) == ("knees", "thighs")  # knee length covers the knees
+    assert gap_segments(body, outfits["long-dress"]) == ("knees", "thighs")
+    short = outfits["skirt"].garments[1]
+    hem = short.vertices.copy()
+    lv = body_levels(anny_build)
+    hem[:, 1] = np.maximum(hem[:, 1], lv.knee_y + 0.08)  # a mini skirt: hem well above the knees
+    mini = dataclasses.replace(outfits["skirt"], garments=(outfits["skirt"].garments[0],
+                                                           dataclasses.replace(short, vertices=hem)))
+    assert gap_segments(body, mini) == ("thighs",)

@@ -6,7 +6,7 @@ included, same skeleton as the scan body).
 
 Embedded outfits come from hm08's helper layers: ``tights`` is ``helper-tights`` pushed out along its
 normals (so it stays at least ``offset_m`` from the body); ``skirt`` is the tights torso (above the
-waist, sleeves included) plus ``helper-skirt`` cut at knee height; ``long-dress`` is the tights torso
+waist, sleeves included) plus ``helper-skirt`` cut at knee length (the hem ``KNEE_COVER_M`` below the knee joint, covering the knee cap); ``long-dress`` is the tights torso
 plus the whole skirt layer (optionally flared). Hems stay open.
 
 Skirt rule (MakeHuman garments, whose skirts bind to single-leg tights vertices): cut the garment
@@ -48,6 +48,7 @@ HELPER_RANGES = {"helper-tights": (15328, 18002), "helper-skirt": (18002, 18722)
 TIGHTS_OFFSET_M = 0.010
 """Tights clearance over the body: more than one Poisson cell of the cpu-small preset (depth 8 over a
 ~2 m cube ≈ 8 mm), so the scan's Poisson surface separates cloth from skin."""
+KNEE_COVER_M = 0.06  # a knee-length skirt's hem sits this far below the knee joint (covers the knee cap)
 LAYER_GAP_M = 0.004  # a skirt waistband sits this far outside the tights torso it covers
 TORSO_OVERLAP_M = 0.04  # the tights torso reaches this far below the skirt's top (no gap at the waist)
 HIDDEN_GAP_M = 0.04  # skin is hidden where cloth lies within this distance straight above it
@@ -315,9 +316,10 @@ def embedded_outfit(name: str, build: AnnyBuild, *, offset_m: float = TIGHTS_OFF
     # for the collision step to keep the knees from poking between them.
     up, sf = igl.upsample(np.hstack([sv, sw]), sf, SKIRT_SUBDIVISIONS)
     sv, sw = up[:, :3], up[:, 3:]
-    if cut == "knee":  # keep the faces reaching above the knee, then flatten the hem onto the cut
-        sv, sf, sw = _submesh(sv, sf, sv[sf, 1].max(1) > levels.knee_y + 1e-6, sw)
-        sv[:, 1] = np.maximum(sv[:, 1], levels.knee_y)
+    if cut == "knee":  # keep the faces reaching above the hem line, then flatten the hem onto it
+        hem_y = levels.knee_y - KNEE_COVER_M
+        sv, sf, sw = _submesh(sv, sf, sv[sf, 1].max(1) > hem_y + 1e-6, sw)
+        sv[:, 1] = np.maximum(sv[:, 1], hem_y)
     if flare > 0:
         t = np.clip((levels.hip_y - sv[:, 1]) / max(levels.hip_y - sv[:, 1].min(), 1e-3), 0, 1)
         sv = sv.copy()

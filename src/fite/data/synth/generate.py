@@ -49,6 +49,7 @@ HAND_JOINTS = ("left_wrist", "right_wrist", "left_hand", "right_hand")
 INSIDE_M = -0.002  # issue 4: scan points more than 2 mm inside the posed body
 PENETRATION_M = -0.001  # issue 4: garment vertices more than 1 mm inside the posed body
 GAP_SAMPLES = 9  # points on each leg-gap segment (inner 80% of it)
+HEM_MARGIN_M = 0.03  # a leg-gap segment is measured when the rest hem hangs this far below its height
 PREVIEW_FRAMES = 6
 
 
@@ -88,9 +89,14 @@ class SynthReport:
                          f"{1e3 * max(0.0, -min(x['garment_min_sd_m'] for x in q)):.1f} mm; scan points > 2 mm inside "
                          f"the body: worst {100 * max(x['inside_frac'] for x in q):.2f}% "
                          f"(hands {100 * max(x['inside_frac_hands'] for x in q):.2f}%)")
-            gaps = [x["gap_inside_frac"] for x in q if "gap_inside_frac" in x]
-            if gaps:
-                lines.append(f"legs     gap points inside the scan: worst frame {100 * min(gaps):.1f}%")
+            parts = []
+            for seg in ("knees", "thighs"):
+                gaps = [x[f"gap_inside_frac_{seg}"] for x in q if f"gap_inside_frac_{seg}" in x]
+                if gaps:
+                    full = sum(g == 1.0 for g in gaps)
+                    parts.append(f"{seg}: all inside in {full}/{len(gaps)} frames, worst {100 * min(gaps):.1f}%")
+            if parts:
+                lines.append("legs     gap points inside the scan: " + "; ".join(parts))
         lines += [f"failed   {k}: {v}" for k, v in self.failed.items()]
         return lines
 
@@ -156,20 +162,37 @@ def _scene(phenotype_json: str, outfit_spec: str):
     return build, make_outfit(outfit_spec, build)
 
 
-def frame_quality(body, pose, transl, garments, body_full: tuple, result, *, hanging: bool) -> dict:
+def gap_segments(body, outfit) -> tuple[str, ...]:
+    """The leg-gap segments a hanging outfit must fill: ``knees`` and/or ``thighs`` (mid-thigh height),
+    each when the outfit's rest hem (lowest hanging vertex) lies ``HEM_MARGIN_M`` below it; ``()`` for
+    outfits that do not hang. A short skirt (hem above the knees) is not expected to close the knees."""
+    hanging = [g.vertices[g.hang > 0, 1] for g in outfit.garments if float(g.hang.max()) > 0]
+    if not hanging:
+        return ()
+    hem_y = min(float(y.min()) for y in hanging)
+    J = body.joints.detach().cpu().numpy()
+    knee_y = float(J[[body.joint_index("left_knee"), body.joint_index("right_knee")], 1].mean())
+    hip_y = float(J[[body.joint_index("left_hip"), body.joint_index("right_hip")], 1].mean())
+    heights = {"knees": knee_y, "thighs": 0.5 * (knee_y + hip_y)}
+    return tuple(k for k, y in heights.items() if hem_y <= y - HEM_MARGIN_M)
+
+
+def frame_quality(body, pose, transl, garments, body_full: tuple, result, *,
+                  segments: tuple[str, ...] = ()) -> dict:
     """Measurements of one frame (issue 4, Must show).
 
     Args:
         body: the SkinnedBody; pose (J, 3), transl (3,) float64 arrays.
         garments: posed ``(v, faces)`` per garment; body_full: the whole posed body ``(v, faces)``.
         result: the frame's ScanResult.
-        hanging: measure the leg gap (skirts and dresses).
+        segments: the leg-gap segments to measure (:func:`gap_segments`).
 
     Returns:
         ``garment_ok_frac`` (garment vertices at signed distance ≥ −1 mm), ``garment_min_sd_m``,
         ``inside_frac``/``inside_frac_hands`` (scan points > 2 mm inside the body, away from / at the
         hands: closest body vertex dominated by a wrist or hand joint) and ``gap_inside_frac``
-        (points between the knees and between the mid-thighs inside the scan).
+        (points of the measured segments inside the scan: between the knee joints and between the
+        mid-thighs), also per segment as ``gap_inside_frac_knees`` / ``_thighs``.
     """
     bv, bf = body_full
     sign = igl.SignedDistanceType.SIGNED_DISTANCE_TYPE_FAST_WINDING_NUMBER
@@ -184,17 +207,19 @@ def frame_quality(body, pose, transl, garments, body_full: tuple, result, *, han
     q = {"garment_ok_frac": float((sd_g >= PENETRATION_M).mean()), "garment_min_sd_m": float(sd_g.min()),
          "inside_frac": float(inside[~hands].mean()) if (~hands).any() else 0.0,
          "inside_frac_hands": float(inside[hands].mean()) if hands.any() else 0.0}
-    if hanging:
+    if segments:
         J = body.kinematics(torch.as_tensor(pose), torch.as_tensor(transl)).joints[0].detach().cpu().numpy()
         at = {n: J[body.joint_index(n)] for n in ("left_hip", "right_hip", "left_knee", "right_knee")}
         t = np.linspace(0.1, 0.9, GAP_SAMPLES)[:, None]
-        thigh = [0.5 * (at[f"{s}_hip"] + at[f"{s}_knee"]) for s in ("left", "right")]
-        pts = np.concatenate([at["left_knee"] + t * (at["right_knee"] - at["left_knee"]),
-                              thigh[0] + t * (thigh[1] - thigh[0])])
-        w = igl.fast_winding_number(result.scan_v, result.scan_f, pts)
-        q["gap_inside_frac"] = float((w > 0.5).mean())
-        q["gap_inside_frac_knees"] = float((w[:GAP_SAMPLES] > 0.5).mean())
-        q["gap_inside_frac_thighs"] = float((w[GAP_SAMPLES:] > 0.5).mean())
+        ends = {"knees": (at["left_knee"], at["right_knee"]),
+                "thighs": tuple(0.5 * (at[f"{s}_hip"] + at[f"{s}_knee"]) for s in ("left", "right"))}
+        inside = []
+        for name in segments:
+            a, b = ends[name]
+            w = igl.fast_winding_number(result.scan_v, result.scan_f, a + t * (b - a))
+            q[f"gap_inside_frac_{name}"] = float((w > 0.5).mean())
+            inside.append(w > 0.5)
+        q["gap_inside_frac"] = float(np.concatenate(inside).mean())
     return q
 
 
@@ -230,8 +255,7 @@ def _run_job(job: dict) -> dict:
     t3 = time.perf_counter()
     quality = {}
     if job["measure"] and job["kind"] == "frame":
-        hanging = any(float(g.hang.max()) > 0 for g in outfit.garments)
-        quality = frame_quality(body, pose, transl, garments, full, result, hanging=hanging)
+        quality = frame_quality(body, pose, transl, garments, full, result, segments=gap_segments(body, outfit))
     timings = {"posing": t1 - t0, **result.timings, "writing": t3 - t2}
     return {"key": job["key"], "timings": timings, "quality": quality, "num_raw_points": result.num_raw_points}
 

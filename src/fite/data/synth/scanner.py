@@ -40,6 +40,11 @@ __all__ = ["ScannerSettings", "ScanResult", "scanner_views", "scan_visible_surfa
 log = logging.getLogger(__name__)
 
 POISSON_ATTEMPTS = 4
+_first_attempt: dict = {}
+"""Per process: the cube-growing attempt (0-2) to start from for given Poisson settings. An outfit
+whose open hem needed a larger cube once (long dresses) mostly needs it on the next frames too, so
+its later frames start there instead of paying a failed solve each (22 of 60 long-dress CMU frames
+retried before)."""
 GOLDEN_ANGLE_DEG = 180.0 * (3.0 - math.sqrt(5.0))  # azimuth step of the Fibonacci spiral
 
 
@@ -249,11 +254,15 @@ def _closed_poisson(p: np.ndarray, n: np.ndarray, poisson: PoissonSettings) -> t
     """Poisson, retried when the surface does not close. The usual cause is an open hem: Poisson closes
     it with a dome that can bulge out of the reconstruction cube (1.1 × the points' extent), where
     marching cubes leaves boundary edges (measured on CMU frames of the long dress). So the retries
-    grow the cube (1.3×, then 1.6×), then go one level coarser (logged)."""
+    grow the cube (1.3×, then 1.6×), then go one level coarser (logged). A larger cube that was
+    needed once is where the next frames start (``_first_attempt``)."""
     retries = (dataclasses.replace(poisson, scale=max(poisson.scale, 1.3)),
                dataclasses.replace(poisson, scale=max(poisson.scale, 1.6)),
                dataclasses.replace(poisson, scale=max(poisson.scale, 1.6), depth=max(1, poisson.depth - 1)))
+    start = _first_attempt.get(poisson, 0)
     for attempt, settings in enumerate((poisson, *retries)):
+        if attempt < start:
+            continue
         try:
             v, f = poisson_mesh(p, n, settings)
         except MeshError as e:
@@ -263,6 +272,8 @@ def _closed_poisson(p: np.ndarray, n: np.ndarray, poisson: PoissonSettings) -> t
             continue
         bad, parts = boundary_edge_count(f), face_component_count(len(v), f)
         if bad == 0 and parts == 1:
+            if attempt <= 2:
+                _first_attempt[poisson] = max(start, attempt)
             return v, f
         if attempt + 1 == POISSON_ATTEMPTS:
             raise MeshError(f"scanner: the Poisson scan has {bad} boundary edges and {parts} components; "
