@@ -23,11 +23,10 @@ install: $(VENV)/.installed
 
 install-test: $(VENV)/.installed-test
 
-# The main job (until `fite demo` lands: build the embedded body, a motion, and a contact sheet).
+# The main job: the embedded default end to end (runs/demo/report/index.md). DEMO_ARGS, e.g. --fresh.
+DEMO_ARGS ?=
 demo: install
-	$(VENV)/bin/fite body --out out/demo/body.npz
-	$(VENV)/bin/fite motion --procedural walk --seconds 2 --body out/demo/body.npz --out out/demo/walk.npz
-	$(VENV)/bin/fite render out/demo/body.npz --motion out/demo/walk.npz --frames 0:60:6 --out out/demo/walk.png
+	$(VENV)/bin/fite demo $(DEMO_ARGS)
 
 test: install-test
 	$(PY) -m pytest $(PYTEST_ARGS)

@@ -53,9 +53,18 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "fite.avatar.fit_command",
         "stage 2: fit a new outfit's features to one scan with the networks frozen, then animate",
     ),
+    "evaluate": (
+        "fite.avatar.evaluate_command",
+        "paper-protocol metrics of a trained run: per-frame CSV, markdown table (avatar vs LBS-posed "
+        "template), error renders",
+    ),
     "render": (
         "fite.viz.commands",
         "PNG pictures of bodies, motions, PLY/OBJ meshes and point clouds",
+    ),
+    "demo": (
+        "fite.demo.commands",
+        "the embedded default end to end: Anny body, 3 synthetic outfits, stages 0-2, evaluation, report",
     ),
 }
 

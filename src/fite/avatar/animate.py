@@ -132,32 +132,43 @@ def animate_sequence(model: AvatarModel, g: Tensor, sd: SubjectData, poses: Tens
 
 def evaluate_frames(model: AvatarModel, g: Tensor, sd: SubjectData, frames: list[TrainFrame], *,
                     num_samples: int = 200_000, max_frames: int | None = None, seed: int = 0,
-                    poisson=None) -> dict:
+                    poisson=None, minimal_body: bool = False) -> dict:
     """Paper-protocol Chamfer (Poisson meshes, bbox-normalised, method §5) of avatar and base.
+
+    The ground truth's Poisson mesh is built once per frame and shared by every method measured.
 
     Args:
         frames: the subject's test frames (points with translation removed; it is re-added).
         max_frames: evaluate only the first frames (evenly spaced) when set.
+        poisson: PoissonSettings of every mesh (None: the default).
+        minimal_body: also measure the naked body posed by LBS (``chamfer_minimal``, ``cos_minimal``).
 
     Returns:
-        dict with per-frame lists ``chamfer``, ``chamfer_base``, ``cos``, ``cos_base`` and their means.
+        dict with per-frame lists ``chamfer``, ``chamfer_base``, ``cos``, ``cos_base`` (and the minimal
+        body's) and their means.
     """
-    from fite.eval import paper_metrics_points
+    from fite.eval import PoissonSettings, closed_poisson_mesh, paper_metrics
 
+    poisson = poisson or PoissonSettings()
     if max_frames and len(frames) > max_frames:
         frames = [frames[i] for i in np.linspace(0, len(frames) - 1, max_frames).round().astype(int)]
     poses = torch.stack([f.pose for f in frames])
     transl = torch.stack([f.transl for f in frames])
     pred = predict(model, g, sd, poses, transl)
     base = predict(model, g, sd, poses, transl, base=True)
-    res: dict[str, list] = {"frames": [], "chamfer": [], "chamfer_base": [], "cos": [], "cos_base": []}
+    keys = ["chamfer", "chamfer_base", "cos", "cos_base"] + (["chamfer_minimal", "cos_minimal"] if minimal_body else [])
+    res: dict[str, list] = {"frames": [], **{k: [] for k in keys}}
+    faces = sd.body.faces.cpu().numpy()
     for t, fr in enumerate(frames):
-        gt = (fr.points + fr.transl).numpy()
-        gt_n = fr.normals.numpy()
-        kw = {"num_samples": num_samples, "rng": seed, "poisson": poisson}
+        kw = {"num_samples": num_samples, "rng": seed}
         try:
-            m = paper_metrics_points(gt, gt_n, pred.x[t].numpy(), pred.n[t].numpy(), **kw)
-            mb = paper_metrics_points(gt, gt_n, base.x[t].numpy(), base.n[t].numpy(), **kw)
+            gt = closed_poisson_mesh((fr.points + fr.transl).numpy(), fr.normals.numpy(), poisson)
+            m = paper_metrics(*gt, *closed_poisson_mesh(pred.x[t].numpy(), pred.n[t].numpy(), poisson), **kw)
+            mb = paper_metrics(*gt, *closed_poisson_mesh(base.x[t].numpy(), base.n[t].numpy(), poisson), **kw)
+            if minimal_body:
+                with torch.no_grad():
+                    v = (sd.body.posed_vertices(fr.pose.double()) + fr.transl.double()).cpu().numpy()
+                mm = paper_metrics(*gt, v, faces, **kw)
         except MeshError as e:  # e.g. an untrained avatar whose Poisson mesh is not watertight
             log.warning("%s: frame %s not evaluated (%s)", sd.name, fr.name, e)
             continue
@@ -166,6 +177,9 @@ def evaluate_frames(model: AvatarModel, g: Tensor, sd: SubjectData, frames: list
         res["chamfer_base"].append(mb.chamfer)
         res["cos"].append(m.cos_sim)
         res["cos_base"].append(mb.cos_sim)
-    for k in ("chamfer", "chamfer_base", "cos", "cos_base"):
+        if minimal_body:
+            res["chamfer_minimal"].append(mm.chamfer)
+            res["cos_minimal"].append(mm.cos_sim)
+    for k in keys:
         res[f"mean_{k}"] = float(np.mean(res[k])) if res[k] else float("nan")
     return res

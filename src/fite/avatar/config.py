@@ -145,6 +145,22 @@ def cpu_small() -> AvatarConfig:
     )
 
 
+def demo() -> AvatarConfig:
+    """``fite demo``: 64² posmaps, 10k points, cpu-small widths; a few minutes for 3 subjects."""
+    return dataclasses.replace(cpu_small(), posmap_size=64, scan_points=5000, epochs=40,
+                               normal_start_epoch=24, decay_start=24, checkpoint_every=100,
+                               preview_every=0)
+
+
+def smoke() -> AvatarConfig:
+    """``fite demo --preset tiny`` (CI): 32² posmaps, 2000 points, narrow networks."""
+    return AvatarConfig(
+        posmap_size=32, num_points=2000, scan_points=2000, nf=4, c_pose=16, c_geom=16, hidden=64,
+        corrector_hidden=16, epochs=100, batch_size=4, normal_start_epoch=60, decay_start=60,
+        checkpoint_every=100, log_every=5, preview_every=0, fit_iterations=20,
+    )
+
+
 def tiny() -> AvatarConfig:
     """Test-only settings: seconds per run on tiny subjects."""
     return AvatarConfig(
@@ -154,7 +170,7 @@ def tiny() -> AvatarConfig:
     )
 
 
-PRESETS = {"paper": paper, "cpu-small": cpu_small, "tiny": tiny}
+PRESETS = {"paper": paper, "cpu-small": cpu_small, "demo": demo, "smoke": smoke, "tiny": tiny}
 
 
 def preset(name: str) -> AvatarConfig:

@@ -15,11 +15,12 @@ from fite.eval.metrics import (
     paper_metrics_points,
     point_metrics,
 )
-from fite.eval.poisson import PoissonSettings, poisson_mesh
+from fite.eval.poisson import PoissonSettings, closed_poisson_mesh, poisson_mesh
 
 __all__ = [
     "PoissonSettings",
     "poisson_mesh",
+    "closed_poisson_mesh",
     "PaperMetrics",
     "PointMetrics",
     "paper_metrics",

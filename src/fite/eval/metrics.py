@@ -302,7 +302,8 @@ def paper_metrics_points(
     """Poisson-mesh a GT and a predicted oriented point cloud, then ``paper_metrics`` (method §5).
 
     The published script compares ``*_poisson.ply`` meshes whose settings are not published; ``poisson``
-    (a ``fite.eval.poisson.PoissonSettings``) defaults to that module's default.
+    (a ``fite.eval.poisson.PoissonSettings``) defaults to that module's default. A mesh that does not
+    close is retried with a larger reconstruction cube (``closed_poisson_mesh``).
 
     Args:
         gt_points: (N, 3) float GT points.
@@ -315,14 +316,17 @@ def paper_metrics_points(
     Returns:
         PaperMetrics of the two Poisson meshes.
     """
-    from fite.eval.poisson import poisson_mesh  # written alongside this module
+    from fite.eval.poisson import (  # written alongside this module
+        PoissonSettings,
+        closed_poisson_mesh,
+    )
 
     meshes = []
     for name, p, n in (("gt", gt_points, gt_normals), ("pred", pred_points, pred_normals)):
         dims: dict[str, int] = {}
         p = _points(f"{name}_points", p, dims=dims)
         n = _points(f"{name}_normals", n, dims=dims)
-        meshes.append(poisson_mesh(p, n) if poisson is None else poisson_mesh(p, n, poisson))
+        meshes.append(closed_poisson_mesh(p, n, poisson or PoissonSettings()))
     return paper_metrics(
         *meshes[0],
         *meshes[1],

@@ -13,6 +13,7 @@ This module is a leaf: it imports only numpy, pymeshlab, trimesh, ``fite._util``
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from dataclasses import dataclass
 
@@ -123,6 +124,39 @@ def poisson_mesh(
     if settings.keep_largest_component:
         v, f = _largest_component(v, f)
     return _check_closed(v, f, settings.depth)
+
+
+GROWN_SCALES = (1.3, 1.6)
+"""Reconstruction-cube scales tried after a surface that did not close (see ``closed_poisson_mesh``)."""
+
+
+def closed_poisson_mesh(
+    points: np.ndarray,
+    normals: np.ndarray,
+    settings: PoissonSettings = PoissonSettings(),
+    *,
+    scales: tuple[float, ...] = GROWN_SCALES,
+) -> tuple[np.ndarray, np.ndarray]:
+    """``poisson_mesh``, retried with a larger reconstruction cube while the surface does not close.
+
+    Poisson closes an open hem (a skirt's, or a predicted point cloud's) with a dome that can bulge out
+    of the cube (``scale`` × the points' extent); marching cubes then leaves boundary edges there. A
+    larger cube (coarser cells, same depth) contains the dome. Measured on CMU frames of the long
+    dress: every frame that failed at 1.1 closed at 1.3 or 1.6.
+
+    Raises:
+        MeshError: when no scale gives a closed mesh (the last attempt's error).
+    """
+    tries = [settings] + [dataclasses.replace(settings, scale=s) for s in scales if s > settings.scale]
+    for i, s in enumerate(tries):
+        try:
+            return poisson_mesh(points, normals, s)
+        except MeshError as e:
+            if i + 1 == len(tries):
+                raise
+            log.debug("Poisson at scale %.2f did not close (%s); retrying at %.2f", s.scale, e,
+                      tries[i + 1].scale)
+    raise AssertionError("unreachable")
 
 
 def _run_pymeshlab(

@@ -178,6 +178,21 @@ def cpu_small() -> TemplateConfig:
     )
 
 
+def demo() -> TemplateConfig:
+    """``fite demo``: the cpu-small network and batch, 600 steps, 128³ extraction (~1.5 min per outfit)."""
+    return dataclasses.replace(cpu_small(), steps=600, resolution=128, coarse_resolution=32,
+                               num_points=10_000, checkpoint_every=200)
+
+
+def smoke() -> TemplateConfig:
+    """``fite demo --preset tiny`` (CI): a 4×64 network, 1500 steps (~8 ms each), 64³ extraction."""
+    return TemplateConfig(
+        width=64, depth=4, skip_layer=2, batch_size=2, points_per_frame=500, global_points_per_frame=60,
+        global_scale=1.2, pool_points=4000, hand_points=100, hand_pool=5000, steps=1500,
+        checkpoint_every=500, log_every=50, resolution=64, coarse_resolution=16, num_points=2000,
+    )
+
+
 def tiny() -> TemplateConfig:
     """Test-only: a few seconds end to end on a tiny body."""
     return TemplateConfig(
@@ -199,7 +214,7 @@ def tiny() -> TemplateConfig:
     )
 
 
-PRESETS = {"paper": paper, "cpu-small": cpu_small, "tiny": tiny}
+PRESETS = {"paper": paper, "cpu-small": cpu_small, "demo": demo, "smoke": smoke, "tiny": tiny}
 
 
 def preset(name: str, **overrides) -> TemplateConfig:

@@ -34,7 +34,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="interpolation: every k-th frame trains, the rest test; extrapolation: test on "
                         "--test-motion")
     p.add_argument("--every", type=int, default=2, help="k of the interpolation split (default 2)")
-    p.add_argument("--test-motion", metavar="FILE|NAME", help="BVH, motion .npz or procedural name to test on")
+    p.add_argument("--test-motion", metavar="FILE|NAME", help="BVH, motion .npz or procedural name to test on (extrapolation: the test split; "
+                   "interpolation: an extra extrapolation/ split)")
     p.add_argument("--test-frames", type=int, metavar="N", help="test frames of --test-motion (default --frames)")
     for key in PHENOTYPE_KEYS:
         p.add_argument(f"--{key}", type=float, help=f"Anny phenotype {key} (default: the adult default)")
@@ -57,8 +58,6 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--poisson-depth {args.poisson_depth}: expected an integer in 4..12")
     if args.split == "extrapolation" and not args.test_motion:
         raise ConfigError("--split extrapolation needs --test-motion FILE|NAME")
-    if args.test_motion and args.split != "extrapolation":
-        raise ConfigError("--test-motion is only used with --split extrapolation")
     outfit = ",".join(args.outfit)
     if len(args.outfit) > 1 and not all(o.endswith(".mhclo") for o in args.outfit):
         raise ConfigError(f"--outfit {' '.join(args.outfit)}: several garments must all be .mhclo files")

@@ -6,7 +6,8 @@
 scanned and closed the same way, plus the raw posed garments), ``subject.json`` (every setting and the
 split) and ``preview.png`` (front and side views of a few scans). Splits: ``interpolation`` takes
 every ``every``-th of the chosen frames for training and the others for testing (as the paper does
-for ReSynth); ``extrapolation`` trains on the motion and tests on ``test_motion``. ``frames=N`` takes N
+for ReSynth), and with a ``test_motion`` adds ``extrapolation/`` frames of it; ``extrapolation`` trains
+on the motion and tests on ``test_motion`` (in ``test/``). ``frames=N`` takes N
 frames evenly spread over the whole motion (first and last included). Frames run in ``workers``
 spawned processes (each builds the body and outfit once), are written atomically and are skipped
 when already present (``fresh`` deletes them first). Each worker also measures the frame
@@ -142,7 +143,11 @@ def _jobs(seq, test_seq, split: str, every: int, frames, test_frames) -> list[tu
     if split == "interpolation":
         if every < 2:
             raise ConfigError(f"--every {every}: expected an integer ≥ 2 (1 would leave no test frame)")
-        return [("train" if i % every == 0 else "test", f"{s:05d}", int(s), False) for i, s in enumerate(idx)]
+        jobs = [("train" if i % every == 0 else "test", f"{s:05d}", int(s), False) for i, s in enumerate(idx)]
+        if test_seq is not None:  # a second test set on another motion
+            jobs += [("extrapolation", f"{s:05d}", int(s), True)
+                     for s in pick_frames(test_seq.num_frames, test_frames or frames)]
+        return jobs
     if split != "extrapolation":
         raise ConfigError(f"--split {split!r}: expected interpolation or extrapolation")
     if test_seq is None:
@@ -412,7 +417,7 @@ def generate_subject(out_dir: str | os.PathLike, *, phenotype: dict | None = Non
     info["failed_last_run"] = failed
     Subject(out).write_info(info)
     if preview:
-        paths = sorted(Subject(out).frame_paths("train") + Subject(out).frame_paths("test"),
+        paths = sorted(Subject(out).frame_paths("train") + Subject(out).frame_paths("test"),  # one motion
                        key=lambda p: (p.stem, p.parent.name))  # in motion order
         if paths:
             _preview(out, paths)

@@ -1,0 +1,55 @@
+"""``fite evaluate``: paper-protocol metrics of a trained run (the work is in :mod:`fite.avatar.evaluate`)."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import torch
+
+from fite.data.subject import SPLITS
+
+__all__ = ["HELP", "add_arguments", "run"]
+
+HELP = ("paper-protocol metrics of a trained run: per-frame CSV, markdown table "
+        "(avatar vs LBS-posed template), error renders")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """Arguments of ``fite evaluate`` (the common flags come from the CLI's common parser)."""
+    p.add_argument("run", type=Path, help="trained run folder (runs/<name>)")
+    p.add_argument("--split", choices=SPLITS, default="test",
+                   help="frames to evaluate (default test)")
+    p.add_argument("--frames", type=int, metavar="N",
+                   help="at most N frames per subject, evenly spaced (default all)")
+    p.add_argument("--poisson-depth", type=int, default=9,
+                   help="Poisson octree depth of the evaluation meshes (default 9, the paper protocol)")
+    p.add_argument("--samples", type=int, default=200_000,
+                   help="surface samples per mesh (default 200000, the paper protocol)")
+    p.add_argument("--out", type=Path, help="report folder (default <run>/report)")
+    p.add_argument("--minimal-body", action="store_true",
+                   help="also measure the naked body posed by LBS (a third table row)")
+    p.add_argument("--views", default="front", help="views of the error renders, e.g. front,side")
+    p.add_argument("--threads", type=int, help="torch threads")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Evaluate, print the markdown table and the written paths; 0 on success."""
+    from fite.avatar.evaluate import evaluate_run
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    t0 = time.perf_counter()
+    res = evaluate_run(args.run, split=args.split, max_frames=args.frames,
+                       poisson_depth=args.poisson_depth, num_samples=args.samples, out_dir=args.out,
+                       seed=args.seed, views=[v for v in args.views.split(",") if v.strip()],
+                       minimal_body=args.minimal_body, progress=not args.no_progress)
+    n = sum(len(s.frames) for s in res.subjects)
+    skipped = f", {res.skipped} skipped (Poisson mesh failed)" if res.skipped else ""
+    lines = [res.table, f"fite evaluate: {n} frame(s) of {len(res.subjects)} subject(s) on split "
+             f"{res.split} in {time.perf_counter() - t0:.1f} s{skipped}"]
+    lines += [f"  wrote {path}" for path in res.paths.values()]
+    # A command prints its result, as fite.*.commands do (pyproject allows print only there by name).
+    print("\n".join(lines))  # noqa: T201
+    return 0

@@ -1,0 +1,208 @@
+"""``fite demo``: the embedded default end to end, offline (issue 8, Deliver 3).
+
+Anny adult body → three embedded outfits scanned on a procedural walk (interpolation split) plus a
+squat (extrapolation test) → stage 0 (one skinning field, shared by the subjects: same body) → stage 1
+(a template per outfit) → stage 2 (one avatar for all outfits) → animation → paper-protocol
+evaluation → ``report/index.md``. Every stage runs as its own ``fite`` command in a child process, so
+its memory is returned before the next starts and its peak RSS is measured by the kernel
+(``os.wait4``). A finished stage leaves ``stages/<stage>.json`` (time, peak memory, the command lines);
+re-running skips it, ``--fresh`` starts over.
+
+Layout of ``runs/demo/``: ``demo.yaml`` (the resolved FiteConfig), ``data/<outfit>/`` (subjects, with
+their ``fite/`` artefacts: skinning field, template), the avatar run itself (``config.yaml``,
+``checkpoints/``, ``log.jsonl``, ``outputs/``), ``stages/`` and ``report/``.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import shutil
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from fite._util.io import atomic_write
+from fite.config import STAGES, FiteConfig, to_dict
+from fite.errors import ConfigError, FiteError
+
+log = logging.getLogger(__name__)
+
+__all__ = ["StageRecord", "DemoResult", "run_demo", "stage_commands"]
+
+CONFIG_FILE = "demo.yaml"
+
+
+class StageFailed(FiteError):
+    """A stage's command exited with an error (its own message is on stderr above)."""
+
+
+@dataclass
+class StageRecord:
+    """What one stage took (seconds, peak RSS in GB of its largest process) and ran."""
+
+    name: str
+    seconds: float
+    peak_rss_gb: float
+    commands: list[list[str]]
+    skipped: bool = False
+
+
+@dataclass
+class DemoResult:
+    root: Path
+    stages: list[StageRecord] = field(default_factory=list)
+    report: Path | None = None
+
+    @property
+    def total_seconds(self) -> float:
+        return float(sum(s.seconds for s in self.stages))
+
+    @property
+    def peak_rss_gb(self) -> float:
+        return max((s.peak_rss_gb for s in self.stages), default=0.0)
+
+
+def _fite(*args) -> list[str]:
+    return [sys.executable, "-m", "fite", *[str(a) for a in args]]
+
+
+def stage_commands(cfg: FiteConfig, root: Path, *, seed: int = 0, progress: bool = True
+                   ) -> dict[str, list[list[str]]]:
+    """The ``fite`` command lines of every stage (the skinning copies and the report are done here)."""
+    s, data = cfg.synth, root / "data"
+    quiet = [] if progress else ["--no-progress"]
+    common = ["--seed", seed, *quiet]
+    subjects = [data / o for o in s.outfits]
+    ev = cfg.evaluation
+    cmds: dict[str, list[list[str]]] = {
+        "body": [_fite("body", "--out", data / "body.npz", *common),
+                 _fite("render", data / "body.npz", "--views", "front,side", "--size", 320,
+                       "--out", root / "report" / "body.png", *common)],
+        "synth": [_fite("synth", "--out", data / o, "--outfit", o, "--procedural", s.motion,
+                        "--seconds", s.seconds, "--frames", s.frames, "--split", "interpolation",
+                        "--every", s.every, "--test-motion", s.test_motion, "--test-frames", s.test_frames,
+                        "--poisson-depth", s.poisson_depth, "--points", s.points, "--views", s.views,
+                        "--pixel-mm", s.pixel_mm, "--workers", s.workers, *common)
+                  for o in s.outfits],
+        "skinning": [_fite("skinning", subjects[0], "--resolution", cfg.skinning.resolution,
+                           "--leg-angle", cfg.skinning.leg_angle_deg, *common)],
+        "template": [_fite("template", p, "--preset", cfg.template_preset, "--resume", *common)
+                     for p in subjects],
+        "train": [_fite("train", root, "--subjects", *subjects, "--preset", cfg.avatar_preset,
+                        "--resume", *common)],
+        "animate": [_fite("animate", root, "--subject", o, "--out", root / "outputs" / f"animate-{o}",
+                          *common) for o in s.outfits],
+        "evaluate": [_fite("evaluate", root, "--split", split, "--poisson-depth", ev.poisson_depth,
+                           "--samples", ev.samples, *(["--frames", ev.frames] if ev.frames else []),
+                           "--minimal-body", *common)
+                     for split in ev.splits],
+        "report": [],
+    }
+    return cmds
+
+
+def _run_child(cmd: list[str], env: dict) -> float:
+    """Run one command; returns the peak RSS (GB) of it and its waited-for children."""
+    log.info("$ %s", " ".join(Path(cmd[0]).name if i == 0 else c for i, c in enumerate(cmd)))
+    proc = subprocess.Popen(cmd, env=env)
+    try:
+        _, status, usage = os.wait4(proc.pid, 0)
+    except KeyboardInterrupt:
+        proc.terminate()
+        raise
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    if proc.returncode != 0:
+        raise StageFailed(f"`{' '.join(cmd[2:5])} …` exited with status {proc.returncode}")
+    return usage.ru_maxrss / 1024**2  # KiB → GB
+
+
+def _share_skinning(cfg: FiteConfig, root: Path) -> None:
+    """Copy the first subject's skinning field to the others: one solve per body (same body hash)."""
+    from fite.data import Subject
+
+    first = Subject(root / "data" / cfg.synth.outfits[0])
+    for o in cfg.synth.outfits[1:]:
+        other = Subject(root / "data" / o)
+        if other.body.hash != first.body.hash:
+            raise ConfigError(f"{other.body_path}: body hash {other.body.hash} differs from "
+                              f"{first.body_path} ({first.body.hash}); expected one body for every outfit")
+        other.artefact_dir.mkdir(parents=True, exist_ok=True)
+        for src in first.artefact_dir.glob("skinning*"):
+            shutil.copyfile(src, other.artefact_dir / src.name)
+
+
+def _prepare_root(cfg: FiteConfig, root: Path, fresh: bool) -> None:
+    import yaml
+
+    record = root / CONFIG_FILE
+    if root.exists() and any(root.iterdir()):
+        if not record.is_file():
+            raise ConfigError(f"{root}: exists and is not a fite demo folder (no {CONFIG_FILE}); "
+                              "choose another --out")
+        old = yaml.safe_load(record.read_text()) or {}
+        if fresh:
+            shutil.rmtree(root)
+        elif old.get("preset") != cfg.preset:
+            raise ConfigError(f"{record}: made with preset {old.get('preset')!r}, not {cfg.preset!r}; "
+                              "use --fresh to start over")
+    root.mkdir(parents=True, exist_ok=True)
+    with atomic_write(record, "w") as f:
+        yaml.safe_dump(to_dict(cfg), f, sort_keys=False)
+
+
+def run_demo(cfg: FiteConfig, root: str | os.PathLike, *, seed: int = 0, fresh: bool = False,
+             progress: bool = True, stop_after: str | None = None,
+             echo: Callable[[str], None] = log.info) -> DemoResult:
+    """Run (or finish) the demo in ``root``; returns per-stage times and peak memory.
+
+    ``echo`` receives one line per stage start and end (the command prints them).
+
+    Raises:
+        ConfigError: ``root`` belongs to something else or to another preset (without ``fresh``).
+        StageFailed: a stage's command failed (finished stages stay; a re-run continues there).
+    """
+    from fite.demo.report import write_report
+
+    cfg.validate()
+    root = Path(root)
+    if stop_after is not None and stop_after not in STAGES:
+        raise ConfigError(f"--stop-after {stop_after!r}: expected one of {', '.join(STAGES)}")
+    _prepare_root(cfg, root, fresh)
+    (root / "stages").mkdir(exist_ok=True)
+    (root / "report").mkdir(exist_ok=True)
+    commands = stage_commands(cfg, root, seed=seed, progress=progress)
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    result = DemoResult(root)
+    for name in STAGES:
+        marker = root / "stages" / f"{name}.json"
+        if marker.is_file():
+            rec = StageRecord(**{**json.loads(marker.read_text()), "skipped": True})
+            result.stages.append(rec)
+            echo(f"fite demo: {name}: done before ({rec.seconds / 60:.1f} min); skipped")
+        else:
+            echo(f"fite demo: {name} …")
+            t0, peak = time.perf_counter(), 0.0
+            for cmd in commands[name]:
+                peak = max(peak, _run_child(cmd, env))
+            if name == "skinning":
+                _share_skinning(cfg, root)
+            if name == "report":
+                result.report = write_report(cfg, root, result.stages)
+            rec = StageRecord(name, time.perf_counter() - t0, peak,
+                              [[Path(c[0]).name, *c[1:]] for c in commands[name]])
+            with atomic_write(marker, "w") as f:
+                json.dump({k: v for k, v in rec.__dict__.items() if k != "skipped"}, f, indent=1)
+            result.stages.append(rec)
+            budget = cfg.budget_minutes.get(name)
+            echo(f"fite demo: {name}: {rec.seconds / 60:.2f} min" + (f" (budget {budget:g})" if budget else "")
+                 + f", peak RSS {peak:.2f} GB")
+        if name == stop_after:
+            break
+    if result.report is None and (root / "report" / "index.md").is_file():
+        result.report = root / "report" / "index.md"
+    return result

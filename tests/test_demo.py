@@ -1,0 +1,82 @@
+"""``fite demo``: presets and budgets, command lines, picture checks, and the tiny preset end to end."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fite.cli import build_parser
+from fite.config import PRESETS, STAGES, preset, to_dict
+from fite.demo.pipeline import run_demo, stage_commands
+from fite.demo.report import foreground_fraction
+from fite.errors import ConfigError
+
+
+def test_presets_validate_and_budgets():
+    for name in PRESETS:
+        cfg = preset(name)
+        assert cfg.preset == name
+        assert to_dict(cfg)["synth"]["outfits"] == list(cfg.synth.outfits)
+    assert preset("demo").budget_total <= 15.0
+    assert preset("tiny").budget_total <= 3.0
+    assert set(preset("demo").budget_minutes) == set(STAGES)
+    with pytest.raises(ConfigError, match="expected one of"):
+        preset("huge")
+
+
+def test_stage_commands_parse(tmp_path):
+    """Every command line the demo runs is accepted by the fite parser (flags and choices)."""
+    parser = build_parser()
+    for name, cmds in stage_commands(preset("demo"), tmp_path).items():
+        for cmd in cmds:
+            assert cmd[1:3] == ["-m", "fite"]
+            args = parser.parse_args(cmd[3:])
+            assert args.command == cmd[3], name
+
+
+def test_foreground_fraction():
+    img = np.full((100, 100, 3), 255, np.uint8)
+    assert foreground_fraction(img) == 0.0
+    img[20:70, 10:60] = (40, 80, 120)
+    assert foreground_fraction(img) == pytest.approx(0.25)
+    dark = np.zeros((50, 80, 3), np.uint8)
+    dark[:, 40:] = 200  # the border's most common colour is the background, whatever it is
+    assert foreground_fraction(dark) == pytest.approx(0.5)
+
+
+def test_refuses_foreign_folder(tmp_path):
+    (tmp_path / "notes.txt").write_text("mine")
+    with pytest.raises(ConfigError, match="not a fite demo folder"):
+        run_demo(preset("tiny"), tmp_path)
+    assert (tmp_path / "notes.txt").read_text() == "mine"  # nothing lost
+
+
+@pytest.mark.slow
+def test_demo_tiny_end_to_end(tmp_path):
+    """CI smoke test: every stage runs, metrics are finite, the avatar beats the naked body per outfit."""
+    from fite.cli import main
+
+    root = tmp_path / "demo"
+    assert main(["demo", "--preset", "tiny", "--out", str(root), "--no-progress"]) == 0
+    for stage in STAGES:
+        assert (root / "stages" / f"{stage}.json").is_file(), stage
+    rep = root / "report"
+    index = (rep / "index.md").read_text()
+    for split in preset("tiny").evaluation.splits:
+        m = json.loads((rep / f"metrics_{split}.json").read_text())
+        for outfit in preset("tiny").synth.outfits:
+            s = m["subjects"][outfit]
+            vals = [s["mean_chamfer_x1e5"], s["mean_cos_sim"], s["mean_base_chamfer_x1e5"],
+                    s["mean_minimal_chamfer_x1e5"]]
+            assert all(math.isfinite(v) for v in vals), (split, outfit, vals)
+            assert s["mean_chamfer_x1e5"] < s["mean_minimal_chamfer_x1e5"], (split, outfit)
+        assert f"### {split}" in index
+    checks = json.loads((rep / "pictures.json").read_text())
+    assert len(checks) >= 12 and all(c["ok"] for c in checks), [c for c in checks if not c["ok"]]
+    # A re-run skips every finished stage.
+    assert main(["demo", "--preset", "tiny", "--out", str(root), "--no-progress"]) == 0
+    assert Path(rep / "pictures.png").is_file()
