@@ -105,29 +105,36 @@ def _stage_presets(template: str, avatar: str) -> dict:
 
 
 def tiny() -> FiteConfig:
-    """CI smoke test: 3 outfits × 6 frames at Poisson depth 6, 32³ skinning, seconds per stage."""
+    """CI smoke test: 3 outfits × 6 frames at Poisson depth 6, 32³ skinning, seconds per stage.
+
+    ``body`` assumes anny's cache is warm (the test suite builds it before this test); a cold build
+    adds about a minute."""
     return FiteConfig(
         preset="tiny",
         synth=SynthSettings(seconds=2.0, frames=6, test_frames=2, poisson_depth=6, points=6000,
                             views=16, pixel_mm=8.0),
         skinning=SkinningConfig(resolution=32),
         **_stage_presets("smoke", "smoke"),
-        evaluation=EvaluationSettings(frames=2, poisson_depth=7, samples=20_000),
-        budget_minutes={"body": 1.2, "synth": 0.6, "skinning": 0.1, "template": 0.5, "train": 0.3,
-                        "animate": 0.1, "evaluate": 0.1, "report": 0.1},
+        evaluation=EvaluationSettings(frames=1, poisson_depth=7, samples=20_000),
+        budget_minutes={"body": 0.3, "synth": 0.8, "skinning": 0.1, "template": 0.6, "train": 0.4,
+                        "animate": 0.2, "evaluate": 0.4, "report": 0.1},
     )
 
 
 def demo() -> FiteConfig:
-    """The main job: 3 outfits × 20 walking frames + 4 squat frames, ≤ 15 min on 2 cores."""
+    """The main job: 3 outfits × 20 walking frames + 4 squat frames, ≤ 15 min on 2 cores.
+
+    Measured on the 2-core machine (warm anny cache): body 0.1 (cold build ≈ 1.1), synth 3.8, skinning
+    0.15, templates 3 × 0.4 at 600 steps (now 1800: ≈ 3 × 1), training 2.6, animation 0.2, evaluation
+    2 × 1.3 at 3 frames (now 2), report 0.01 minutes."""
     return FiteConfig(
         preset="demo",
         synth=SynthSettings(frames=20, test_frames=4, poisson_depth=8, points=20_000),
         skinning=SkinningConfig(resolution=128),
         **_stage_presets("demo", "demo"),
-        evaluation=EvaluationSettings(frames=3, poisson_depth=8, samples=100_000),
-        budget_minutes={"body": 1.5, "synth": 3.5, "skinning": 0.5, "template": 4.5, "train": 3.0,
-                        "animate": 0.3, "evaluate": 1.0, "report": 0.2},
+        evaluation=EvaluationSettings(frames=2, poisson_depth=8, samples=100_000),
+        budget_minutes={"body": 1.3, "synth": 4.0, "skinning": 0.3, "template": 3.5, "train": 3.0,
+                        "animate": 0.5, "evaluate": 2.0, "report": 0.1},
     )
 
 

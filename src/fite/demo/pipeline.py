@@ -3,9 +3,9 @@
 Anny adult body → three embedded outfits scanned on a procedural walk (interpolation split) plus a
 squat (extrapolation test) → stage 0 (one skinning field, shared by the subjects: same body) → stage 1
 (a template per outfit) → stage 2 (one avatar for all outfits) → animation → paper-protocol
-evaluation → ``report/index.md``. Every stage runs as its own ``fite`` command in a child process, so
-its memory is returned before the next starts and its peak RSS is measured by the kernel
-(``os.wait4``). A finished stage leaves ``stages/<stage>.json`` (time, peak memory, the command lines);
+evaluation → ``report/index.md``. Every stage runs its ``fite`` commands in one child process
+(:mod:`fite.demo.stage`), so its memory is returned before the next starts and its peak RSS is
+measured by the kernel (``os.wait4``). A finished stage leaves ``stages/<stage>.json`` (time, peak memory, the command lines);
 re-running skips it, ``--fresh`` starts over.
 
 Layout of ``runs/demo/``: ``demo.yaml`` (the resolved FiteConfig), ``data/<outfit>/`` (subjects, with
@@ -68,7 +68,8 @@ class DemoResult:
 
 
 def _fite(*args) -> list[str]:
-    return [sys.executable, "-m", "fite", *[str(a) for a in args]]
+    """A ``fite`` command line (without the program name)."""
+    return [str(a) for a in args]
 
 
 def stage_commands(cfg: FiteConfig, root: Path, *, seed: int = 0, progress: bool = True
@@ -82,7 +83,9 @@ def stage_commands(cfg: FiteConfig, root: Path, *, seed: int = 0, progress: bool
     cmds: dict[str, list[list[str]]] = {
         "body": [_fite("body", "--out", data / "body.npz", *common),
                  _fite("render", data / "body.npz", "--views", "front,side", "--size", 320,
-                       "--out", root / "report" / "body.png", *common)],
+                       "--out", root / "report" / "body.png", *common),
+                 _fite("motion", "--procedural", s.motion, "--seconds", s.seconds, "--body", data / "body.npz",
+                       "--out", data / f"{s.motion}.npz", *common)],
         "synth": [_fite("synth", "--out", data / o, "--outfit", o, "--procedural", s.motion,
                         "--seconds", s.seconds, "--frames", s.frames, "--split", "interpolation",
                         "--every", s.every, "--test-motion", s.test_motion, "--test-frames", s.test_frames,
@@ -95,8 +98,9 @@ def stage_commands(cfg: FiteConfig, root: Path, *, seed: int = 0, progress: bool
                      for p in subjects],
         "train": [_fite("train", root, "--subjects", *subjects, "--preset", cfg.avatar_preset,
                         "--resume", *common)],
-        "animate": [_fite("animate", root, "--subject", o, "--out", root / "outputs" / f"animate-{o}",
-                          *common) for o in s.outfits],
+        "animate": [_fite("animate", root, "--subject", o, "--motion", data / f"{s.motion}.npz",
+                          "--frames", 40, "--out", root / "outputs" / f"animate-{o}", *common)
+                    for o in s.outfits],
         "evaluate": [_fite("evaluate", root, "--split", split, "--poisson-depth", ev.poisson_depth,
                            "--samples", ev.samples, *(["--frames", ev.frames] if ev.frames else []),
                            "--minimal-body", *common)
@@ -106,10 +110,9 @@ def stage_commands(cfg: FiteConfig, root: Path, *, seed: int = 0, progress: bool
     return cmds
 
 
-def _run_child(cmd: list[str], env: dict) -> float:
-    """Run one command; returns the peak RSS (GB) of it and its waited-for children."""
-    log.info("$ %s", " ".join(Path(cmd[0]).name if i == 0 else c for i, c in enumerate(cmd)))
-    proc = subprocess.Popen(cmd, env=env)
+def _run_stage(cmds: list[list[str]], env: dict) -> float:
+    """Run a stage's commands in one child process; returns the peak RSS (GB) of it and its children."""
+    proc = subprocess.Popen([sys.executable, "-m", "fite.demo.stage", json.dumps(cmds)], env=env)
     try:
         _, status, usage = os.wait4(proc.pid, 0)
     except KeyboardInterrupt:
@@ -117,7 +120,8 @@ def _run_child(cmd: list[str], env: dict) -> float:
         raise
     proc.returncode = os.waitstatus_to_exitcode(status)
     if proc.returncode != 0:
-        raise StageFailed(f"`{' '.join(cmd[2:5])} …` exited with status {proc.returncode}")
+        raise StageFailed(f"a command of the stage ({', '.join(' '.join(c[:2]) for c in cmds)}) exited "
+                          f"with status {proc.returncode}; re-run to continue from there")
     return usage.ru_maxrss / 1024**2  # KiB → GB
 
 
@@ -186,15 +190,13 @@ def run_demo(cfg: FiteConfig, root: str | os.PathLike, *, seed: int = 0, fresh: 
             echo(f"fite demo: {name}: done before ({rec.seconds / 60:.1f} min); skipped")
         else:
             echo(f"fite demo: {name} …")
-            t0, peak = time.perf_counter(), 0.0
-            for cmd in commands[name]:
-                peak = max(peak, _run_child(cmd, env))
+            t0 = time.perf_counter()
+            peak = _run_stage(commands[name], env) if commands[name] else 0.0
             if name == "skinning":
                 _share_skinning(cfg, root)
             if name == "report":
                 result.report = write_report(cfg, root, result.stages)
-            rec = StageRecord(name, time.perf_counter() - t0, peak,
-                              [[Path(c[0]).name, *c[1:]] for c in commands[name]])
+            rec = StageRecord(name, time.perf_counter() - t0, peak, [["fite", *c] for c in commands[name]])
             with atomic_write(marker, "w") as f:
                 json.dump({k: v for k, v in rec.__dict__.items() if k != "skipped"}, f, indent=1)
             result.stages.append(rec)

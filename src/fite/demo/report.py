@@ -77,7 +77,7 @@ def collect_pictures(cfg: FiteConfig, root: Path) -> list[tuple[Path, str]]:
     wanted += [(rep / f"errors_{s}.png", f"errors_{s}.png",
                 f"Predictions vs ground truth, coloured by error ({s} split)") for s in cfg.evaluation.splits]
     wanted += [(root / "outputs" / f"animate-{o}" / "animation.gif", f"animation_{o}.gif",
-                f"Animated avatar, `{o}` (test poses)") for o in outfits]
+                f"Animated avatar, `{o}` ({cfg.synth.motion}, 40 frames)") for o in outfits]
     found = []
     for src, name, caption in wanted:
         if src.is_file():

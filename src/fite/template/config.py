@@ -179,9 +179,10 @@ def cpu_small() -> TemplateConfig:
 
 
 def demo() -> TemplateConfig:
-    """``fite demo``: the cpu-small network and batch, 600 steps, 128³ extraction (~1.5 min per outfit)."""
-    return dataclasses.replace(cpu_small(), steps=600, resolution=128, coarse_resolution=32,
-                               num_points=10_000, checkpoint_every=200)
+    """``fite demo``: the cpu-small network and batch, 1800 steps (~26 ms each on 2 cores), 128³ extraction;
+    about a minute per outfit."""
+    return dataclasses.replace(cpu_small(), steps=1800, resolution=128, coarse_resolution=32,
+                               num_points=10_000, checkpoint_every=600)
 
 
 def smoke() -> TemplateConfig:
