@@ -33,18 +33,29 @@ def _run(script: Path, args: list[str]) -> tuple[str, float, float, int]:
     return out, time.perf_counter() - t0, usage.ru_maxrss / 1024**2, os.waitstatus_to_exitcode(status)
 
 
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
 def _rows(text: str) -> list[list[str]]:
-    """Table lines of a script: the fixed-width rows of ``_common.row`` (not comments, not the header)."""
+    """Table lines of a script (``_common.row``: stage, case and size (both may hold spaces), device,
+    ms, items/s, ratio and any trailing facts); other lines are skipped."""
     rows = []
     for line in text.splitlines():
-        if not line.strip() or line.startswith("#") or line.startswith("stage "):
+        if not line.strip() or line.startswith("#"):
             continue
         parts = line.split()
-        if len(parts) >= 6:  # stage, case and size (both may hold spaces), device, ms, items/s, ratio
-            ratio = parts[-1] if not parts[-1].startswith("(") else " ".join(parts[-2:])
-            tail = parts[-5:-1] if parts[-1].startswith("(") else parts[-4:]
-            middle = parts[1:len(parts) - (5 if parts[-1].startswith("(") else 4)]
-            rows.append([parts[0], " ".join(middle), *tail[:3], ratio])
+        dev = [k for k in range(1, len(parts) - 2) if parts[k].split(":")[0] in ("cpu", "cuda", "mps")
+               and _is_number(parts[k + 1]) and _is_number(parts[k + 2])]
+        if not dev:
+            continue
+        k = dev[-1]
+        rows.append([parts[0], " ".join(parts[1:k]), parts[k], parts[k + 1], parts[k + 2],
+                     " ".join(parts[k + 3:]) or "-"])
     return rows
 
 

@@ -25,7 +25,7 @@ def run(args: argparse.Namespace) -> int:
     cfg = preset(args.preset)
     root = args.out or Path("runs") / args.preset
     res = run_demo(cfg, root, seed=args.seed, fresh=args.fresh, progress=not args.no_progress,
-                   stop_after=args.stop_after, echo=lambda line: print(line, flush=True))
+                   stop_after=args.stop_after, device=args.device, echo=lambda line: print(line, flush=True))
     budget = f" (budget {cfg.budget_total:g} min)" if cfg.budget_minutes else ""
     print(f"fite demo: {len(res.stages)} stages, {res.total_seconds / 60:.1f} min{budget}, "
           f"peak RSS {res.peak_rss_gb:.2f} GB; report {res.report}")

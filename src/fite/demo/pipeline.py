@@ -72,12 +72,12 @@ def _fite(*args) -> list[str]:
     return [str(a) for a in args]
 
 
-def stage_commands(cfg: FiteConfig, root: Path, *, seed: int = 0, progress: bool = True
-                   ) -> dict[str, list[list[str]]]:
+def stage_commands(cfg: FiteConfig, root: Path, *, seed: int = 0, progress: bool = True,
+                   device: str = "auto") -> dict[str, list[list[str]]]:
     """The ``fite`` command lines of every stage (the skinning copies and the report are done here)."""
     s, data = cfg.synth, root / "data"
     quiet = [] if progress else ["--no-progress"]
-    common = ["--seed", seed, *quiet]
+    common = ["--seed", seed, "--device", device, *quiet]
     subjects = [data / o for o in s.outfits]
     ev = cfg.evaluation
     cmds: dict[str, list[list[str]]] = {
@@ -160,7 +160,7 @@ def _prepare_root(cfg: FiteConfig, root: Path, fresh: bool) -> None:
 
 
 def run_demo(cfg: FiteConfig, root: str | os.PathLike, *, seed: int = 0, fresh: bool = False,
-             progress: bool = True, stop_after: str | None = None,
+             progress: bool = True, stop_after: str | None = None, device: str = "auto",
              echo: Callable[[str], None] = log.info) -> DemoResult:
     """Run (or finish) the demo in ``root``; returns per-stage times and peak memory.
 
@@ -179,7 +179,7 @@ def run_demo(cfg: FiteConfig, root: str | os.PathLike, *, seed: int = 0, fresh: 
     _prepare_root(cfg, root, fresh)
     (root / "stages").mkdir(exist_ok=True)
     (root / "report").mkdir(exist_ok=True)
-    commands = stage_commands(cfg, root, seed=seed, progress=progress)
+    commands = stage_commands(cfg, root, seed=seed, progress=progress, device=device)
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     result = DemoResult(root)
     for name in STAGES:
