@@ -47,6 +47,19 @@ def test_clean_subject_is_ok(subject, capsys):
     assert "status   OK" in capsys.readouterr().out
 
 
+def test_extrapolation_split_is_checked_as_a_test_split(subject):
+    import shutil
+
+    (subject / "extrapolation").mkdir()
+    test_frame = sorted((subject / "test").glob("*.npz"))[0]
+    shutil.copyfile(test_frame, subject / "extrapolation" / "00000.npz")
+    report = check_subject(subject)
+    assert report.ok and report.frames["extrapolation"] == 1
+    _edit(subject / "extrapolation" / "00000.npz", pose=None)
+    report = check_subject(subject)
+    assert not report.ok and any("extrapolation" in p.path and "pose" in p.message for p in report.problems)
+
+
 CASES = [
     ({"scan_n": None}, "missing field(s) scan_n; train frames need"),
     ({"scan_v": np.zeros((10, 2))}, "field 'scan_v' has shape (10, 2); expected (N, 3)"),

@@ -203,7 +203,8 @@ def test_paper_metrics_points_meshes_both_clouds(monkeypatch):
         return sphere[0] * (1.0 + 0.01 * len(calls)), sphere[1]
 
     fake = types.ModuleType("fite.eval.poisson")
-    fake.poisson_mesh = fake_poisson_mesh
+    fake.closed_poisson_mesh = fake_poisson_mesh  # the retrying entry point paper_metrics_points uses
+    fake.PoissonSettings = lambda: "default"
     monkeypatch.setitem(sys.modules, "fite.eval.poisson", fake)
     pts = np.random.default_rng(0).normal(size=(50, 3))
     m = paper_metrics_points(pts, pts, pts[:40], pts[:40], num_samples=2000, poisson="S")

@@ -220,12 +220,15 @@ def check_subject(root: str | os.PathLike, *, needs: str = "all") -> CheckReport
         report.add(body_path, "", str(e).removeprefix(f"{body_path}: "))
     for split in SPLITS:
         folder = root / split
+        if split not in REQUIRED[needs] and not folder.is_dir():
+            continue  # an optional split (extrapolation/)
         paths = sorted(folder.glob("*.npz")) if folder.is_dir() else []
         report.frames[split] = len(paths)
-        if not paths and (split == "train" or needs == "evaluate"):
+        if not paths and (split == "train" or (needs == "evaluate" and split == "test")):
             report.add(folder, "", f"no frames; the {split} split needs at least one <frame>.npz")
+        fields = REQUIRED[needs].get(split, REQUIRED[needs]["test"])  # extrapolation: a test split
         for path in paths:
-            _check_frame(report, path, split, REQUIRED[needs][split], num_joints)
+            _check_frame(report, path, split, fields, num_joints)
     if len(report.point_counts) > 1:
         counts = ", ".join(f"{n} ({k} frames)" for n, k in sorted(report.point_counts.items()))
         report.add(

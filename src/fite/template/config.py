@@ -48,8 +48,8 @@ class TemplateConfig:
     logit_scale: float = 1.0
     """Fixed factor on the output logit (1 = published). Geometric init gives a logit of about one
     per metre, so telling the ±5 mm near-hand points apart (logit ≈ ±5) needs a ~1000× sharper
-    field; Adam reaches that only after thousands of steps. Deviation (cpu-small): a factor here
-    starts the field that sharp, the same zero level set, and scales Adam's steps in logit space."""
+    field; Adam reaches that only after thousands of steps. An option (no preset sets it): a factor
+    here starts the field that sharp, the same zero level set, and scales Adam's steps in logit space."""
 
     # ---------------------------------------------------------------- correspondences (§3.5)
     init_joints: tuple[str, ...] = INIT_JOINTS
