@@ -36,3 +36,15 @@ def test_cli_end_to_end(tmp_path, tiny, capsys):
     assert "surface error" in capsys.readouterr().out
     assert _run([str(root), "--resolution", "32", "--gradient-estimator", "fite"]) == 0
     assert "surface error" in capsys.readouterr().out  # other settings: solved again
+
+
+def test_preset_sets_the_resolution(tmp_path, tiny, capsys):
+    root = tmp_path / "subj"
+    root.mkdir()
+    tiny.save(root / "body.npz")
+    assert _run([str(root), "--preset", "tiny"]) == 0  # tiny preset: 32³
+    field = load_skinning_field(root / "fite" / "skinning.npz", body=tiny, leg_angle_deg=15.0)
+    assert field.resolution == 32
+    capsys.readouterr()
+    assert _run([str(root), "--resolution", "32"]) == 0  # the same settings: up to date
+    assert "up to date" in capsys.readouterr().out

@@ -32,8 +32,11 @@ SURFACE_POINTS = 200_000  # dense surface points that define the "within 10 cm" 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("subject", type=Path, help="subject folder holding body.npz")
-    p.add_argument("--resolution", type=int, default=128,
-                   help="grid cells per axis (default 128; the published grid is 256)")
+    p.add_argument("--preset", choices=("tiny", "demo", "cpu-small", "paper"), default=None,
+                   help="take the grid resolution of this fite preset (tiny 32, demo and cpu-small 128, "
+                        "paper 256), like `fite template`/`fite train --preset`")
+    p.add_argument("--resolution", type=int, default=None,
+                   help="grid cells per axis (default 128, or the --preset's; the published grid is 256)")
     p.add_argument("--leg-angle", type=float, default=15.0, help="canonical hip spread, degrees")
     p.add_argument("--gradient-estimator", choices=ESTIMATORS, default="lstsq",
                    help="surface gradients: least squares (default) or the published estimator")
@@ -51,7 +54,12 @@ def settings_of(cfg: SkinningConfig) -> dict:
 def run(args: argparse.Namespace) -> int:
     subject = Subject(args.subject)
     body = subject.body
-    cfg = SkinningConfig(resolution=args.resolution, leg_angle_deg=args.leg_angle,
+    resolution = args.resolution
+    if resolution is None:
+        from fite.config import preset
+
+        resolution = preset(args.preset).skinning.resolution if args.preset else 128
+    cfg = SkinningConfig(resolution=resolution, leg_angle_deg=args.leg_angle,
                          gradient_estimator=args.gradient_estimator).validate()
     if cfg.resolution % 8:
         raise DataError(f"--resolution {cfg.resolution}: expected a multiple of 8")
