@@ -52,6 +52,8 @@ def test_refuses_foreign_folder(tmp_path):
     with pytest.raises(ConfigError, match="not a fite demo folder"):
         run_demo(preset("tiny"), tmp_path)
     assert (tmp_path / "notes.txt").read_text() == "mine"  # nothing lost
+    with pytest.raises(ConfigError, match="not a folder"):
+        run_demo(preset("tiny"), tmp_path / "notes.txt")
 
 
 def test_demo_tiny_end_to_end(tmp_path):

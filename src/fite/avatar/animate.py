@@ -8,6 +8,7 @@ as they are poses of the subject's body (a BVH is retargeted to it first, ``fite
 from __future__ import annotations
 
 import logging
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -22,7 +23,7 @@ from fite.errors import MeshError
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Prediction", "predict", "animate_sequence", "evaluate_frames", "render_pair"]
+__all__ = ["Prediction", "predict", "animate_sequence", "evaluate_frames", "render_pair", "spaced_frames"]
 
 
 @dataclass(frozen=True)
@@ -130,6 +131,13 @@ def animate_sequence(model: AvatarModel, g: Tensor, sd: SubjectData, poses: Tens
     return paths
 
 
+def spaced_frames(frames: Sequence[TrainFrame], max_frames: int | None) -> list[TrainFrame]:
+    """At most ``max_frames`` frames evenly spaced over the sequence (first and last kept); all if None."""
+    if not max_frames or len(frames) <= max_frames:
+        return list(frames)
+    return [frames[i] for i in np.linspace(0, len(frames) - 1, max_frames).round().astype(int)]
+
+
 def evaluate_frames(model: AvatarModel, g: Tensor, sd: SubjectData, frames: list[TrainFrame], *,
                     num_samples: int = 200_000, max_frames: int | None = None, seed: int = 0,
                     poisson=None, minimal_body: bool = False) -> dict:
@@ -150,8 +158,7 @@ def evaluate_frames(model: AvatarModel, g: Tensor, sd: SubjectData, frames: list
     from fite.eval import PoissonSettings, closed_poisson_mesh, paper_metrics
 
     poisson = poisson or PoissonSettings()
-    if max_frames and len(frames) > max_frames:
-        frames = [frames[i] for i in np.linspace(0, len(frames) - 1, max_frames).round().astype(int)]
+    frames = spaced_frames(frames, max_frames)
     poses = torch.stack([f.pose for f in frames])
     transl = torch.stack([f.transl for f in frames])
     pred = predict(model, g, sd, poses, transl)

@@ -36,7 +36,7 @@ import torch
 
 from fite._util.io import atomic_write
 from fite._util.knn import KDTree
-from fite.avatar.animate import evaluate_frames, predict
+from fite.avatar.animate import evaluate_frames, predict, spaced_frames
 from fite.avatar.model import AvatarModel, SubjectData
 from fite.avatar.train import TrainFrame, load_frames
 from fite.data import Subject
@@ -167,13 +167,6 @@ def colorbar_strip(width: int, *, height: int = 14, cmap: str = ERROR_CMAP) -> n
 
 
 # ----------------------------------------------------------------------------------- tables and files
-def spaced_frames(frames: Sequence[TrainFrame], max_frames: int | None) -> list[TrainFrame]:
-    """At most ``max_frames`` frames evenly spaced over the sequence (first and last kept); all if None."""
-    if not max_frames or len(frames) <= max_frames:
-        return list(frames)
-    return [frames[i] for i in np.linspace(0, len(frames) - 1, max_frames).round().astype(int)]
-
-
 def _fmt(x: float, digits: int) -> str:
     return "n/a" if not np.isfinite(x) else f"{x:.{digits}f}"
 

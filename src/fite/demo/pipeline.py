@@ -144,6 +144,8 @@ def _prepare_root(cfg: FiteConfig, root: Path, fresh: bool) -> None:
     import yaml
 
     record = root / CONFIG_FILE
+    if root.exists() and not root.is_dir():
+        raise ConfigError(f"{root}: exists and is not a folder; --out expects a run folder")
     if root.exists() and any(root.iterdir()):
         if not record.is_file():
             raise ConfigError(f"{root}: exists and is not a fite demo folder (no {CONFIG_FILE}); "

@@ -130,6 +130,31 @@ GROWN_SCALES = (1.3, 1.6)
 """Reconstruction-cube scales tried after a surface that did not close (see ``closed_poisson_mesh``)."""
 
 
+def grown_settings(settings: PoissonSettings, scales: tuple[float, ...] = GROWN_SCALES) -> list[PoissonSettings]:
+    """``settings`` followed by copies with each larger reconstruction-cube ``scale``."""
+    return [settings] + [dataclasses.replace(settings, scale=s) for s in scales if s > settings.scale]
+
+
+def first_closed_mesh(
+    points: np.ndarray, normals: np.ndarray, tries: list[PoissonSettings], *, log_level: int = logging.DEBUG
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """``poisson_mesh`` with each of ``tries`` in turn until one closes → (v, f, index of that try).
+
+    Raises:
+        MeshError: when none closes (the last attempt's error).
+    """
+    for i, s in enumerate(tries):
+        try:
+            v, f = poisson_mesh(points, normals, s)
+            return v, f, i
+        except MeshError as e:
+            if i + 1 == len(tries):
+                raise
+            log.log(log_level, "Poisson (depth %d, scale %.2f) did not close (%s); retrying (%d of %d)",
+                    s.depth, s.scale, e, i + 1, len(tries) - 1)
+    raise MeshError("Poisson reconstruction: no settings to try")
+
+
 def closed_poisson_mesh(
     points: np.ndarray,
     normals: np.ndarray,
@@ -147,16 +172,8 @@ def closed_poisson_mesh(
     Raises:
         MeshError: when no scale gives a closed mesh (the last attempt's error).
     """
-    tries = [settings] + [dataclasses.replace(settings, scale=s) for s in scales if s > settings.scale]
-    for i, s in enumerate(tries):
-        try:
-            return poisson_mesh(points, normals, s)
-        except MeshError as e:
-            if i + 1 == len(tries):
-                raise
-            log.debug("Poisson at scale %.2f did not close (%s); retrying at %.2f", s.scale, e,
-                      tries[i + 1].scale)
-    raise AssertionError("unreachable")
+    v, f, _ = first_closed_mesh(points, normals, grown_settings(settings, scales))
+    return v, f
 
 
 def _run_pymeshlab(

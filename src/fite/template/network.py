@@ -83,14 +83,7 @@ class OccupancyNetwork(nn.Module):
         check_shape("cond", cond, f"B {self.cond_dim}", dims={"B": x_c.shape[0]}, kind="float")
         x = x_c - self.centre.to(x_c.dtype)
         z = self.embed(cond)[:, None, :].expand(-1, x.shape[1], -1)  # (B, N, E)
-        h = x
-        for k, lin in enumerate(self.layers):
-            if k == self.skip:
-                h = torch.cat([h, z, x], dim=-1) / math.sqrt(2)
-            h = lin(h)
-            if k < len(self.layers) - 1:
-                h = self.act(h)
-        return h[..., 0] * self.logit_scale
+        return self._mlp(x, z)
 
     def flat(self, x_c: Tensor, cond: Tensor, frame: Tensor) -> Tensor:
         """Logits of points that each name their frame: (C, 3), (F, D), (C,) int64 → (C,).
@@ -99,6 +92,10 @@ class OccupancyNetwork(nn.Module):
         """
         x = x_c - self.centre.to(x_c.dtype)
         z = self.embed(cond)[frame]  # (C, E)
+        return self._mlp(x, z)
+
+    def _mlp(self, x: Tensor, z: Tensor) -> Tensor:
+        """The layers on centred points x (..., 3) with their pose embeddings z (..., E) → logits (...)."""
         h = x
         for k, lin in enumerate(self.layers):
             if k == self.skip:
@@ -106,4 +103,4 @@ class OccupancyNetwork(nn.Module):
             h = lin(h)
             if k < len(self.layers) - 1:
                 h = self.act(h)
-        return h[:, 0] * self.logit_scale
+        return h[..., 0] * self.logit_scale

@@ -410,6 +410,8 @@ def generate_subject(out_dir: str | os.PathLike, *, phenotype: dict | None = Non
     frames_done = [r for r in results if r["key"] != "fite/gt_canonical" and "error" not in r]
     timings = {k: float(sum(r["timings"].get(k, 0.0) for r in frames_done)) for k in STAGES}
     written = {s: sum(r["key"].startswith(s + "/") for r in frames_done) for s in SPLITS}
+    if not any(sp == "extrapolation" for sp, *_ in jobs):  # an optional split: listed only when made
+        written.pop("extrapolation")
     quality = {r["key"]: r["quality"] for r in frames_done if r["quality"]}
     info = Subject(out).info
     info.setdefault("quality", {}).update(quality)

@@ -28,10 +28,9 @@ import igl
 import numpy as np
 
 from fite._util.checks import check_finite, check_shape
-from fite.data.mesh_checks import boundary_edge_count, face_component_count
 from fite.data.sampling import face_areas_normals, sample_surface
 from fite.errors import ConfigError, MeshError
-from fite.eval.poisson import PoissonSettings, poisson_mesh
+from fite.eval.poisson import PoissonSettings, first_closed_mesh, grown_settings
 from fite.viz.camera import Framing, View, project
 from fite.viz.raster import rasterize_triangles
 
@@ -39,7 +38,6 @@ __all__ = ["ScannerSettings", "ScanResult", "scanner_views", "scan_visible_surfa
 
 log = logging.getLogger(__name__)
 
-POISSON_ATTEMPTS = 4
 _first_attempt: dict = {}
 """Per process: the cube-growing attempt (0-2) to start from for given Poisson settings. An outfit
 whose open hem needed a larger cube once (long dresses) mostly needs it on the next frames too, so
@@ -251,34 +249,19 @@ def scan_visible_surface(
 
 
 def _closed_poisson(p: np.ndarray, n: np.ndarray, poisson: PoissonSettings) -> tuple[np.ndarray, np.ndarray]:
-    """Poisson, retried when the surface does not close. The usual cause is an open hem: Poisson closes
+    """Poisson, retried when the surface does not close (``fite.eval.poisson.first_closed_mesh``,
+    which also guarantees one watertight component). The usual cause is an open hem: Poisson closes
     it with a dome that can bulge out of the reconstruction cube (1.1 × the points' extent), where
     marching cubes leaves boundary edges (measured on CMU frames of the long dress). So the retries
     grow the cube (1.3×, then 1.6×), then go one level coarser (logged). A larger cube that was
     needed once is where the next frames start (``_first_attempt``)."""
-    retries = (dataclasses.replace(poisson, scale=max(poisson.scale, 1.3)),
-               dataclasses.replace(poisson, scale=max(poisson.scale, 1.6)),
-               dataclasses.replace(poisson, scale=max(poisson.scale, 1.6), depth=max(1, poisson.depth - 1)))
+    grown = grown_settings(poisson)
+    tries = grown + [dataclasses.replace(grown[-1], depth=max(1, poisson.depth - 1))]
     start = _first_attempt.get(poisson, 0)
-    for attempt, settings in enumerate((poisson, *retries)):
-        if attempt < start:
-            continue
-        try:
-            v, f = poisson_mesh(p, n, settings)
-        except MeshError as e:
-            if attempt + 1 == POISSON_ATTEMPTS:
-                raise
-            log.warning("scanner: %s; retrying (%d of %d)", e, attempt + 1, POISSON_ATTEMPTS - 1)
-            continue
-        bad, parts = boundary_edge_count(f), face_component_count(len(v), f)
-        if bad == 0 and parts == 1:
-            if attempt <= 2:
-                _first_attempt[poisson] = max(start, attempt)
-            return v, f
-        if attempt + 1 == POISSON_ATTEMPTS:
-            raise MeshError(f"scanner: the Poisson scan has {bad} boundary edges and {parts} components; "
-                            "expected a watertight mesh in one component")
-    raise AssertionError("unreachable")
+    v, f, i = first_closed_mesh(p, n, tries[start:], log_level=logging.WARNING)
+    if start + i < len(grown):  # the coarser depth stays a per-frame last resort
+        _first_attempt[poisson] = start + i
+    return v, f
 
 
 def scan_frame(
