@@ -139,3 +139,63 @@ def test_collision_in_a_self_intersecting_squat(anny_build, outfit):
     sign = igl.SignedDistanceType.SIGNED_DISTANCE_TYPE_FAST_WINDING_NUMBER
     s = igl.signed_distance(X, v, f, sign)[0]
     assert np.mean(s >= PENETRATION_M) >= 0.99, f"{outfit}: max penetration {-s.min() * 1000:.1f} mm"
+
+
+def test_hull_exit_on_a_square():
+    """Ray exits of the 2-D hull against the analytic square [-1, 1]²."""
+    from fite.data.synth.deform import _hull_equations, _hull_exit
+
+    square = np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0], [0.2, 0.3]])
+    eq = _hull_equations(square, np.zeros((1, 2)))
+    origins = np.array([[0.0, 0.0], [0.0, 0.0], [0.5, 0.0], [0.0, -0.5]])
+    dirs = np.array([[1.0, 0.0], [math.sqrt(0.5), math.sqrt(0.5)], [1.0, 0.0], [0.0, -1.0]])
+    np.testing.assert_allclose(_hull_exit(eq, origins, dirs), [1.0, math.sqrt(2.0), 0.5, 0.5], atol=1e-12)
+    assert _hull_equations(square[:2], np.zeros((1, 2))) is None  # degenerate: no hull, no push
+    np.testing.assert_array_equal(_hull_exit(None, origins, dirs), 0.0)
+
+
+def test_slice_edges_of_a_cube():
+    """The slice of a cube's 3-D hull edges at mid-height gives the 4 vertical edges' midpoints."""
+    from fite.data.synth.deform import _hull_edges, _slice_edges
+
+    cube = np.array([[x, y, z] for x in (0.0, 1.0) for y in (0.0, 2.0) for z in (0.0, 1.0)])
+    pts = _slice_edges(_hull_edges(cube), 0.5)
+    corners = {(0.0, 0.0), (0.0, 1.0), (1.0, 0.0), (1.0, 1.0)}
+    assert corners <= {tuple(np.round(p, 9)) for p in pts}  # the 4 vertical edges (diagonals add more)
+    assert (pts >= -1e-12).all() and (pts <= 1 + 1e-12).all()
+
+
+def _kneel_and_high_knee(body):
+    kneel = torch.zeros(body.num_joints, 3, dtype=torch.float64)
+    kneel[body.joint_index("right_hip")] = torch.tensor([-1.5, 0.0, 0.0])  # front thigh horizontal
+    kneel[body.joint_index("right_knee")] = torch.tensor([1.5, 0.0, 0.0])  # front shin vertical
+    kneel[body.joint_index("left_knee")] = torch.tensor([1.5, 0.0, 0.0])  # back shin on the floor
+    high = torch.zeros(body.num_joints, 3, dtype=torch.float64)
+    high[body.joint_index("right_hip")] = torch.tensor([-1.55, 0.0, 0.0])  # knee at the hips' height
+    high[body.joint_index("right_knee")] = torch.tensor([1.55, 0.0, 0.0])
+    return {"kneel": kneel, "high-knee": high}
+
+
+@pytest.mark.parametrize("outfit", ["skirt", "long-dress"])
+def test_drape_spans_the_legs_when_a_knee_is_raised(anny_build, outfit):
+    """A raised knee (a kneel, a high knee): the hanging cloth falls from the thigh and spans the legs,
+    so points between the knee joints and between the mid-thighs lie inside the garments (winding
+    number of their union > 1/2). Without the drape step the cloth leaves an opening under the thigh."""
+    body = anny_build.body
+    o = embedded_outfit(outfit, anny_build)
+    t = np.linspace(0.1, 0.9, 9)[:, None]
+    for name, pose in _kneel_and_high_knee(body).items():
+        J = body.kinematics(pose, torch.zeros(3, dtype=torch.float64)).joints[0].numpy()
+        at = {n: J[body.joint_index(n)] for n in ("left_hip", "right_hip", "left_knee", "right_knee")}
+        mid = [0.5 * (at[f"{s}_hip"] + at[f"{s}_knee"]) for s in ("left", "right")]
+        P = np.concatenate([at["left_knee"] + t * (at["right_knee"] - at["left_knee"]), mid[0] + t * (mid[1] - mid[0])])
+
+        def winding(options):
+            out = pose_outfit(o, body, pose, options=options)
+            V = np.concatenate([v for v, _ in out])
+            F = np.concatenate([f + k for (v, f), k in zip(out, np.cumsum([0] + [len(v) for v, _ in out])[:-1])])
+            return igl.fast_winding_number(V, F, P)
+
+        w = winding(DeformOptions())
+        assert (w > 0.5).all(), f"{outfit}/{name}: {int((w <= 0.5).sum())} of {len(P)} points outside the cloth"
+        assert (winding(DeformOptions(drape=False)) <= 0.5).any(), f"{outfit}/{name}: the test needs the drape"

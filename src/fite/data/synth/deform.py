@@ -10,20 +10,29 @@ default steps, each a pure function of the current pose (history only through ``
    (0, y − y_a, 0)`` with ``a = (x, y_a, z)`` the vertex's rest point at hip-joint height: rigid with
    the root joint at the hips, vertical offset along world −Y (gravity). The blend is
    ``hang_strength · hang`` (0 at the hips, 1 at the hem).
-3. ``fold_step`` (b): ridges around the limb near each bent joint (elbows, knees, hips, shoulders):
+3. ``drape_step`` (a): the hanging cloth drapes over the thighs like a curtain: in every horizontal
+   slice, a hanging vertex is moved out (along its horizontal direction from the centroid of the
+   garment's hanging vertices in that slice) to the convex hull of the thigh points *above* the slice and of the slice of the thighs' 3-D
+   convex hull (plus ``drape_margin_m``), blended in with the vertex's ``hang``. Cloth resting on a raised or forward thigh falls vertically from it
+   and spans the space between the legs (the thighs' hull holds every segment between two thigh
+   points, so a skirt long enough never opens between the knees, even in a kneel);
+   with the legs together the hull lies inside the skirt and nothing moves. Limit: only cloth below the
+   hip joints drapes, so a knee raised well above the hips (more than ~4 cm; CMU 131_01 peaks at 3 cm)
+   leaves the space just under it open.
+4. ``fold_step`` (b): ridges around the limb near each bent joint (elbows, knees, hips, shoulders):
    a normal displacement ``a · min(θ/90°, 1.5) · g(|r|) · m · (0.3 + 0.7 max(0, r̂·u)) · (1 + cos(2πs/λ))/2``
    with θ the swing angle of the joint's child bone from its rest direction (twist ignored), r the
    rest offset from the joint, s its component along the bone, u the swing direction (cloth bunches
    on the inner side), g a Gaussian of radius ``fold_radius_m``, m the weight of the two bones meeting
    at the joint. Displacements are outwards only.
-4. ``collision_step`` (c): vertices inside the posed body (generalized winding number > 1/2: a deep
+5. ``collision_step`` (c): vertices inside the posed body (generalized winding number > 1/2: a deep
    bend makes the skinned body self-intersect, so the nearest face alone cannot tell inside from
    outside) or within ``clearance_m`` of it move to the closest point of the body's outer surface (the
    faces not inside another body part) plus ``clearance_m`` along that face's normal; hanging skirt
    vertices are first marched away from the pelvis' vertical line (a raised thigh lifts the skirt
    instead of coming through). Push → smooth the correction over the garment (a pushed region drapes
    instead of denting) → push, a few rounds, and the last operation is an exact push.
-   A physical cloth simulator would replace steps 2–4 (same signature).
+   A physical cloth simulator would replace steps 2–5 (same signature).
 
 # Deviation (issue 4): bend angles are measured from the body's rest pose (anny's A-pose, in which the
 garments are fitted and have no folds), not from the T-pose.
@@ -46,7 +55,7 @@ from fite.body.skinned_body import SkinnedBody
 from fite.data.synth.garments import Outfit
 
 __all__ = ["DeformOptions", "FrameContext", "Deformer", "default_steps", "pose_outfit", "pose_body_visible",
-           "lbs_step", "hang_step", "fold_step", "collision_step", "FOLD_JOINTS", "bend_angles"]
+           "lbs_step", "hang_step", "drape_step", "fold_step", "collision_step", "FOLD_JOINTS", "bend_angles"]
 
 FOLD_JOINTS = {  # joint -> child whose bone direction measures the bend
     "left_elbow": "left_wrist", "right_elbow": "right_wrist", "left_knee": "left_ankle",
@@ -56,6 +65,8 @@ FOLD_JOINTS = {  # joint -> child whose bone direction measures the bend
 
 
 RADIAL_ITERATIONS = 8
+DRAPE_SUPPORT_HIP_WEIGHT = 0.3  # thigh points (knee cap included): weight of a hip joint at least this
+DRAPE_FULL_AT = 0.02  # hang at which a vertex drapes fully: just below the hip joints
 HANG_RADIAL_MIN = 0.05  # vertices hanging at least this much are pushed radially, not to the closest point
 COLLISION_ROUNDS = 3  # push → smooth rounds before the exact pushes
 FINAL_PUSHES = 4  # at most this many exact pushes at the end (creases: see collision_step)
@@ -72,8 +83,17 @@ class DeformOptions:
     fold_wavelength_m: float = 0.035
     fold_radius_m: float = 0.07
     hang: bool = True
-    hang_strength: float = 0.7
-    """Share of the hanging position at the hem (hang = 1)."""
+    hang_strength: float = 1.0
+    """Share of the hanging position below ``hang_full_at``."""
+    hang_full_at: float = 0.25
+    """The hanging share ramps up from the hips (hang 0) to this hang (about a third of the way to the
+    hem, just below the crotch) and stays full below: cloth between the legs follows gravity, not the
+    thighs, so its shape comes from the drape over the thighs instead of a skewed LBS mix."""
+    drape: bool = True
+    drape_bin_m: float = 0.02
+    """Height of the horizontal slices of :func:`drape_step`."""
+    drape_margin_m: float = 0.006
+    """Distance kept outside the thighs' convex hull."""
     collision: bool = True
     clearance_m: float = 0.002
     smooth_iterations: int = 6
@@ -139,7 +159,7 @@ def hang_step(outfit: Outfit, xs: list, ctx: FrameContext) -> list:
     A_root = ctx.A[0]
     out = []
     for k, (g, x) in enumerate(zip(outfit.garments, xs, strict=True)):
-        h = opt.hang_strength * g.hang
+        h = opt.hang_strength * np.clip(g.hang / opt.hang_full_at, 0, 1)
         if not h.any():
             out.append(x)
             continue
@@ -150,6 +170,118 @@ def hang_step(outfit: Outfit, xs: list, ctx: FrameContext) -> list:
         x = x + h[:, None] * (x_hang - x)
         if opt.lag > 0 and ctx.previous is not None:
             x = x + (opt.lag * g.hang)[:, None] * (ctx.previous[k] - x)
+        out.append(x)
+    return out
+
+
+def _hips_axis(ctx: FrameContext) -> np.ndarray:
+    """(x, z) of the posed midpoint of the hip joints: the vertical line skirts hang around."""
+    names = ctx.body.joint_names
+    J = ctx.body.joints.detach().cpu().numpy().astype(np.float64)
+    ids = [names.index("left_hip"), names.index("right_hip")]
+    posed = np.einsum("jab,jb->ja", ctx.A[ids, :3, :3], J[ids]) + ctx.A[ids, :3, 3]
+    return posed.mean(0)[[0, 2]]
+
+
+def _hull_edges(points: np.ndarray) -> np.ndarray:
+    """(E, 2, 3) edges of the 3-D convex hull of ``points`` (empty if degenerate)."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    try:
+        tri = ConvexHull(points).simplices
+    except (QhullError, ValueError):
+        return np.zeros((0, 2, 3))
+    e = np.unique(np.sort(np.concatenate([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]]), axis=1), axis=0)
+    return points[e]
+
+
+def _slice_edges(edges: np.ndarray, y: float) -> np.ndarray:
+    """(K, 2) horizontal (x, z) points where the edges cross the plane at height y."""
+    a, b = edges[:, 0], edges[:, 1]
+    cross = (a[:, 1] - y) * (b[:, 1] - y) < 0
+    a, b = a[cross], b[cross]
+    t = (y - a[:, 1]) / (b[:, 1] - a[:, 1])
+    return (a + t[:, None] * (b - a))[:, [0, 2]]
+
+
+def _hull_equations(points: np.ndarray, origins: np.ndarray) -> np.ndarray | None:
+    """Facet equations (n·x + d ≤ 0 inside) of the 2-D convex hull of ``points`` ∪ ``origins`` (K, 2);
+    None if degenerate."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    if len(points) < 3:
+        return None
+    try:
+        return ConvexHull(np.vstack([points, origins])).equations
+    except (QhullError, ValueError):
+        return None
+
+
+def _hull_exit(eq: np.ndarray | None, origins: np.ndarray, directions: np.ndarray) -> np.ndarray:
+    """Distance from each origin (N, 2), inside the hull, along its unit direction (N, 2) to the hull's
+    boundary; 0 where the hull is degenerate."""
+    if eq is None:
+        return np.zeros(len(directions))
+    nu = directions @ eq[:, :2].T  # (N, F)
+    slack = np.maximum(-(origins @ eq[:, :2].T + eq[:, 2]), 0)  # (N, F) ≥ 0: origin inside
+    t = np.where(nu > 1e-12, slack / np.maximum(nu, 1e-12), np.inf).min(1)
+    return np.where(np.isfinite(t), t, 0.0)
+
+
+def drape_step(outfit: Outfit, xs: list, ctx: FrameContext) -> list:
+    """Hanging cloth falls vertically from the thighs (see the module docstring, step 3).
+
+    Rays start at the centroid of the garment's own hanging vertices in the slice (interpolated in
+    height), which lies inside the cloth's cross-section whatever the pelvis does; the hull radius is
+    interpolated linearly in height between slice levels, so the curtain is continuous."""
+    opt = ctx.options
+    if not opt.drape or not any(g.hang.any() for g in outfit.garments):
+        return xs
+    names = ctx.body.joint_names
+    w = ctx.body.weights.detach().cpu().numpy()
+    hips = [names.index("left_hip"), names.index("right_hip")]
+    thighs = ctx.body_v[(w[:, hips] >= DRAPE_SUPPORT_HIP_WEIGHT).any(1)]
+    order = np.argsort(-thighs[:, 1])
+    support, sy = thighs[order][:, [0, 2]], thighs[order, 1]
+    edges = _hull_edges(thighs)
+    slices: dict[int, np.ndarray] = {}
+
+    def supports(k: int) -> np.ndarray:  # thigh points at or above level k and the thighs' hull there
+        if k not in slices:
+            y = k * opt.drape_bin_m
+            slices[k] = np.vstack([support[: int(np.searchsorted(-sy, -y, side="right"))], _slice_edges(edges, y)])
+        return slices[k]
+
+    out = []
+    for g, x in zip(outfit.garments, xs, strict=True):
+        s = np.clip(g.hang / DRAPE_FULL_AT, 0, 1)
+        ids = np.flatnonzero(s > 0)
+        if not len(ids):
+            out.append(x)
+            continue
+        x = x.copy()
+        level = x[ids, 1] / opt.drape_bin_m
+        k0 = np.floor(level).astype(np.int64)
+        frac = level - k0
+        ks = np.arange(k0.min() - 1, k0.max() + 3)
+        count = np.bincount(k0 - ks[0], minlength=len(ks))
+        have = count > 0
+        centre = np.stack([np.interp(ks, ks[have], (np.bincount(k0 - ks[0], x[ids, c], len(ks)) / np.maximum(count, 1))[have])
+                           for c in (0, 2)], 1)  # (K, 2) ring centroid per level
+        i0 = k0 - ks[0]
+        origin = (1 - frac)[:, None] * centre[i0] + frac[:, None] * centre[i0 + 1]
+        d = x[ids][:, [0, 2]] - origin
+        r = np.linalg.norm(d, axis=1)
+        u = d / np.maximum(r, 1e-9)[:, None]
+        R = np.zeros(len(ids))
+        for k in np.unique(np.r_[k0, k0 + 1]):
+            j = k - ks[0]
+            eq = _hull_equations(supports(int(k)), centre[max(j - 1, 0): j + 2])
+            for sel, wt in ((k0 == k, 1 - frac), (k0 + 1 == k, frac)):
+                if sel.any():
+                    R[sel] += wt[sel] * _hull_exit(eq, origin[sel], u[sel])
+        grow = s[ids] * np.clip(R + opt.drape_margin_m - r, 0, None)
+        x[ids[:, None], [0, 2]] += grow[:, None] * u
         out.append(x)
     return out
 
@@ -237,7 +369,7 @@ def _outside_anchors(ctx: FrameContext, ext_faces: np.ndarray, clearance: float,
 
 
 def _radial_push(X: np.ndarray, ctx: FrameContext, clearance: float) -> np.ndarray:
-    """March hanging vertices horizontally away from the posed pelvis' vertical line until outside the
+    """March hanging vertices horizontally away from the posed hips' vertical line until outside the
     body (signed distance from the nearest body vertex's tangent plane): a leg pushes a skirt outwards
     instead of sliding between its vertices."""
     from pykdtree.kdtree import KDTree
@@ -245,8 +377,8 @@ def _radial_push(X: np.ndarray, ctx: FrameContext, clearance: float) -> np.ndarr
     bv = ctx.body_v
     bn = _normals(bv, ctx.body_f)
     tree = KDTree(bv)
-    radial = X - ctx.A[0, :3, 3]
-    radial[:, 1] = 0
+    radial = np.zeros_like(X)
+    radial[:, [0, 2]] = X[:, [0, 2]] - _hips_axis(ctx)
     radial /= np.maximum(np.linalg.norm(radial, axis=1, keepdims=True), 1e-9)
     X = X.copy()
     for _ in range(RADIAL_ITERATIONS):
@@ -315,7 +447,7 @@ def collision_step(outfit: Outfit, xs: list, ctx: FrameContext) -> list:
 
 
 def default_steps() -> tuple[Step, ...]:
-    return (lbs_step, hang_step, fold_step, collision_step)
+    return (lbs_step, hang_step, drape_step, fold_step, collision_step)
 
 
 @dataclass(frozen=True)
