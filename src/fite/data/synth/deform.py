@@ -9,7 +9,8 @@ default steps, each a pure function of the current pose (history only through ``
 2. ``hang_step`` (a): blend towards a position hanging from the pelvis, ``x_hang = A_root·a +
    (0, y − y_a, 0)`` with ``a = (x, y_a, z)`` the vertex's rest point at hip-joint height: rigid with
    the root joint at the hips, vertical offset along world −Y (gravity). The blend is
-   ``hang_strength · hang`` (0 at the hips, 1 at the hem).
+   ``hang_strength · min(hang / hang_full_at, 1)``: 0 at the hips, full from just below the crotch
+   (cloth between the legs follows gravity; its shape over the legs comes from step 3).
 3. ``drape_step`` (a): the hanging cloth drapes over the thighs like a curtain: in every horizontal
    slice, a hanging vertex is moved out (along its horizontal direction from the centroid of the
    garment's hanging vertices in that slice) to the convex hull of the thigh points *above* the slice and of the slice of the thighs' 3-D
