@@ -10,7 +10,8 @@ Reads ``fite/template.npz`` (from ``fite template``), ``fite/skinning.npz``, ``f
   ``fite.eval.paper_metrics``, 100k samples) of the template and of the minimal canonical body to the
   GT canonical surface (goal: ratio ≤ 0.5);
 - ``iou_uniform``: IoU with the GT volume on 200k uniform samples in the field's cube;
-  ``iou_near2cm``: on 200k samples within 2 cm of the GT surface (goal ≥ 0.9, 0.95);
+  ``iou_near2cm``: on 200k samples uniform in the volume within 2 cm of the GT surface (goal ≥ 0.9,
+  0.95);
 - ``euler``, ``closed``, ``components``, ``genus``: topology of the template mesh;
   ``knee_segment_inside``: fraction of 19 points on the canonical knee-to-knee segment inside it;
 - ``posed_chamfer``: per training frame, Chamfer (paper protocol, 50k samples) of the template
@@ -42,6 +43,22 @@ def _boundary_edges(f: np.ndarray) -> int:
     e = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
     _, counts = np.unique(e, axis=0, return_counts=True)
     return int((counts != 2).sum())
+
+
+def _uniform_in_band(v: np.ndarray, f: np.ndarray, width: float, n: int, rng) -> np.ndarray:
+    """(n, 3) points uniform in volume within ``width`` of the mesh surface: uniform points in the
+    mesh's bbox grown by ``width``, kept when their unsigned distance (igl, exact) is ≤ width.
+    (Surface points pushed by a uniform random radius would crowd the surface, where the density of
+    signed distances diverges, and turn the IoU into a sub-millimetre test.)"""
+    import igl
+
+    lo, hi = v.min(0) - width, v.max(0) + width
+    out: list[np.ndarray] = []
+    while sum(len(o) for o in out) < n:
+        q = lo + rng.random((4 * n, 3)) * (hi - lo)
+        d2 = igl.point_mesh_squared_distance(q, v, f)[0]
+        out.append(q[d2 <= width * width])
+    return np.concatenate(out)[:n]
 
 
 def _components(v: np.ndarray, f: np.ndarray) -> int:
@@ -96,10 +113,7 @@ def main() -> None:
     rng = np.random.default_rng(0)
     lo = (field.centre - field.side / 2).numpy()
     q_u = lo + rng.random((200_000, 3)) * field.side
-    s = sample_surface(gv, gf, 200_000, rng=1).points
-    d = rng.normal(size=s.shape)
-    d /= np.linalg.norm(d, axis=1, keepdims=True)
-    q_n = s + d * (0.02 * rng.random((len(s), 1)))
+    q_n = _uniform_in_band(gv, gf, 0.02, 200_000, rng)
     og, ot = OccupancyQuery(gv, gf, accuracy=1.0), OccupancyQuery(v, f, accuracy=1.0)
     for name, q in (("uniform", q_u), ("near2cm", q_n)):
         a, b = og.inside(q), ot.inside(q)

@@ -190,3 +190,21 @@ def test_extraction_caps_a_surface_that_reaches_the_cube():
     assert bool((counts == 2).all())  # closed
     assert len(m.v) - len(counts) + len(m.f) == 2  # Euler characteristic 2
     assert signed_volume(m.v, m.f) > 0
+
+
+def test_cosine_learning_rate_schedule():
+    """Cosine decay from lr to lr_final·lr over the run, a pure function of the step (resumable);
+    ``none`` keeps the published constant rate; a bad schedule name is refused."""
+    import dataclasses
+
+    from fite.errors import ConfigError
+    from fite.template.train import learning_rate
+
+    cfg = dataclasses.replace(preset("tiny"), steps=101, lr=1e-3, lr_decay="cosine", lr_final=0.1)
+    lrs = [learning_rate(cfg, s) for s in range(cfg.steps)]
+    assert lrs[0] == pytest.approx(1e-3) and lrs[-1] == pytest.approx(1e-4)
+    assert lrs[50] == pytest.approx(1e-4 + 0.5 * (1e-3 - 1e-4))  # half way: the mean
+    assert all(a >= b for a, b in zip(lrs, lrs[1:]))
+    assert learning_rate(dataclasses.replace(cfg, lr_decay="none"), 70) == 1e-3
+    with pytest.raises(ConfigError, match="lr_decay"):
+        dataclasses.replace(cfg, lr_decay="linear").validate()

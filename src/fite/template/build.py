@@ -150,6 +150,8 @@ def build_template(
         optimiser.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+        for group in optimiser.param_groups:
+            group["lr"] = tr.learning_rate(cfg, step)
         optimiser.step()
         state.step += 1
         state.losses.append([state.step, parts["loss"], parts["occ"], parts.get("hand", 0.0)])

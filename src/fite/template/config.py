@@ -109,6 +109,11 @@ class TemplateConfig:
     """Optimiser steps (exact; the published loop rounds up to an epoch)."""
     lr: float = 1e-3
     """Adam learning rate."""
+    lr_decay: str = "none"
+    """Learning-rate schedule: ``none`` (published: constant) or ``cosine`` (from ``lr`` down to
+    ``lr_final × lr`` at the last step; a function of the step, so a resumed run continues it)."""
+    lr_final: float = 0.05
+    """Final learning rate of the cosine schedule, as a fraction of ``lr``."""
     grad_clip: float = 0.1
     """Gradient-norm clip before every step."""
     soft_blend: float = 5.0
@@ -141,6 +146,9 @@ class TemplateConfig:
             raise ConfigError(
                 f"template.resolution {r} / coarse_resolution {c}: expected a power-of-two ratio"
             )
+        if self.lr_decay not in ("none", "cosine") or not 0 < self.lr_final <= 1:
+            raise ConfigError(f"template.lr_decay {self.lr_decay!r} / lr_final {self.lr_final}: expected "
+                              "'none' or 'cosine' and a final fraction in (0, 1]")
         for name in ("steps", "batch_size", "points_per_frame", "pool_points", "width"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"template.{name} {getattr(self, name)}: expected >= 1")

@@ -90,6 +90,14 @@ class TrainState:
     losses: list | None = None
 
 
+def learning_rate(cfg, step: int) -> float:
+    """Learning rate of step ``step`` (0-based) under ``cfg.lr_decay``."""
+    if cfg.lr_decay == "none" or cfg.steps <= 1:
+        return cfg.lr
+    t = min(step / (cfg.steps - 1), 1.0)
+    return cfg.lr * (cfg.lr_final + (1 - cfg.lr_final) * 0.5 * (1 + math.cos(math.pi * t)))
+
+
 def checkpoint_path(out_dir: Path, step: int) -> Path:
     return Path(out_dir) / "checkpoints" / f"step-{step:09d}.pt"
 
