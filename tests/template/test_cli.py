@@ -68,3 +68,30 @@ def test_template_refuses_a_field_of_another_body(tiny_subject, smpl_like):
     smpl_like.save(tiny_subject / "body.npz")
     with pytest.raises(DataError, match="body_hash"):
         _main([str(tiny_subject), "--preset", "tiny"])
+
+
+def test_set_overrides_are_typed_and_checked():
+    from fite.errors import ConfigError
+    from fite.template.commands import parse_overrides
+
+    got = parse_overrides(["width=256", "lr=3e-4", "lr_decay=cosine", "prune=false",
+                           "hand_box=0.2,0.1,0.1", "init_joints=pelvis,left_hip"])
+    assert got == {"width": 256, "lr": 3e-4, "lr_decay": "cosine", "prune": False,
+                   "hand_box": (0.2, 0.1, 0.1), "init_joints": ("pelvis", "left_hip")}
+    for bad in ("nosuch=1", "width", "width=wide", "prune=maybe"):
+        with pytest.raises(ConfigError, match="--set"):
+            parse_overrides([bad])
+
+
+def test_default_threads_is_one_only_on_a_busy_small_machine(monkeypatch):
+    import os
+
+    from fite.template.commands import default_threads
+
+    monkeypatch.setattr(os, "cpu_count", lambda: 2)
+    monkeypatch.setattr(os, "getloadavg", lambda: (0.3, 0.3, 0.3))
+    assert default_threads() == 2
+    monkeypatch.setattr(os, "getloadavg", lambda: (2.4, 2.0, 1.0))
+    assert default_threads() == 1
+    monkeypatch.setattr(os, "cpu_count", lambda: 16)
+    assert default_threads() == 16

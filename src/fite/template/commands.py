@@ -1,7 +1,7 @@
 """``fite template``: train the implicit canonical template of a subject and extract it (stage 1, §3).
 
     fite template data/<subject> [--preset cpu-small|paper] [--steps N] [--correspondences pool|per-step]
-                  [--threads N] [--resume] [--fresh]
+                  [--set KEY=VALUE ...] [--threads N] [--resume] [--fresh]
 
 Reads ``body.npz``, ``fite/skinning.npz`` (refused if made for another body or leg angle) and the
 training scans; writes ``fite/template.npz`` (published keys + provenance), ``fite/template.ply``,
@@ -34,13 +34,54 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--steps", type=int, help="optimiser steps (default: the preset's)")
     p.add_argument("--correspondences", choices=("pool", "per-step"),
                    help="reuse a per-frame correspondence pool (default) or solve every step")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override one TemplateConfig setting of the preset, e.g. --set width=256 "
+                        "--set lr_decay=cosine (repeatable)")
     p.add_argument("--threads", type=int,
-                   help="torch threads (default: 1 on a machine with <= 4 cores, where one thread "
-                        "runs the small MLP 3-5x faster than two under load; else torch's)")
+                   help="torch threads (default: every core, or 1 on a busy machine with <= 4 cores, "
+                        "where one thread runs the MLP 3-5x faster than two)")
     p.add_argument("--leg-angle", type=float, default=15.0, help="canonical hip spread, degrees")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--resume", action="store_true", help="continue from the latest checkpoint")
     g.add_argument("--fresh", action="store_true", help="delete previous checkpoints first")
+
+
+def default_threads() -> int:
+    """Every core, but 1 on a small machine whose cores are already busy (1-minute load average):
+    there two threads fighting other processes run the MLP 3–5× slower than one; on an idle 2-core
+    machine two threads run the cpu-small network 1.45× faster than one."""
+    cores = os.cpu_count() or 1
+    busy = hasattr(os, "getloadavg") and os.getloadavg()[0] >= cores - 0.5
+    return 1 if cores <= 4 and busy else cores
+
+
+def parse_overrides(items: list[str]) -> dict:
+    """``KEY=VALUE`` strings → TemplateConfig overrides, each converted to its field's type."""
+    from fite.errors import ConfigError
+    from fite.template.config import TemplateConfig
+
+    defaults = {f.name: f.default for f in dataclasses.fields(TemplateConfig)}
+    types = {k: type(v) for k, v in defaults.items()}
+    out = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        if not sep or key not in types:
+            raise ConfigError(f"--set {item!r}: expected KEY=VALUE with KEY a template setting "
+                              f"({', '.join(sorted(types))})")
+        kind = types[key]
+        try:
+            if kind is bool:
+                if text.lower() not in ("true", "false", "1", "0"):
+                    raise ValueError(text)
+                out[key] = text.lower() in ("true", "1")
+            elif kind is tuple:
+                element = type(defaults[key][0]) if defaults[key] else str
+                out[key] = tuple(element(x) for x in text.split(","))
+            else:
+                out[key] = kind(text)
+        except ValueError:
+            raise ConfigError(f"--set {item!r}: {key} expects a {kind.__name__}") from None
+    return out
 
 
 def run(args: argparse.Namespace) -> int:
@@ -49,9 +90,7 @@ def run(args: argparse.Namespace) -> int:
     from fite.template.build import build_template, prepare_frames
     from fite.template.config import preset
 
-    threads = args.threads
-    if threads is None and (os.cpu_count() or 1) <= 4:
-        threads = 1
+    threads = args.threads if args.threads is not None else default_threads()
     if threads is not None:
         runtime.setup(num_threads=threads)
     subject = Subject(args.subject)
@@ -62,6 +101,7 @@ def run(args: argparse.Namespace) -> int:
     field = load_skinning_field(field_path, body=body, leg_angle_deg=args.leg_angle)
     over = {k: v for k, v in (("steps", args.steps), ("correspondences", args.correspondences))
             if v is not None}
+    over.update(parse_overrides(args.set))
     cfg = preset(args.preset, **over)
     frames = list(subject.iter_frames("train", needs=NEEDS["template"]))
     if not frames:
