@@ -83,15 +83,12 @@ def test_set_overrides_are_typed_and_checked():
             parse_overrides([bad])
 
 
-def test_default_threads_is_one_only_on_a_busy_small_machine(monkeypatch):
+def test_default_threads_is_every_core(monkeypatch):
     import os
 
     from fite.template.commands import default_threads
 
     monkeypatch.setattr(os, "cpu_count", lambda: 2)
-    monkeypatch.setattr(os, "getloadavg", lambda: (0.3, 0.3, 0.3))
     assert default_threads() == 2
-    monkeypatch.setattr(os, "getloadavg", lambda: (2.4, 2.0, 1.0))
+    monkeypatch.setattr(os, "cpu_count", lambda: None)
     assert default_threads() == 1
-    monkeypatch.setattr(os, "cpu_count", lambda: 16)
-    assert default_threads() == 16

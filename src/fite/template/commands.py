@@ -38,8 +38,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="override one TemplateConfig setting of the preset, e.g. --set width=256 "
                         "--set lr_decay=cosine (repeatable)")
     p.add_argument("--threads", type=int,
-                   help="torch threads (default: every core, or 1 on a busy machine with <= 4 cores, "
-                        "where one thread runs the MLP 3-5x faster than two)")
+                   help="torch threads (default: every core; use 1 when other work shares the cores, "
+                        "where two threads run the MLP 3-5x slower than one)")
     p.add_argument("--leg-angle", type=float, default=15.0, help="canonical hip spread, degrees")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--resume", action="store_true", help="continue from the latest checkpoint")
@@ -47,12 +47,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def default_threads() -> int:
-    """Every core, but 1 on a small machine whose cores are already busy (1-minute load average):
-    there two threads fighting other processes run the MLP 3–5× slower than one; on an idle 2-core
-    machine two threads run the cpu-small network 1.45× faster than one."""
-    cores = os.cpu_count() or 1
-    busy = hasattr(os, "getloadavg") and os.getloadavg()[0] >= cores - 0.5
-    return 1 if cores <= 4 and busy else cores
+    """Every core: on an idle 2-core machine two threads run the cpu-small network 1.45× faster than
+    one. (Runs that share the cores with other work want ``--threads 1``: there two threads fighting
+    other processes run the MLP 3–5× slower than one.)"""
+    return os.cpu_count() or 1
 
 
 def parse_overrides(items: list[str]) -> dict:
