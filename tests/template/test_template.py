@@ -106,6 +106,7 @@ def test_extraction_of_a_sphere_gives_the_sphere():
 
 
 def test_network_shapes_and_geometric_init_is_a_sphere():
+    torch.manual_seed(0)  # the init and the probe points: independent of the tests that ran before
     cfg = preset("tiny", width=64, depth=8, skip_layer=4)
     net = OccupancyNetwork(24, cfg)
     x = torch.randn(2, 500, 3)
@@ -204,7 +205,7 @@ def test_cosine_learning_rate_schedule():
     lrs = [learning_rate(cfg, s) for s in range(cfg.steps)]
     assert lrs[0] == pytest.approx(1e-3) and lrs[-1] == pytest.approx(1e-4)
     assert lrs[50] == pytest.approx(1e-4 + 0.5 * (1e-3 - 1e-4))  # half way: the mean
-    assert all(a >= b for a, b in zip(lrs, lrs[1:]))
+    assert all(a >= b for a, b in zip(lrs, lrs[1:], strict=False))
     assert learning_rate(dataclasses.replace(cfg, lr_decay="none"), 70) == 1e-3
     with pytest.raises(ConfigError, match="lr_decay"):
         dataclasses.replace(cfg, lr_decay="linear").validate()

@@ -190,12 +190,16 @@ def test_drape_spans_the_legs_when_a_knee_is_raised(anny_build, outfit):
         mid = [0.5 * (at[f"{s}_hip"] + at[f"{s}_knee"]) for s in ("left", "right")]
         P = np.concatenate([at["left_knee"] + t * (at["right_knee"] - at["left_knee"]), mid[0] + t * (mid[1] - mid[0])])
 
-        def winding(options):
-            out = pose_outfit(o, body, pose, options=options)
-            V = np.concatenate([v for v, _ in out])
-            F = np.concatenate([f + k for (v, f), k in zip(out, np.cumsum([0] + [len(v) for v, _ in out])[:-1])])
-            return igl.fast_winding_number(V, F, P)
-
-        w = winding(DeformOptions())
+        w = _cloth_winding(o, body, pose, P, DeformOptions())
         assert (w > 0.5).all(), f"{outfit}/{name}: {int((w <= 0.5).sum())} of {len(P)} points outside the cloth"
-        assert (winding(DeformOptions(drape=False)) <= 0.5).any(), f"{outfit}/{name}: the test needs the drape"
+        assert (_cloth_winding(o, body, pose, P, DeformOptions(drape=False)) <= 0.5).any(), \
+            f"{outfit}/{name}: the test needs the drape"
+
+
+def _cloth_winding(outfit, body, pose, points, options):
+    """Winding number of the union of the posed garments at ``points``."""
+    out = pose_outfit(outfit, body, pose, options=options)
+    offsets = np.cumsum([0] + [len(v) for v, _ in out])[:-1]
+    V = np.concatenate([v for v, _ in out])
+    F = np.concatenate([f + k for (_, f), k in zip(out, offsets, strict=True)])
+    return igl.fast_winding_number(V, F, points)

@@ -188,12 +188,13 @@ def _hull_edges(points: np.ndarray) -> np.ndarray:
     """(E, 2, 3) edges of the 3-D convex hull of ``points`` (empty if degenerate)."""
     from scipy.spatial import ConvexHull, QhullError
 
+    from fite.skinning.surface import mesh_edges
+
     try:
         tri = ConvexHull(points).simplices
     except (QhullError, ValueError):
         return np.zeros((0, 2, 3))
-    e = np.unique(np.sort(np.concatenate([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]]), axis=1), axis=0)
-    return points[e]
+    return points[mesh_edges(tri)]
 
 
 def _slice_edges(edges: np.ndarray, y: float) -> np.ndarray:
