@@ -118,7 +118,8 @@ def main() -> None:
             f"{s.peak_rss_gb:.2f} GB, iterations {s.iterations} at {s.levels}, residual "
             f"{s.residual:.1e}; surface error {s.surface_error_vertices:.5f} (vertices) "
             f"{s.surface_error_samples:.5f} (held-out); |dw/dn| ratio "
-            f"{s.normal_derivative_ratio:.3f}; filled {s.filled_voxels}; off-surface "
+            f"{s.normal_derivative_ratio:.3f} (area-uniform), {s.normal_derivative_ratio_vertices:.3f} "
+            f"(per vertex); filled {s.filled_voxels}; off-surface "
             + ", ".join(f"{k} {v:.3f}" for k, v in off.items())
             + "; stored " + ", ".join(f"{k} {v:.4g}" for k, v in st.items())
         )

@@ -2,8 +2,9 @@
 
 Central finite differences of the stored field along the face normal (h = 2 mm) on area-uniform
 surface samples, against the exact tangential gradient of the body's piecewise-linear weights on
-each face. The solver's own figure is a per-vertex mean of the trilinear cell gradient, which
-over-weights densely meshed regions (Anny's head holds 31% of the vertices, 8% of the area).
+each face. The solver's own figure takes the trilinear cell gradient at its held-out area samples
+instead; its per-vertex figure over-weights densely meshed regions (Anny's head holds 31% of the
+vertices, 8% of the area).
 
     python benchmarks/eval_skinning_normal.py [RESOLUTION]
 """
@@ -19,19 +20,10 @@ from fite import runtime
 from fite.body.anny import default_body
 from fite.data.sampling import sample_surface
 from fite.skinning.solver import SkinningConfig, solve_skinning_field
+from fite.skinning.surface import face_weight_gradients
 
 STEP_M = 0.002
 REGIONS = ("head", "left_hand", "left_foot", "spine2", "left_knee")
-
-
-def face_weight_gradients(v: np.ndarray, f: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """(F, J, 3) gradient of the linearly interpolated weights on each triangle (tangential)."""
-    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
-    n = np.cross(b - a, c - a)
-    twice_area = np.linalg.norm(n, axis=1)[:, None]
-    unit = n / twice_area
-    basis = [np.cross(unit, e) / twice_area for e in (c - b, a - c, b - a)]  # ∇ of each barycentric
-    return sum(w[f[:, k]][:, :, None] * basis[k][:, None] for k in range(3))
 
 
 def main() -> None:
@@ -56,7 +48,8 @@ def main() -> None:
     dn = np.abs(query(samples.points + STEP_M * normal) - query(samples.points - STEP_M * normal)) / (2 * STEP_M)
     gt = np.linalg.norm(g_true, axis=2)
     print(f"{res}^3: |dw/dn| / |grad_T w| on area-uniform samples {dn.mean() / gt.mean():.3f} "
-          f"(solver's per-vertex figure {solved.stats.normal_derivative_ratio:.3f})")
+          f"(solver's trilinear figure {solved.stats.normal_derivative_ratio:.3f}, per vertex "
+          f"{solved.stats.normal_derivative_ratio_vertices:.3f})")
     dominant = w[f[fi, 0]].argmax(1)
     for name in REGIONS:
         m = dominant == body.joint_names.index(name)

@@ -11,8 +11,8 @@ import trimesh
 
 from fite.body import SkinnedBody
 from fite.skinning import SkinningConfig, solve_skinning_field
-from fite.skinning.solver import cascade_levels
-from fite.skinning.surface import surface_gradients, vertex_normals
+from fite.skinning.solver import _normal_ratio, cascade_levels
+from fite.skinning.surface import face_weight_gradients, surface_gradients, vertex_normals
 
 SMALL = SkinningConfig(resolution=32, coarsest_resolution=16)
 
@@ -94,3 +94,22 @@ def test_fite_estimator_is_about_half_lstsq():
     assert np.abs((g_ls[:, 0] * n).sum(1)).max() < 1e-9  # no normal component
     ratio = np.linalg.norm(g_fi[:, 0], axis=1).mean() / np.linalg.norm(exact, axis=1).mean()
     assert 0.4 < ratio < 0.6
+
+
+def test_face_weight_gradients_are_projected_linear_gradients():
+    # a linear function restricted to a triangle's plane is linear there, so the face gradient is
+    # exactly the 3-D gradient projected on the plane
+    m = trimesh.creation.icosphere(subdivisions=2, radius=0.3)
+    v, f = np.asarray(m.vertices), np.asarray(m.faces)
+    g3 = np.array([[0.7, -1.1, 2.0], [0.0, 0.0, 3.0]])  # two channels
+    w = v @ g3.T + 0.2
+    n = np.asarray(m.face_normals)
+    expected = g3[None] - np.einsum("jd,fd->fj", g3, n)[:, :, None] * n[:, None, :]
+    np.testing.assert_allclose(face_weight_gradients(v, f, w), expected, atol=1e-9)
+
+
+def test_normal_ratio_separates_normal_from_tangential():
+    normals = np.tile([[0.0, 0.0, 1.0]], (4, 1))
+    grad = np.tile([[[0.3, 0.4, 0.05]]], (4, 1, 1))  # (N, J=1, 3)
+    tangential = np.tile([[[0.3, 0.4, 0.0]]], (4, 1, 1))
+    assert _normal_ratio(grad, normals, tangential) == pytest.approx(0.05 / 0.5)

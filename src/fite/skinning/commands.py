@@ -90,7 +90,8 @@ def run(args: argparse.Namespace) -> int:
           f"{s.seconds:.1f} s (cpu {s.cpu_seconds:.1f} s), peak RSS {s.peak_rss_gb:.2f} GB, "
           f"surface error {s.surface_error_vertices:.5f} (vertices) "
           f"{s.surface_error_samples:.5f} (held-out samples), |dw/dn| ratio "
-          f"{s.normal_derivative_ratio:.3f}, stored {size['bytes'] / 1e6:.1f} MB "
+          f"{s.normal_derivative_ratio:.3f} (area-uniform; {s.normal_derivative_ratio_vertices:.3f} "
+          f"per vertex), stored {size['bytes'] / 1e6:.1f} MB "
           f"({size['bricks']} fine bricks), total {time.perf_counter() - t0:.1f} s")
     print(f"fite skinning: slices {', '.join(str(p) for p in pngs)}")
     return 0

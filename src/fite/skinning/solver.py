@@ -10,10 +10,15 @@ du = ds / R³) and dividing by λ_v:
     Σ ω (Aw − v)² + (λ_g/λ_v) R² Σ ω |G w − h g|² + (λ_b/λ_v) R Σ_voxels (L̃ w)²
 
 with A, G the trilinear value/gradient operators (``grid.py``), h = E/R and L̃ the 7-point graph
-Laplacian with zero-flux faces. The sample weights ω sum to the vertex count, so adding area
-samples refines the data term without changing its balance against the smoothness term. (PoissonRecon
-normalises its sample weights internally; without the binary we cannot match that constant and
-document ours instead — deviation, method §2.4.)
+Laplacian with zero-flux faces. Every constraint point weighs ω = 1, as every input point does in
+PointInterpolant, so the published ratio 1000 : 0.05 : 1 holds per point; our points are the
+vertices plus ``area_samples_per_vertex`` (8) area-uniform samples per vertex, where FITE gives the
+vertices only. What PoissonRecon does beyond that (its octree splatting, B-spline elements) we cannot
+reproduce without the binary; the anchor we can compare is its 256³ surface error on this body,
+0.0009, which this setting matches (0.00087). The earlier setting, one area sample per vertex with
+ω summing to the vertex count (``unit_sample_weights=False``, ``area_samples_per_vertex=1``), gave
+a data term half as strong against the bi-Laplacian: surface error 0.0011 and a mean |∂w/∂n| of
+0.13 × |∇_T w| at 256³ instead of 0.066 (deviation, method §2.4).
 
 Solver: cascadic block PCG, coarse to fine (32³ → … → R³): the coarsest level is solved to a tight
 tolerance, each finer level starts from the trilinear prolongation of the coarser solution and runs
@@ -41,6 +46,7 @@ from fite.skinning.postprocess import clamp_and_fill
 from fite.skinning.surface import (
     ESTIMATORS,
     build_constraints,
+    face_weight_gradients,
     interpolate_on_faces,
     surface_gradients,
 )
@@ -66,8 +72,11 @@ class SkinningConfig:
     """λ_b, PointInterpolant --biLapWeight (default 1)."""
     gradient_estimator: str = "lstsq"
     """Surface gradients: "lstsq" (least squares, tangential) or "fite" (published, ≈ ½)."""
-    area_samples_per_vertex: float = 1.0
+    area_samples_per_vertex: float = 8.0
     """Area-uniform constraint samples, as a multiple of the vertex count (0: vertices only)."""
+    unit_sample_weights: bool = True
+    """Every constraint point weighs 1, as every input point does in PointInterpolant (True), or
+    the weights sum to the vertex count whatever the number of area samples (False)."""
     coarsest_resolution: int = 16
     """Lowest resolution of the cascade's first level (R is halved while it stays ≥ this)."""
     coarse_direct: bool = True
@@ -124,7 +133,12 @@ class SolveStats:
         residual: worst relative residual at the finest level.
         surface_error_vertices: mean |clamp(w_field) − w_body| over vertices and channels.
         surface_error_samples: the same at held-out area-uniform samples.
-        normal_derivative_ratio: mean |∂w/∂n| / mean |∇_T w_body| at the vertices.
+        normal_derivative_ratio: mean |∂w/∂n| / mean |∇_T w_body| over the surface: at the
+            held-out area-uniform samples, trilinear gradient along the face normal against the
+            exact gradient of the body's weights on the face (channels summed).
+        normal_derivative_ratio_vertices: the same per vertex (vertex normals, least-squares
+            gradients); a vertex mean over-weights densely meshed regions (Anny's head holds 31%
+            of the vertices and 8% of the area).
         filled_voxels: voxels that took their nearest vertex's weights.
     """
 
@@ -137,6 +151,7 @@ class SolveStats:
     surface_error_vertices: float
     surface_error_samples: float
     normal_derivative_ratio: float
+    normal_derivative_ratio_vertices: float
     filled_voxels: int
 
 
@@ -187,6 +202,12 @@ def sample_grid(grid: np.ndarray, spec: GridSpec, points: np.ndarray):
     return value, grad
 
 
+def _normal_ratio(grad: np.ndarray, normals: np.ndarray, grad_true: np.ndarray) -> float:
+    """mean Σ_j |∂w_j/∂n| / mean Σ_j |∇_T w_body,j| for (N, J, 3) field and body gradients."""
+    dn = np.abs(np.einsum("njd,nd->nj", grad, normals)).sum(1)
+    return float(dn.mean() / max(np.linalg.norm(grad_true, axis=2).sum(1).mean(), 1e-30))
+
+
 def solve_skinning_field(
     body: SkinnedBody, cfg: SkinningConfig = SkinningConfig(), *, progress: bool = False
 ) -> SkinningResult:
@@ -214,7 +235,7 @@ def solve_skinning_field(
         v_c, faces, w_body, estimator=cfg.gradient_estimator,
         num_area_samples=int(round(cfg.area_samples_per_vertex * V)), seed=cfg.seed,
     )
-    omega = np.full(len(cons.points), V / len(cons.points))
+    omega = np.full(len(cons.points), 1.0 if cfg.unit_sample_weights else V / len(cons.points))
     spec = GridSpec.around(v_c, cfg.resolution)
     levels = cascade_levels(cfg.resolution, min(cfg.coarsest_resolution, cfg.resolution))
     grad_factor = cfg.gradient_weight / cfg.value_weight
@@ -265,10 +286,10 @@ def solve_skinning_field(
     np.clip(out, 0.0, 1.0, out=out)
     held = interpolate_on_faces(v_c, faces, w_body, cons.gradients[:V], V, seed=cfg.seed + 1)
     val_v, grad_v = sample_grid(out, spec, v_c)
-    val_s, _ = sample_grid(out, spec, held.points)
-    g_true = surface_gradients(v_c, faces, w_body, estimator="lstsq")
-    dn = np.abs(np.einsum("njd,nd->nj", grad_v, cons.normals[:V]))
-    ratio = float(dn.mean() / max(np.linalg.norm(g_true, axis=2).mean(), 1e-30))
+    val_s, grad_s = sample_grid(out, spec, held.points)
+    g_face = face_weight_gradients(v_c, faces, w_body)[held.face_idx]
+    ratio = _normal_ratio(grad_s, held.normals, g_face)
+    ratio_v = _normal_ratio(grad_v, cons.normals[:V], surface_gradients(v_c, faces, w_body, estimator="lstsq"))
     filled = clamp_and_fill(out, spec, v_c, w_body, eps=cfg.empty_eps)
     stats = SolveStats(
         seconds=time.perf_counter() - t0,
@@ -280,6 +301,7 @@ def solve_skinning_field(
         surface_error_vertices=float(np.abs(val_v - w_body).mean()),
         surface_error_samples=float(np.abs(val_s - held.values).mean()),
         normal_derivative_ratio=ratio,
+        normal_derivative_ratio_vertices=ratio_v,
         filled_voxels=filled,
     )
     lo, hi = v_c.min(0), v_c.max(0)

@@ -107,6 +107,7 @@ class SurfaceConstraints:
         values: (N, J) float64 target weights.
         gradients: (N, J, 3) float64 tangential target gradients, per metre.
         num_vertices: how many leading rows are the mesh vertices.
+        face_idx: (N,) face of each area sample (held-out samples only), else None.
     """
 
     points: np.ndarray
@@ -114,6 +115,18 @@ class SurfaceConstraints:
     values: np.ndarray
     gradients: np.ndarray
     num_vertices: int
+    face_idx: np.ndarray | None = None
+
+
+def face_weight_gradients(v: np.ndarray, faces: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """(F, J, 3) exact gradient of the linearly interpolated weights on each triangle (tangential),
+    the independent reference for |∇_T w_body| in the normal-derivative check."""
+    a, b, c = v[faces[:, 0]], v[faces[:, 1]], v[faces[:, 2]]
+    n = np.cross(b - a, c - a)
+    twice_area = np.maximum(np.linalg.norm(n, axis=1), 1e-30)[:, None]
+    unit = n / twice_area
+    basis = [np.cross(unit, e) / twice_area for e in (c - b, a - c, b - a)]  # ∇ of each barycentric
+    return sum(w[faces[:, k]][:, :, None] * basis[k][:, None] for k in range(3))
 
 
 def interpolate_on_faces(
@@ -126,7 +139,7 @@ def interpolate_on_faces(
     grads = np.einsum("nk,nkjd->njd", s.bary, g[tri])
     n = s.normals
     grads = grads - np.einsum("njd,nd->nj", grads, n)[:, :, None] * n[:, None, :]
-    return SurfaceConstraints(s.points, n, values, grads, 0)
+    return SurfaceConstraints(s.points, n, values, grads, 0, s.face_idx)
 
 
 def build_constraints(
