@@ -44,6 +44,8 @@ class SynthSettings:
     test_motion: str = "squat"
     """Procedural motion of the extrapolation test frames (never seen in training)."""
     test_frames: int = 4
+    calibration: bool = True
+    """One more training frame in the a-pose calibration pose (``fite synth --calibration``)."""
     poisson_depth: int = 8
     points: int = 40_000
     """Points sampled on every closed scan."""

@@ -101,3 +101,18 @@ def test_on_anny(request):
         feet = [body.joint_index(n) for n in ("left_ankle", "right_ankle", "left_foot", "right_foot")]
         assert np.ptp(x[:, feet, 1].min(1)) < GROUND_TOL_M
         assert (x[:, body.joint_index("head"), 1] > x[:, feet, 1].max(1) + 0.5).all()
+
+
+def test_a_pose_is_still_with_canonical_legs_and_lowered_arms(smpl_like):
+    seq = procedural_motion("a-pose", smpl_like, seconds=0.5, fps=FPS)
+    assert torch.equal(seq.poses[0].expand_as(seq.poses), seq.poses)  # held still
+    x = smpl_like.kinematics(seq.poses[0], seq.transl[0]).joints[0].numpy()
+    c = smpl_like.kinematics(smpl_like.canonical_pose(15.0)).joints[0].numpy()
+    ji = smpl_like.joint_index
+    for side in ("left", "right"):
+        # legs: the canonical Da-pose spread (joints equal up to the root translation)
+        for j in (f"{side}_knee", f"{side}_ankle"):
+            np.testing.assert_allclose(x[ji(j)] - x[ji(f"{side}_hip")], c[ji(j)] - c[ji(f"{side}_hip")], atol=1e-9)
+        # arms: the upper arm 45° below horizontal
+        upper = x[ji(f"{side}_elbow")] - x[ji(f"{side}_shoulder")]
+        assert np.degrees(np.arcsin(-upper[1] / np.linalg.norm(upper))) == pytest.approx(45.0, abs=0.5)

@@ -88,6 +88,22 @@ def _squat(phi: np.ndarray) -> Curves:
     }
 
 
+A_POSE_ARMS = math.radians(45.0)  # calibration pose: arms 45° below the T-pose
+A_POSE_LEGS = math.radians(15.0)  # calibration pose: each leg 15° out, as in the canonical Da-pose
+
+
+def _z(a: np.ndarray) -> np.ndarray:
+    return np.stack([np.zeros_like(a), np.zeros_like(a), a], -1)
+
+
+def _a_pose(phi: np.ndarray) -> Curves:
+    """Held still: arms raised from the standing pose to 45° below horizontal, legs spread."""
+    one = np.ones_like(phi)
+    arms = (ARM_DROP - A_POSE_ARMS) * one
+    return {"left_shoulder": _z(arms), "right_shoulder": _z(-arms),
+            "left_hip": _z(A_POSE_LEGS * one), "right_hip": _z(-A_POSE_LEGS * one)}
+
+
 def _torso_twist(phi: np.ndarray) -> Curves:
     w = np.sin(phi)
     return {
@@ -113,6 +129,8 @@ _MOTIONS: dict[str, _Motion] = {
                          ("pelvis", "left_shoulder", "right_shoulder"), True),
     "squat": _Motion("squat down and back up, 3 s per squat", 3.0, _squat,
                      ("pelvis", "left_hip", "right_hip", "left_knee", "right_knee"), True),
+    "a-pose": _Motion("standing still in an A-pose, arms 45° down, legs 15° apart (a scan session's "
+                      "calibration pose)", 1.0, _a_pose, ("pelvis", "left_hip", "right_hip"), True),
     "torso-twist": _Motion("standing, torso turning left and right", 2.0, _torso_twist,
                            ("pelvis", "spine1"), True),
 }

@@ -16,6 +16,7 @@ from fite.data.mesh_checks import boundary_edge_count, face_component_count
 from fite.data.synth import commands
 from fite.data.synth.generate import _jobs, pick_frames
 from fite.errors import ConfigError
+from fite.motion.procedural import procedural_motion
 
 TINY = ["--poisson-depth", "6", "--points", "2000", "--views", "12", "--pixel-mm", "9", "--no-progress",
         "--procedural", "walk", "--seconds", "1", "--fps", "10"]
@@ -52,15 +53,19 @@ def test_jobs_split_interpolation_and_extrapolation():
 @pytest.mark.slow
 def test_synth_end_to_end_resume_and_check(tmp_path, anny_build, capsys):
     out = tmp_path / "skirt_subject"
-    assert _run("--out", str(out), "--outfit", "skirt", "--frames", "3", "--workers", "1", *TINY) == 0
+    args = ("--out", str(out), "--outfit", "skirt", "--frames", "3", "--calibration", "--workers", "1", *TINY)
+    assert _run(*args) == 0
     info = json.loads((out / "subject.json").read_text())
     split = info["settings"]["split"]
     assert split["kind"] == "interpolation" and split["every"] == 2
-    assert split["train"] == ["00000", "00009"] and split["test"] == ["00004"]
-    assert set(info["quality"]) == {"train/00000", "train/00009", "test/00004"}
+    assert split["train"] == ["00000", "00009", "calibration"] and split["test"] == ["00004"]
+    assert set(info["quality"]) == {"train/00000", "train/00009", "train/calibration", "test/00004"}
     report = check_subject(out)
     assert report.ok, [str(p) for p in report.problems]
-    assert report.frames == {"train": 2, "test": 1}
+    assert report.frames == {"train": 3, "test": 1}
+    calib = load_npz(out / "train" / "calibration.npz")
+    a_pose = procedural_motion("a-pose", anny_build.body, seconds=0.1, fps=10)
+    assert np.allclose(calib["pose"], a_pose.poses[0].numpy())
     for split_name, name in (("train", "00000"), ("test", "00004")):
         z = load_npz(out / split_name / f"{name}.npz")
         assert {"pose", "transl", "scan_v", "scan_f", "scan_pc", "scan_n"} <= set(z)
@@ -72,7 +77,7 @@ def test_synth_end_to_end_resume_and_check(tmp_path, anny_build, capsys):
     capsys.readouterr()
     # Resume: nothing is redone.
     mtime = (out / "train" / "00000.npz").stat().st_mtime_ns
-    assert _run("--out", str(out), "--outfit", "skirt", "--frames", "3", "--workers", "1", *TINY) == 0
+    assert _run(*args) == 0
     assert (out / "train" / "00000.npz").stat().st_mtime_ns == mtime
     # Other settings need --fresh.
     with pytest.raises(ConfigError, match="--fresh"):

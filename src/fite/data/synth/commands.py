@@ -4,7 +4,7 @@
                [--motion FILE.bvh|motion.npz | --procedural walk [--seconds S]] [--fps 30] [--frames N]
                [--split interpolation|extrapolation] [--every 2] [--test-motion ...]
                [--gender 1 --age 0.667 ...] [--poisson-depth 8] [--points 40000] [--body-surface full|visible]
-               [--workers 2] [--fresh]
+               [--calibration] [--workers 2] [--fresh]
 """
 
 from __future__ import annotations
@@ -37,6 +37,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--test-motion", metavar="FILE|NAME", help="BVH, motion .npz or procedural name to test on (extrapolation: the test split; "
                    "interpolation: an extra extrapolation/ split)")
     p.add_argument("--test-frames", type=int, metavar="N", help="test frames of --test-motion (default --frames)")
+    p.add_argument("--calibration", action="store_true",
+                   help="add a training frame in the a-pose calibration pose (arms 45° down, legs as in "
+                        "the canonical pose), as a scan session opens with")
     for key in PHENOTYPE_KEYS:
         p.add_argument(f"--{key}", type=float, help=f"Anny phenotype {key} (default: the adult default)")
     p.add_argument("--poisson-depth", type=int, default=8, help="screened Poisson octree depth (default 8)")
@@ -72,7 +75,8 @@ def run(args: argparse.Namespace) -> int:
     report = generate_subject(
         args.out, phenotype=phenotype, outfit_spec=outfit, motion=args.motion or args.procedural or "walk",
         split=args.split, every=args.every, test_motion=args.test_motion, frames=args.frames,
-        test_frames=args.test_frames, fps=args.fps, seconds=args.seconds, scanner=scanner, seed=args.seed,
+        test_frames=args.test_frames, fps=args.fps, seconds=args.seconds, scanner=scanner,
+        calibration=args.calibration, seed=args.seed,
         workers=args.workers, body_surface=args.body_surface, fresh=args.fresh, progress=not args.no_progress,
     )
     for line in report.summary_lines():

@@ -13,6 +13,10 @@ spawned processes (each builds the body and outfit once), are written atomically
 when already present (``fresh`` deletes them first). Each worker also measures the frame
 (:func:`frame_quality`): garment penetration into the posed body, scan points inside it (hands
 apart) and, for hanging garments, whether the space between the legs is inside the scan.
+``calibration=True`` adds one training frame, ``train/calibration.npz``, in the procedural ``a-pose``
+(arms 45° down, legs spread as in the canonical pose), as a scan session opens with: the template
+stage extracts at the least-posed training frame (method §3.8), and a frame near the canonical pose
+is what tells it how loose cloth hangs there, which no walking frame shows.
 """
 
 from __future__ import annotations
@@ -137,8 +141,9 @@ def pick_frames(num_frames: int, count: int | None) -> np.ndarray:
     return np.unique(np.round(np.linspace(0, num_frames - 1, count)).astype(np.int64))
 
 
-def _jobs(seq, test_seq, split: str, every: int, frames, test_frames) -> list[tuple[str, str, int, bool]]:
-    """(split, name, source index, from the test motion) per frame."""
+def _jobs(seq, test_seq, split: str, every: int, frames, test_frames) -> list[tuple[str, str, int, bool | str]]:
+    """(split, name, source index, source) per frame; the source is False (the motion), True (the
+    test motion) or, for the frame :func:`generate_subject` adds, ``"calibration"``."""
     idx = pick_frames(seq.num_frames, frames)
     if split == "interpolation":
         if every < 2:
@@ -318,7 +323,8 @@ def generate_subject(out_dir: str | os.PathLike, *, phenotype: dict | None = Non
                      motion="walk", split: str = "interpolation", every: int = 2, test_motion=None,
                      frames: int | None = None, test_frames: int | None = None, fps: float = 30.0,
                      seconds: float = 4.0, scanner: ScannerSettings | None = None,
-                     deform: DeformOptions | None = None, seed: int = 0, workers: int = 2,
+                     deform: DeformOptions | None = None, calibration: bool = False, seed: int = 0,
+                     workers: int = 2,
                      body_surface: str = "full", fresh: bool = False, measure: bool = True, preview: bool = True,
                      progress: bool = False) -> SynthReport:
     """Generate a synthetic clothed subject (see the module docstring).
@@ -332,6 +338,7 @@ def generate_subject(out_dir: str | os.PathLike, *, phenotype: dict | None = Non
         split, every, test_motion: the split (see the module docstring).
         frames, test_frames: frames taken evenly from the motion (None: all); test_frames defaults to frames.
         scanner, deform: scanner and garment deformation settings (None: the defaults).
+        calibration: add the training frame ``calibration`` in the ``a-pose`` calibration pose.
         body_surface: the skin the scanner sees: ``full`` (the whole posed body; skin inside the clothes
             is dropped by the scanner's winding test or hidden by the cloth, and skin that a deep bend
             pushes out through the cloth stays visible) or ``visible`` (:func:`pose_body_visible`: the
@@ -363,12 +370,19 @@ def generate_subject(out_dir: str | os.PathLike, *, phenotype: dict | None = Non
     seq = resolve_motion(motion, body, fps=fps, seconds=seconds)
     test_seq = None if test_motion is None else resolve_motion(test_motion, body, fps=fps, seconds=seconds)
     jobs = _jobs(seq, test_seq, split, every, frames, test_frames)
+    sources = {False: seq, True: test_seq}
+    if calibration:
+        from fite.motion.procedural import procedural_motion
+
+        sources["calibration"] = procedural_motion("a-pose", body, seconds=1 / fps, fps=fps)
+        jobs.append(("train", "calibration", 0, "calibration"))
     from fite.data.synth.garments import make_outfit
 
     make_outfit(outfit_spec, build)  # fail early, here, on a bad outfit
     out = Path(out_dir)
     record = _settings_record(phenotype, outfit_spec, seq, test_seq, split, every, scanner, deform, seed, jobs)
     record["body_surface"] = body_surface
+    record["calibration"] = bool(calibration)
     out.mkdir(parents=True, exist_ok=True)
     _prepare(out, fresh, record)
     body.save(out / "body.npz")
@@ -388,11 +402,11 @@ def generate_subject(out_dir: str | os.PathLike, *, phenotype: dict | None = Non
         if path.is_file():
             skipped += 1
             continue
-        s = test_seq if from_test else seq
+        s = sources[from_test]
         todo.append({**common, "kind": "frame", "key": f"{sp}/{name}", "path": str(path),
                      "pose": s.poses[i].detach().cpu().numpy().astype(np.float64),
                      "transl": s.transl[i].detach().cpu().numpy().astype(np.float64),
-                     "seed": [seed, int(from_test), i]})
+                     "seed": [seed, 3 if from_test == "calibration" else int(from_test), i]})
     results = []
     with tqdm(total=len(todo), desc=f"synth {out.name}", unit="frame", disable=not progress) as bar:
         if workers == 1 or len(todo) <= 1:
