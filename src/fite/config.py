@@ -44,8 +44,9 @@ class SynthSettings:
     test_motion: str = "squat"
     """Procedural motion of the extrapolation test frames (never seen in training)."""
     test_frames: int = 4
-    calibration: bool = True
-    """One more training frame in the a-pose calibration pose (``fite synth --calibration``)."""
+    calibration: int = 4
+    """Training frames held in the a-pose calibration pose (``fite synth --calibration N``): with 4,
+    the cpu-small skirt template's IoU with the canonical ground truth went 0.833 → 0.948 (1: 0.905)."""
     poisson_depth: int = 8
     points: int = 40_000
     """Points sampled on every closed scan."""
@@ -113,8 +114,8 @@ def tiny() -> FiteConfig:
     adds about a minute."""
     return FiteConfig(
         preset="tiny",
-        synth=SynthSettings(seconds=2.0, frames=6, test_frames=2, poisson_depth=6, points=6000,
-                            views=16, pixel_mm=8.0),
+        synth=SynthSettings(seconds=2.0, frames=6, test_frames=2, calibration=0, poisson_depth=6,
+                            points=6000, views=16, pixel_mm=8.0),
         skinning=SkinningConfig(resolution=32),
         **_stage_presets("smoke", "smoke"),
         evaluation=EvaluationSettings(frames=1, poisson_depth=7, samples=20_000),

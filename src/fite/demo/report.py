@@ -116,7 +116,7 @@ def write_report(cfg: FiteConfig, root: Path, stages) -> Path:
              f"fite {__version__}, torch {torch.__version__}, {time.strftime('%Y-%m-%d %H:%M')}. Body: Anny "
              f"adult (embedded); outfits {', '.join(f'`{o}`' for o in s.outfits)}; motion `{s.motion}` "
              f"({s.frames} frames, every {s.every}nd trains, the others test"
-             f"{'; plus one a-pose calibration frame that trains' if s.calibration else ''}) and `{s.test_motion}` "
+             f"{f'; plus {s.calibration} a-pose calibration frame(s) that train' if s.calibration else ''}) and `{s.test_motion}` "
              f"({s.test_frames} extrapolation test frames); scans closed by screened Poisson at depth "
              f"{s.poisson_depth}. Settings: `demo.yaml`.", "", "## Stages", ""]
     lines += _stage_table(cfg, stages)

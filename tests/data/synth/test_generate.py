@@ -58,12 +58,12 @@ def test_synth_end_to_end_resume_and_check(tmp_path, anny_build, capsys):
     info = json.loads((out / "subject.json").read_text())
     split = info["settings"]["split"]
     assert split["kind"] == "interpolation" and split["every"] == 2
-    assert split["train"] == ["00000", "00009", "calibration"] and split["test"] == ["00004"]
-    assert set(info["quality"]) == {"train/00000", "train/00009", "train/calibration", "test/00004"}
+    assert split["train"] == ["00000", "00009", "calibration_00"] and split["test"] == ["00004"]
+    assert set(info["quality"]) == {"train/00000", "train/00009", "train/calibration_00", "test/00004"}
     report = check_subject(out)
     assert report.ok, [str(p) for p in report.problems]
     assert report.frames == {"train": 3, "test": 1}
-    calib = load_npz(out / "train" / "calibration.npz")
+    calib = load_npz(out / "train" / "calibration_00.npz")
     a_pose = procedural_motion("a-pose", anny_build.body, seconds=0.1, fps=10)
     assert np.allclose(calib["pose"], a_pose.poses[0].numpy())
     for split_name, name in (("train", "00000"), ("test", "00004")):

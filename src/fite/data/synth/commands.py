@@ -4,7 +4,7 @@
                [--motion FILE.bvh|motion.npz | --procedural walk [--seconds S]] [--fps 30] [--frames N]
                [--split interpolation|extrapolation] [--every 2] [--test-motion ...]
                [--gender 1 --age 0.667 ...] [--poisson-depth 8] [--points 40000] [--body-surface full|visible]
-               [--calibration] [--workers 2] [--fresh]
+               [--calibration [N]] [--workers 2] [--fresh]
 """
 
 from __future__ import annotations
@@ -37,9 +37,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--test-motion", metavar="FILE|NAME", help="BVH, motion .npz or procedural name to test on (extrapolation: the test split; "
                    "interpolation: an extra extrapolation/ split)")
     p.add_argument("--test-frames", type=int, metavar="N", help="test frames of --test-motion (default --frames)")
-    p.add_argument("--calibration", action="store_true",
-                   help="add a training frame in the a-pose calibration pose (arms 45° down, legs as in "
-                        "the canonical pose), as a scan session opens with")
+    p.add_argument("--calibration", type=int, nargs="?", const=1, default=0, metavar="N",
+                   help="add N training frames (default 1) held in the a-pose calibration pose (arms 45° "
+                        "down, legs as in the canonical pose), as a scan session opens with")
     for key in PHENOTYPE_KEYS:
         p.add_argument(f"--{key}", type=float, help=f"Anny phenotype {key} (default: the adult default)")
     p.add_argument("--poisson-depth", type=int, default=8, help="screened Poisson octree depth (default 8)")

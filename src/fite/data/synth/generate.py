@@ -13,8 +13,9 @@ spawned processes (each builds the body and outfit once), are written atomically
 when already present (``fresh`` deletes them first). Each worker also measures the frame
 (:func:`frame_quality`): garment penetration into the posed body, scan points inside it (hands
 apart) and, for hanging garments, whether the space between the legs is inside the scan.
-``calibration=True`` adds one training frame, ``train/calibration.npz``, in the procedural ``a-pose``
-(arms 45° down, legs spread as in the canonical pose), as a scan session opens with: the template
+``calibration=N`` adds N training frames, ``train/calibration_00.npz`` …, in the procedural ``a-pose``
+(arms 45° down, legs spread as in the canonical pose; each scanned with its own seed), as a scan
+session opens with the subject holding a calibration pose: the template
 stage extracts at the least-posed training frame (method §3.8), and a frame near the canonical pose
 is what tells it how loose cloth hangs there, which no walking frame shows.
 """
@@ -323,7 +324,7 @@ def generate_subject(out_dir: str | os.PathLike, *, phenotype: dict | None = Non
                      motion="walk", split: str = "interpolation", every: int = 2, test_motion=None,
                      frames: int | None = None, test_frames: int | None = None, fps: float = 30.0,
                      seconds: float = 4.0, scanner: ScannerSettings | None = None,
-                     deform: DeformOptions | None = None, calibration: bool = False, seed: int = 0,
+                     deform: DeformOptions | None = None, calibration: int = 0, seed: int = 0,
                      workers: int = 2,
                      body_surface: str = "full", fresh: bool = False, measure: bool = True, preview: bool = True,
                      progress: bool = False) -> SynthReport:
@@ -338,7 +339,7 @@ def generate_subject(out_dir: str | os.PathLike, *, phenotype: dict | None = Non
         split, every, test_motion: the split (see the module docstring).
         frames, test_frames: frames taken evenly from the motion (None: all); test_frames defaults to frames.
         scanner, deform: scanner and garment deformation settings (None: the defaults).
-        calibration: add the training frame ``calibration`` in the ``a-pose`` calibration pose.
+        calibration: training frames ``calibration_00`` … held in the ``a-pose`` calibration pose.
         body_surface: the skin the scanner sees: ``full`` (the whole posed body; skin inside the clothes
             is dropped by the scanner's winding test or hidden by the cloth, and skin that a deep bend
             pushes out through the cloth stays visible) or ``visible`` (:func:`pose_body_visible`: the
@@ -371,18 +372,20 @@ def generate_subject(out_dir: str | os.PathLike, *, phenotype: dict | None = Non
     test_seq = None if test_motion is None else resolve_motion(test_motion, body, fps=fps, seconds=seconds)
     jobs = _jobs(seq, test_seq, split, every, frames, test_frames)
     sources = {False: seq, True: test_seq}
+    if calibration < 0:
+        raise ConfigError(f"--calibration {calibration}: expected a frame count ≥ 0")
     if calibration:
         from fite.motion.procedural import procedural_motion
 
-        sources["calibration"] = procedural_motion("a-pose", body, seconds=1 / fps, fps=fps)
-        jobs.append(("train", "calibration", 0, "calibration"))
+        sources["calibration"] = procedural_motion("a-pose", body, seconds=calibration / fps, fps=fps)
+        jobs += [("train", f"calibration_{k:02d}", k, "calibration") for k in range(calibration)]
     from fite.data.synth.garments import make_outfit
 
     make_outfit(outfit_spec, build)  # fail early, here, on a bad outfit
     out = Path(out_dir)
     record = _settings_record(phenotype, outfit_spec, seq, test_seq, split, every, scanner, deform, seed, jobs)
     record["body_surface"] = body_surface
-    record["calibration"] = bool(calibration)
+    record["calibration"] = int(calibration)
     out.mkdir(parents=True, exist_ok=True)
     _prepare(out, fresh, record)
     body.save(out / "body.npz")
