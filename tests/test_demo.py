@@ -75,8 +75,8 @@ def test_demo_tiny_end_to_end(tmp_path):
             assert all(v is not None and math.isfinite(v) for v in vals), (split, outfit, vals)
             if split == "test":  # interpolation; 3 training frames cannot extrapolate to a squat
                 # The naked body is already close to the tights (Chamfer ≈ 5 here): the seconds-long
-                # tiny avatar lands on either side of it from run to run (measured 4 runs: two below,
-                # 5.7 and 8.5 above), so it only has to stay near it; loose outfits must beat it.
+                # tiny avatar lands on either side of it from run to run (3 runs: one below, two above,
+                # the worst 5.7 against 5.3), so it only has to stay near it; loose outfits beat it.
                 bound = 2.0 if outfit == "tights" else 1.0
                 assert s["mean_chamfer_x1e5"] < bound * s["mean_minimal_chamfer_x1e5"], (split, outfit)
         assert f"### {split}" in index
