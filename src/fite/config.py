@@ -44,9 +44,11 @@ class SynthSettings:
     test_motion: str = "squat"
     """Procedural motion of the extrapolation test frames (never seen in training)."""
     test_frames: int = 4
-    calibration: int = 4
+    calibration: int = 0
     """Training frames held in the a-pose calibration pose (``fite synth --calibration N``): with 4,
-    the cpu-small skirt template's IoU with the canonical ground truth went 0.833 → 0.948 (1: 0.905)."""
+    the cpu-small skirt template's IoU with the canonical ground truth went 0.833 → 0.948 (1: 0.905).
+    The demo takes none: its 6×128 template and 3-minute avatar got worse on the long dress with
+    them (test Chamfer ×1e5 3.0 → 3.9 with 4, 6.3 with 1; 4 also put synth and train over budget)."""
     poisson_depth: int = 8
     points: int = 40_000
     """Points sampled on every closed scan."""
@@ -114,7 +116,7 @@ def tiny() -> FiteConfig:
     adds about a minute."""
     return FiteConfig(
         preset="tiny",
-        synth=SynthSettings(seconds=2.0, frames=6, test_frames=2, calibration=0, poisson_depth=6,
+        synth=SynthSettings(seconds=2.0, frames=6, test_frames=2, poisson_depth=6,
                             points=6000, views=16, pixel_mm=8.0),
         skinning=SkinningConfig(resolution=32),
         **_stage_presets("smoke", "smoke"),
@@ -145,7 +147,7 @@ def cpu_small() -> FiteConfig:
     """The stage issues' CPU settings: 60 frames per outfit, 128³ skinning, cpu-small stages."""
     return FiteConfig(
         preset="cpu-small",
-        synth=SynthSettings(frames=60, test_frames=10, poisson_depth=8),
+        synth=SynthSettings(frames=60, test_frames=10, calibration=4, poisson_depth=8),
         skinning=SkinningConfig(resolution=128),
         **_stage_presets("cpu-small", "cpu-small"),
         evaluation=EvaluationSettings(frames=None, poisson_depth=9),
@@ -156,7 +158,7 @@ def paper() -> FiteConfig:
     """The published settings (256³ skinning, 8000 template steps, 401 avatar epochs); for a GPU."""
     return FiteConfig(
         preset="paper",
-        synth=SynthSettings(frames=120, test_frames=30, poisson_depth=9),
+        synth=SynthSettings(frames=120, test_frames=30, calibration=4, poisson_depth=9),
         skinning=SkinningConfig(resolution=256),
         **_stage_presets("paper", "paper"),
         evaluation=EvaluationSettings(frames=None, poisson_depth=9),
