@@ -4,7 +4,9 @@ and the compiled vs torch Broyden. Usage: ``python benchmarks/bench_template.py 
 Both step cases evaluate the MLP on the same candidates (every start, with its mask; the per-step
 case solves all frames of the step in one batched Broyden call), so their ratio is
 (sampling + labelling + Broyden + MLP) / MLP; the pruned pool case evaluates only the valid,
-de-duplicated candidates."""
+de-duplicated candidates. The per-step case runs once with each Broyden backend (the compiled
+kernel, and the batched torch code as the published implementation has it); the pool's step does not
+depend on it. The MLP runs in the preset's training precision, as ``fite template`` runs it."""
 
 from __future__ import annotations
 
@@ -22,7 +24,7 @@ from fite.template import train as tr
 from fite.template.config import preset
 from fite.template.correspondence import FieldSampler, find_correspondences, init_joint_indices
 from fite.template.hands import hand_regions
-from fite.template.network import OccupancyNetwork, pose_condition
+from fite.template.network import OccupancyNetwork, pose_condition, resolve_precision
 
 
 def _inputs(path: str | None):
@@ -63,6 +65,8 @@ def main() -> None:
     hands = hand_regions(body, cp, cfg)
     cond = pose_condition(torch.stack([f.pose for f in tf])).float()
     model = OccupancyNetwork(body.num_joints, cfg, centre=field.centre.float())
+    model.hidden_bf16 = resolve_precision(cfg.train_precision) == "bfloat16"
+    print(f"training precision {resolve_precision(cfg.train_precision)}")
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     g = torch.Generator().manual_seed(0)
     n_pts = (cfg.points_per_frame + cfg.global_points_per_frame) * cfg.batch_size
@@ -92,14 +96,20 @@ def main() -> None:
         opt.step()
 
     items = list(range(min(cfg.batch_size, len(tf))))
-    t_naive = time_median(lambda: step(lambda: pl.per_step_batch(tf, items, sampler, idx, hands,
-                                                                 cfg, g)), repeats=5)
-    print(row("template", "step per-step broyden", f"{n_pts} pts", "cpu", t_naive, n_pts, None))
+    t_naive = {}
+    for backend in ("numba", "torch"):
+        c = dataclasses.replace(cfg, broyden_backend=backend)
+        t_naive[backend] = time_median(lambda c=c: step(lambda: pl.per_step_batch(
+            tf, items, sampler, idx, hands, c, g)), repeats=5)
+        print(row("template", f"step per-step broyden {backend}", f"{n_pts} pts", "cpu",
+                  t_naive[backend], n_pts, None))
     for prune in (False, True):
         c = dataclasses.replace(cfg, prune=prune)
         t = time_median(lambda c=c, prune=prune: step(lambda: pl.draw_batch(pools[prune], items,
                                                                             c, g)), repeats=5)
-        print(row("template", f"step pool prune={prune}", f"{n_pts} pts", "cpu", t, n_pts, t_naive))
+        for backend in ("numba", "torch"):
+            print(row("template", f"step pool prune={prune} vs {backend}", f"{n_pts} pts", "cpu", t,
+                      n_pts, t_naive[backend]))
 
 
 if __name__ == "__main__":

@@ -209,3 +209,81 @@ def test_cosine_learning_rate_schedule():
     assert learning_rate(dataclasses.replace(cfg, lr_decay="none"), 70) == 1e-3
     with pytest.raises(ConfigError, match="lr_decay"):
         dataclasses.replace(cfg, lr_decay="linear").validate()
+
+
+def test_bfloat16_hidden_layers_stay_close_to_float32():
+    """``hidden_bf16`` runs only the hidden products in bfloat16: logits and their gradients stay
+    within a few per cent of float32, the output is float32, and ``auto`` resolves to a real
+    precision; a bad name is refused."""
+    from fite.template.network import bf16_available, resolve_precision
+
+    torch.manual_seed(0)
+    net = OccupancyNetwork(24, preset("tiny", width=64, depth=6, skip_layer=3))
+    x, cond = (torch.rand(1, 2000, 3) - 0.5), 0.1 * torch.randn(1, 69)
+    ref = net(x, cond)
+    g_ref = torch.autograd.grad(ref.sum(), net.layers[2].parametrizations.weight.original1)[0]
+    net.hidden_bf16 = True
+    low = net(x, cond)
+    g_low = torch.autograd.grad(low.sum(), net.layers[2].parametrizations.weight.original1)[0]
+    assert low.dtype == torch.float32
+    low, ref = low.detach(), ref.detach()
+    assert float((low - ref).abs().max()) < 0.02 * float(ref.abs().max())
+    assert float((g_low - g_ref).norm() / g_ref.norm()) < 0.05
+    assert not torch.equal(low, ref)  # the hidden layers really ran in bfloat16
+    assert resolve_precision("auto") == ("bfloat16" if bf16_available() else "float32")
+    assert resolve_precision("float32") == "float32"
+    with pytest.raises(Exception, match="train_precision"):
+        preset("tiny", train_precision="half")
+
+
+def _genus(m) -> float:
+    e = np.unique(np.sort(np.concatenate([m.f[:, [0, 1]], m.f[:, [1, 2]], m.f[:, [2, 0]]]), 1), axis=0)
+    return (2 - (len(m.v) - len(e) + len(m.f))) / 2
+
+
+def test_filling_finger_boxes_removes_the_handle_of_two_joined_fingers():
+    """Two bars along x joined at both ends (two fingers touching at the tip: a loop) make a handle;
+    filling a box slice by slice to convex hulls removes it and leaves a loop outside the box alone.
+    Two such rings joined by a bar: genus 2; with the upper ring's box filled: genus 1."""
+
+    def segment_distance(p, a, b):
+        ab = b - a
+        t = np.clip(((p - a) @ ab) / (ab @ ab), 0, 1)
+        return np.linalg.norm(p - (a + t[:, None] * ab), axis=1)
+
+    def ring(p, cy):
+        c = [np.array(d) for d in ((-0.3, cy - 0.12, 0), (0.3, cy - 0.12, 0), (0.3, cy + 0.12, 0),
+                                   (-0.3, cy + 0.12, 0))]
+        return 0.05 - np.min([segment_distance(p, c[k], c[(k + 1) % 4]) for k in range(4)], axis=0)
+
+    def logit_fn(p):
+        p = p.astype(np.float64)
+        bar = 0.05 - segment_distance(p, np.array([0.0, -0.3, 0.0]), np.array([0.0, 0.3, 0.0]))
+        return (np.maximum.reduce([ring(p, 0.4), ring(p, -0.4), bar]) * 50).astype(np.float32)
+
+    lower, side = np.array([-1.0, -1.0, -1.0]), 2.0
+    plain = extract_levelset(logit_fn, lower, side, resolution=64, coarse_resolution=16)
+    box = (np.array([-0.5, 0.1, -0.2]), np.array([0.5, 0.7, 0.2]))  # the upper ring
+    filled = extract_levelset(logit_fn, lower, side, resolution=64, coarse_resolution=16,
+                              fill_boxes=[box])
+    assert _genus(plain) == 2 and _genus(filled) == 1
+    assert signed_volume(filled.v, filled.f) > signed_volume(plain.v, plain.f)
+
+    def rows(v):
+        v = v[v[:, 1] < 0.0]
+        return v[np.lexsort(v.T)]
+
+    np.testing.assert_array_equal(rows(filled.v), rows(plain.v))  # the lower ring is untouched
+
+
+def test_finger_boxes_as_corners_match_the_containment_test():
+    from fite.template.hands import HandRegions
+
+    h = HandRegions(palms=torch.tensor([[0.6, 0.4, 0.0], [-0.6, 0.4, 0.05]]),
+                    box=torch.tensor([0.2, 0.08, 0.1]))
+    rng = np.random.default_rng(0)
+    p = rng.uniform([-1, 0.2, -0.2], [1, 0.6, 0.2], (20_000, 3))
+    inside_boxes = np.zeros(len(p), bool)
+    for lo, hi in h.boxes():
+        inside_boxes |= np.all((p > lo) & (p < hi), axis=1)
+    np.testing.assert_array_equal(inside_boxes, h.contains(torch.from_numpy(p).float()).numpy())

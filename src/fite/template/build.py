@@ -19,7 +19,7 @@ from fite.template import train as tr
 from fite.template.config import TemplateConfig
 from fite.template.correspondence import FieldSampler, bone_transforms, init_joint_indices
 from fite.template.hands import hand_regions, hand_samples
-from fite.template.network import OccupancyNetwork, pose_condition
+from fite.template.network import OccupancyNetwork, pose_condition, resolve_precision
 from fite.template.pool import TrainFrame, build_pool, draw_batch, per_step_batch
 
 log = logging.getLogger(__name__)
@@ -107,6 +107,7 @@ def build_template(
     base_seed = int(torch.randint(2**31 - 1, (1,), generator=generator))
     torch.manual_seed(base_seed)  # network init
     model = OccupancyNetwork(body.num_joints, cfg, centre=field.centre.float())
+    stats["train_precision"] = resolve_precision(cfg.train_precision)
     optimiser = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     state = tr.TrainState(model, optimiser, torch.Generator().manual_seed(base_seed + 1),
                           base_seed=base_seed, losses=[])
@@ -146,7 +147,9 @@ def build_template(
             pick = torch.randint(len(hs.x_c), (len(items) * cfg.hand_points,),
                                  generator=state.generator)
             hx, hl = hs.x_c[pick], hs.label[pick]
+        model.hidden_bf16 = stats["train_precision"] == "bfloat16"
         loss, parts = tr.step_loss(model, batch, cond_all[items], hx, hl, cfg)
+        model.hidden_bf16 = False  # extraction and every other caller: float32
         optimiser.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
@@ -166,7 +169,8 @@ def build_template(
     tr.save_loss_curve(out_dir / "loss.png", state.losses)
     t_ex = tr.timer()
     k = least_posed(torch.stack([f.pose for f in tf]), cp)
-    mesh = extract_template_mesh(model, field, cond_all[k : k + 1], cfg)
+    mesh = extract_template_mesh(model, field, cond_all[k : k + 1], cfg,
+                                 hands=hands if cfg.fill_finger_gaps else None)
     stats["extract_s"] = tr.timer() - t_ex
     t_fps = tr.timer()
     idx = ex.farthest_point_sampling(mesh.v, cfg.num_points, start=0)
@@ -183,8 +187,9 @@ def build_template(
 
 
 def extract_template_mesh(model: OccupancyNetwork, field: SkinningField, cond: Tensor,
-                          cfg: TemplateConfig) -> ex.ExtractedMesh:
-    """Canonical occupancy (no deformer) with one pose condition, over the field's cube (§3.8)."""
+                          cfg: TemplateConfig, *, hands=None) -> ex.ExtractedMesh:
+    """Canonical occupancy (no deformer) with one pose condition, over the field's cube (§3.8);
+    with ``hands`` (HandRegions), the finger boxes are filled slice by slice first."""
 
     def logit_fn(p: np.ndarray) -> np.ndarray:
         out = []
@@ -196,4 +201,5 @@ def extract_template_mesh(model: OccupancyNetwork, field: SkinningField, cond: T
 
     lower = (field.centre - field.side / 2).numpy()
     return ex.extract_levelset(logit_fn, lower, field.side, resolution=cfg.resolution,
-                               coarse_resolution=cfg.coarse_resolution)
+                               coarse_resolution=cfg.coarse_resolution,
+                               fill_boxes=hands.boxes(from_wrist=True) if hands is not None else None)

@@ -72,6 +72,9 @@ class TemplateConfig:
     """Pool keeps only the valid, de-duplicated candidates (else all starts with a mask)."""
     chunk_size: int = 200_000
     """Broyden problems solved together (memory bound)."""
+    broyden_backend: str = "auto"
+    """``numba`` (compiled CPU kernel), ``torch`` (batched tensor code on any device, as published)
+    or ``auto`` (numba on CPU)."""
 
     # ---------------------------------------------------------------- training data (§3.3)
     batch_size: int = 8
@@ -114,6 +117,11 @@ class TemplateConfig:
     ``lr_final × lr`` at the last step; a function of the step, so a resumed run continues it)."""
     lr_final: float = 0.05
     """Final learning rate of the cosine schedule, as a fraction of ``lr``."""
+    train_precision: str = "float32"
+    """Matrix products of the hidden layers while training: ``float32`` (published), ``bfloat16``
+    (autocast; the input, skip and output layers stay float32, so coordinates keep full precision)
+    or ``auto`` (bfloat16 where the CPU has AMX / AVX512-BF16 or on a CUDA device with bf16, float32
+    elsewhere). Extraction always runs in float32."""
     grad_clip: float = 0.1
     """Gradient-norm clip before every step."""
     soft_blend: float = 5.0
@@ -132,6 +140,10 @@ class TemplateConfig:
     """Points sampled on the template (farthest-point on the mesh vertices)."""
     eval_chunk: int = 65_536
     """Points per network call during extraction."""
+    fill_finger_gaps: bool = False
+    """Before marching cubes, fill every slice across the finger boxes (§3.6) to the convex hull of
+    its inside part (``extract.fill_slices_convex``): finger gaps below the grid's cell otherwise
+    leave handles, and the template is then not genus 0 (published: not done)."""
 
     def validate(self) -> TemplateConfig:
         """Raise ConfigError for inconsistent settings; return self."""
@@ -149,6 +161,12 @@ class TemplateConfig:
         if self.lr_decay not in ("none", "cosine") or not 0 < self.lr_final <= 1:
             raise ConfigError(f"template.lr_decay {self.lr_decay!r} / lr_final {self.lr_final}: expected "
                               "'none' or 'cosine' and a final fraction in (0, 1]")
+        if self.broyden_backend not in ("auto", "numba", "torch"):
+            raise ConfigError(f"template.broyden_backend {self.broyden_backend!r}: expected 'auto', "
+                              "'numba' or 'torch'")
+        if self.train_precision not in ("float32", "bfloat16", "auto"):
+            raise ConfigError(f"template.train_precision {self.train_precision!r}: expected 'float32', "
+                              "'bfloat16' or 'auto'")
         for name in ("steps", "batch_size", "points_per_frame", "pool_points", "width"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"template.{name} {getattr(self, name)}: expected >= 1")

@@ -51,6 +51,7 @@ def extract_levelset(
     resolution: int,
     coarse_resolution: int,
     level: float = 0.0,
+    fill_boxes: list[tuple[np.ndarray, np.ndarray]] | None = None,
 ) -> ExtractedMesh:
     """Iso-surface of a greater-inside field over a cube, coarse to fine.
 
@@ -58,6 +59,8 @@ def extract_levelset(
         logit_fn: (N, 3) float32 points → (N,) float values (logits: level 0 = probability 0.5).
         lower: (3,) cube corner; side: cube side, metres.
         resolution: finest cells per axis; coarse_resolution: first level's (power-of-two ratio).
+        fill_boxes: axis-aligned (lo, hi) boxes in which every slice across x is filled to the convex
+            hull of its inside grid points (:func:`fill_slices_convex`) before marching cubes.
 
     Returns:
         ExtractedMesh (largest component by area, outward faces).
@@ -94,6 +97,8 @@ def extract_levelset(
         vals = up
     if not (vals.max() > level > vals.min()):
         raise MeshError(f"occupancy has no {level} crossing in the extraction cube")
+    for lo, hi in fill_boxes or ():
+        fill_slices_convex(vals, lower, side / R, np.asarray(lo), np.asarray(hi), level)
     # The cube's faces count as outside, so a surface that reaches them is capped there and the
     # mesh is always closed (marching cubes leaves it open at the grid boundary otherwise).
     outside = min(float(vals.min()), level) - 1.0
@@ -109,6 +114,43 @@ def extract_levelset(
     if signed_volume(v, f) < 0:
         f = f[:, ::-1].copy()
     return ExtractedMesh(v, f, count, R)
+
+
+def fill_slices_convex(vals: np.ndarray, lower: np.ndarray, cell: float, lo: np.ndarray,
+                       hi: np.ndarray, level: float) -> int:
+    """Fill each x-slice of a box to the convex hull of its inside grid points, in place.
+
+    Fingers a few millimetres apart, below the grid's cell, merge in some places and not in others,
+    and marching cubes then makes handles (loops) of them. A slice's hull (grown by 0.75 cell) is one
+    convex region, so a run of overlapping slices is a ball: the box holds no handle. Outside values in a hull are
+    mirrored to inside (−v + 2·level), so the new surface passes halfway between grid points.
+    Returns the number of grid points filled.
+    """
+    from scipy.spatial import ConvexHull
+
+    n = vals.shape[0]
+    a = np.clip(np.ceil((lo - lower) / cell).astype(int), 0, n - 1)
+    b = np.clip(np.floor((hi - lower) / cell).astype(int), 0, n - 1)
+    if np.any(b < a):
+        return 0
+    filled = 0
+    jj, kk = np.meshgrid(np.arange(a[1], b[1] + 1), np.arange(a[2], b[2] + 1), indexing="ij")
+    yz = np.stack([jj.ravel(), kk.ravel()], 1)
+    for i in range(a[0], b[0] + 1):
+        sl = vals[i, a[1] : b[1] + 1, a[2] : b[2] + 1].ravel()
+        inside = sl > level
+        if inside.sum() < 3 or inside.all():
+            continue
+        # hull grown by 0.75 cell: a digitally convex set whose points also touch along the grid
+        # axes (marching cubes may split points that only touch diagonally); QJ: collinear sets too
+        eq = ConvexHull(yz[inside].astype(np.float64), qhull_options="QJ").equations
+        add = np.all(yz @ eq[:, :2].T + eq[:, 2] <= 0.75, axis=1) & ~inside
+        if add.any():
+            sl = sl.copy()
+            sl[add] = 2 * level - sl[add]
+            vals[i, a[1] : b[1] + 1, a[2] : b[2] + 1] = sl.reshape(jj.shape)
+            filled += int(add.sum())
+    return filled
 
 
 @numba.njit(cache=True)

@@ -30,10 +30,12 @@ class HandRegions:
     Attributes:
         palms: (2, 3) float32 left and right palm centres.
         box: (3,) float32 box extents (x length from the palm outwards, y and z half sizes).
+        wrists: (2, 3) float32 wrist joints (None: not known).
     """
 
     palms: Tensor
     box: Tensor
+    wrists: Tensor | None = None
 
     def contains(self, x_c: Tensor) -> Tensor:
         """(..., 3) canonical points → (...) bool, True inside either finger box."""
@@ -48,17 +50,39 @@ class HandRegions:
         return out
 
 
+    def boxes(self, *, from_wrist: bool = False) -> list[tuple[np.ndarray, np.ndarray]]:
+        """The two finger boxes as axis-aligned (lo, hi) corners, float64 (left, then right);
+        ``from_wrist`` starts them at the wrist joint instead of the palm centre."""
+        out = []
+        for side, sign in ((0, 1.0), (1, -1.0)):
+            p = self.palms[side].double().numpy()
+            if from_wrist and self.wrists is not None:
+                far = p + np.array([sign * float(self.box[0]), 0.0, 0.0])
+                p = p.copy()
+                p[0] = float(self.wrists[side, 0])
+                half = np.array([0.0, float(self.box[1]), float(self.box[2])])
+                out.append((np.minimum(p, far) - half, np.maximum(p, far) + half))
+                continue
+            half = np.array([0.0, float(self.box[1]), float(self.box[2])])
+            far = p + np.array([sign * float(self.box[0]), 0.0, 0.0])
+            lo, hi = np.minimum(p, far) - half, np.maximum(p, far) + half
+            out.append((lo, hi))
+        return out
+
+
 def hand_regions(body: SkinnedBody, canonical_pose: Tensor, cfg: TemplateConfig) -> HandRegions | None:
     """Palm centres from the hand joints (None when the body has no wrist/hand joints)."""
     names = body.joint_names
     if not all(n in names for pair in HAND_JOINTS.values() for n in pair):
         return None
     joints = body.kinematics(canonical_pose).joints[0]  # (J, 3) canonical joints
-    palms = []
+    palms, wrists = [], []
     for wrist, hand in HAND_JOINTS.values():
         a, b = joints[names.index(wrist)], joints[names.index(hand)]
         palms.append(a + cfg.palm_fraction * (b - a))
-    return HandRegions(palms=torch.stack(palms).float(), box=torch.tensor(cfg.hand_box).float())
+        wrists.append(a)
+    return HandRegions(palms=torch.stack(palms).float(), box=torch.tensor(cfg.hand_box).float(),
+                       wrists=torch.stack(wrists).float())
 
 
 @dataclass(frozen=True)

@@ -68,6 +68,8 @@ class OccupancyNetwork(nn.Module):
         self.layers = nn.ModuleList(layers)
         self.act = nn.Softplus(beta=float(cfg.softplus_beta))
         self.logit_scale = float(cfg.logit_scale)
+        self.hidden_bf16 = False
+        """Run the hidden 256→256 products in bfloat16 (autocast); see ``TemplateConfig.train_precision``."""
 
     def forward(self, x_c: Tensor, cond: Tensor) -> Tensor:
         """Occupancy logits.
@@ -96,11 +98,31 @@ class OccupancyNetwork(nn.Module):
 
     def _mlp(self, x: Tensor, z: Tensor) -> Tensor:
         """The layers on centred points x (..., 3) with their pose embeddings z (..., E) → logits (...)."""
-        h = x
+        h, last = x, len(self.layers) - 1
         for k, lin in enumerate(self.layers):
             if k == self.skip:
-                h = torch.cat([h, z, x], dim=-1) / math.sqrt(2)
-            h = lin(h)
-            if k < len(self.layers) - 1:
+                h = torch.cat([h.float(), z, x], dim=-1) / math.sqrt(2)
+            low = self.hidden_bf16 and k not in (0, self.skip, last)  # xyz enters at full precision
+            with torch.autocast(h.device.type, dtype=torch.bfloat16, enabled=low):
+                h = lin(h if low else h.float())
+            if k < last:
                 h = self.act(h)
-        return h[..., 0] * self.logit_scale
+        return h[..., 0].float() * self.logit_scale
+
+
+def bf16_available(device: torch.device | str = "cpu") -> bool:
+    """Whether bfloat16 products are native here (CPU: AMX or AVX512-BF16; CUDA: bf16 support)."""
+    device = torch.device(device)
+    if device.type == "cuda":
+        return bool(torch.cuda.is_available() and torch.cuda.is_bf16_supported())
+    try:  # private but stable probes; an older torch without them means "no"
+        return bool(torch.cpu._is_amx_tile_supported() or torch.cpu._is_avx512_bf16_supported())
+    except AttributeError:
+        return False
+
+
+def resolve_precision(name: str, device: torch.device | str = "cpu") -> str:
+    """``auto`` → ``bfloat16`` where :func:`bf16_available`, else ``float32``; others unchanged."""
+    if name == "auto":
+        return "bfloat16" if bf16_available(device) else "float32"
+    return name

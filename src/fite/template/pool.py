@@ -98,7 +98,8 @@ def solve_frame(points: Tensor, fr: TrainFrame, sampler: FieldSampler, init_idx:
     label = torch.from_numpy(fr.occupancy.inside(points.double().numpy())).float()
     c = find_correspondences(sampler, points[None], fr.B[None], init_idx,
                              max_iterations=cfg.max_iterations, convergence=cfg.convergence,
-                             divergence=cfg.divergence, chunk_size=cfg.chunk_size)
+                             divergence=cfg.divergence, chunk_size=cfg.chunk_size,
+                             backend=cfg.broyden_backend)
     valid = c.valid[0]
     if hands is not None and cfg.hand_handling:
         valid = valid & ~hands.contains(c.x_c[0])
@@ -173,7 +174,8 @@ def per_step_batch(frames: list[TrainFrame], items: list[int], sampler: FieldSam
     B = torch.stack([frames[k].B for k in items])
     c = find_correspondences(sampler, torch.stack(pts), B, init_idx,
                              max_iterations=cfg.max_iterations, convergence=cfg.convergence,
-                             divergence=cfg.divergence, chunk_size=cfg.chunk_size)
+                             divergence=cfg.divergence, chunk_size=cfg.chunk_size,
+                             backend=cfg.broyden_backend)
     valid = c.valid
     if hands is not None and cfg.hand_handling:
         valid = valid & ~hands.contains(c.x_c)
