@@ -287,3 +287,29 @@ def test_finger_boxes_as_corners_match_the_containment_test():
     for lo, hi in h.boxes():
         inside_boxes |= np.all((p > lo) & (p < hi), axis=1)
     np.testing.assert_array_equal(inside_boxes, h.contains(torch.from_numpy(p).float()).numpy())
+
+
+def test_hand_box_points_are_uniform_in_the_boxes_and_labelled_by_the_body(smpl_like):
+    """A ``hand_box_fraction`` share of the near-hand pool lies in the finger boxes, labelled inside
+    exactly where the minimal body is; the rest stays near the hand's surface."""
+    from fite.data import OccupancyQuery
+    from fite.template.hands import hand_regions, hand_samples
+
+    body = smpl_like
+    cp = torch.zeros(body.num_joints, 3, dtype=torch.float64)
+    cfg = preset("tiny", hand_pool=4000, hand_box_fraction=0.25)
+    regions = hand_regions(body, cp, cfg)
+    if regions is None:
+        pytest.skip("body without hand joints")
+    hs = hand_samples(body, cp, regions, cfg, generator=torch.Generator().manual_seed(0))
+    assert len(hs.x_c) == 4000
+    box_pts = hs.x_c[3000:].double()
+    assert bool(regions.contains(box_pts.float()).all())
+    v = body.posed_vertices(cp).detach().numpy()
+    truth = OccupancyQuery(v, body.faces.numpy()).inside(box_pts.numpy())
+    np.testing.assert_array_equal(hs.label[3000:].numpy() > 0.5, truth)
+    near = hs.x_c[:3000].double().numpy()
+    from scipy.spatial import cKDTree
+
+    d, _ = cKDTree(v).query(near)
+    assert np.percentile(d, 95) < 4 * cfg.hand_sigma + 0.01  # near the hand, not spread in the box

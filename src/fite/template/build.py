@@ -202,4 +202,5 @@ def extract_template_mesh(model: OccupancyNetwork, field: SkinningField, cond: T
     lower = (field.centre - field.side / 2).numpy()
     return ex.extract_levelset(logit_fn, lower, field.side, resolution=cfg.resolution,
                                coarse_resolution=cfg.coarse_resolution,
-                               fill_boxes=hands.boxes(from_wrist=True) if hands is not None else None)
+                               fill_boxes=None if hands is None else
+                               hands.boxes(from_wrist=True, margin=cfg.hand_margin))

@@ -104,6 +104,10 @@ class TemplateConfig:
     """Std of the near-hand offsets along the vertex normal, metres."""
     hand_points: int = 1440
     """Near-hand points per step (the published count of selected vertices)."""
+    hand_box_fraction: float = 0.0
+    """Share of the near-hand points drawn uniformly in the finger boxes instead of near the hand's
+    surface, labelled by the minimal body too (published: 0). In the boxes every scan candidate is
+    invalid, so a short run otherwise leaves thin spurious sheets beyond the fingertips."""
     hand_pool: int = 40_000
     """Labelled near-hand points drawn once, from which each step takes ``hand_points``."""
 
@@ -141,8 +145,8 @@ class TemplateConfig:
     eval_chunk: int = 65_536
     """Points per network call during extraction."""
     fill_finger_gaps: bool = False
-    """Before marching cubes, fill every slice across the finger boxes (§3.6) to the convex hull of
-    its inside part (``extract.fill_slices_convex``): finger gaps below the grid's cell otherwise
+    """Before marching cubes, fill every slice across the hands (from ``hand_margin`` inside the wrist
+    joint to the far end of the §3.6 finger box) to the convex hull of its inside part (``extract.fill_slices_convex``): finger gaps below the grid's cell otherwise
     leave handles, and the template is then not genus 0 (published: not done)."""
 
     def validate(self) -> TemplateConfig:
@@ -161,6 +165,9 @@ class TemplateConfig:
         if self.lr_decay not in ("none", "cosine") or not 0 < self.lr_final <= 1:
             raise ConfigError(f"template.lr_decay {self.lr_decay!r} / lr_final {self.lr_final}: expected "
                               "'none' or 'cosine' and a final fraction in (0, 1]")
+        if not 0 <= self.hand_box_fraction <= 1:
+            raise ConfigError(f"template.hand_box_fraction {self.hand_box_fraction}: expected a "
+                              "fraction in [0, 1]")
         if self.broyden_backend not in ("auto", "numba", "torch"):
             raise ConfigError(f"template.broyden_backend {self.broyden_backend!r}: expected 'auto', "
                               "'numba' or 'torch'")
@@ -204,14 +211,19 @@ def _small_network() -> TemplateConfig:
 def cpu_small() -> TemplateConfig:
     """Tuned for ≤ 10 min per outfit on 2 idle CPU cores, pool and extraction included (issue 6).
 
-    The published 8×256 network (skip at 4), batch 4 × (1000 + 125) points, 200 near-hand points per
-    frame, 4800 steps with a cosine decay of the published learning rate to 5% (deviation: the
-    published rate is constant; the decay sharpens the surface of a run this short), 256³
-    extraction: 80 ms (tights) to 110 ms (skirt: more candidates per point) a step on two threads,
-    6.6–9.2 min per outfit on an idle 2-core machine.
+    The published 8×256 network (skip at 4), batch 3 × (1000 + 125) points, 200 near-hand points per
+    frame (a quarter of them uniform in the finger boxes), 9500 steps with a cosine decay of the
+    published learning rate to 5% (deviation: the published rate is constant; the decay sharpens the
+    surface of a short run), the hidden products in bfloat16 where the CPU has it
+    (``train_precision="auto"``), 256³ extraction with the finger gaps filled (``fill_finger_gaps``):
+    about 55 ms a step on two threads of an AMX CPU, 9 min per outfit. Measured on the long dress
+    (walk + 4 calibration frames): 4800 float32 steps of batch 4 gave a near-surface IoU of 0.861,
+    7000 / 8000 bfloat16 steps 0.882 / 0.890, 10000 steps of batch 3 0.897 — more steps help more
+    than a larger batch (batch 8 on the tights: +0.008).
     """
-    return dataclasses.replace(_small_network(), width=256, depth=8, skip_layer=4, batch_size=4,
-                               steps=4800, lr_decay="cosine", checkpoint_every=500)
+    return dataclasses.replace(_small_network(), width=256, depth=8, skip_layer=4, batch_size=3,
+                               steps=9500, lr_decay="cosine", checkpoint_every=500,
+                               train_precision="auto", fill_finger_gaps=True, hand_box_fraction=0.25)
 
 
 def demo() -> TemplateConfig:

@@ -50,16 +50,16 @@ class HandRegions:
         return out
 
 
-    def boxes(self, *, from_wrist: bool = False) -> list[tuple[np.ndarray, np.ndarray]]:
+    def boxes(self, *, from_wrist: bool = False, margin: float = 0.0) -> list[tuple[np.ndarray, np.ndarray]]:
         """The two finger boxes as axis-aligned (lo, hi) corners, float64 (left, then right);
-        ``from_wrist`` starts them at the wrist joint instead of the palm centre."""
+        ``from_wrist`` starts them ``margin`` metres inside the wrist joint instead of at the palm."""
         out = []
         for side, sign in ((0, 1.0), (1, -1.0)):
             p = self.palms[side].double().numpy()
             if from_wrist and self.wrists is not None:
                 far = p + np.array([sign * float(self.box[0]), 0.0, 0.0])
                 p = p.copy()
-                p[0] = float(self.wrists[side, 0])
+                p[0] = float(self.wrists[side, 0]) - sign * margin
                 half = np.array([0.0, float(self.box[1]), float(self.box[2])])
                 out.append((np.minimum(p, far) - half, np.maximum(p, far) + half))
                 continue
@@ -111,7 +111,9 @@ def hand_samples(
     Vertices beyond the palm centre minus ``hand_margin`` are offset along their normal by
     ``hand_sigma`` × N(0, 1). Deviation (method §6.2): the published offset multiplies a 3-vector of
     noise by the normal elementwise; here the offset is along the normal as intended. Deviation: the
-    points are drawn once (``hand_pool`` of them) instead of every step.
+    points are drawn once (``hand_pool`` of them) instead of every step. With ``hand_box_fraction``
+    (deviation), that share of them is uniform in the finger boxes instead: there every scan candidate
+    is invalid, so without them nothing but the near-surface points says what lies beyond the fingers.
     """
     import trimesh
 
@@ -126,5 +128,13 @@ def hand_samples(
     pick = torch.randint(len(sel), (cfg.hand_pool,), generator=generator).numpy()
     eps = torch.randn(cfg.hand_pool, 1, generator=generator, dtype=torch.float64).numpy()
     pts = v[sel[pick]] + cfg.hand_sigma * eps * n[sel[pick]]
+    n_box = int(round(cfg.hand_box_fraction * cfg.hand_pool))
+    if n_box:  # uniform in the finger boxes, where every scan candidate is invalid
+        boxes = regions.boxes()
+        which = torch.randint(len(boxes), (n_box,), generator=generator).numpy()
+        u = torch.rand(n_box, 3, generator=generator, dtype=torch.float64).numpy()
+        lo = np.stack([boxes[k][0] for k in which])
+        hi = np.stack([boxes[k][1] for k in which])
+        pts = np.concatenate([pts[: cfg.hand_pool - n_box], lo + u * (hi - lo)])
     label = OccupancyQuery(v, f, accuracy=cfg.occupancy_accuracy).inside(pts)
     return HandSamples(torch.from_numpy(pts).float(), torch.from_numpy(label).float())
