@@ -49,24 +49,17 @@ class HandRegions:
             out |= inside
         return out
 
-
     def boxes(self, *, from_wrist: bool = False, margin: float = 0.0) -> list[tuple[np.ndarray, np.ndarray]]:
         """The two finger boxes as axis-aligned (lo, hi) corners, float64 (left, then right);
         ``from_wrist`` starts them ``margin`` metres inside the wrist joint instead of at the palm."""
         out = []
+        half = np.array([0.0, float(self.box[1]), float(self.box[2])])
         for side, sign in ((0, 1.0), (1, -1.0)):
-            p = self.palms[side].double().numpy()
-            if from_wrist and self.wrists is not None:
-                far = p + np.array([sign * float(self.box[0]), 0.0, 0.0])
-                p = p.copy()
-                p[0] = float(self.wrists[side, 0]) - sign * margin
-                half = np.array([0.0, float(self.box[1]), float(self.box[2])])
-                out.append((np.minimum(p, far) - half, np.maximum(p, far) + half))
-                continue
-            half = np.array([0.0, float(self.box[1]), float(self.box[2])])
+            p = self.palms[side].double().numpy().copy()
             far = p + np.array([sign * float(self.box[0]), 0.0, 0.0])
-            lo, hi = np.minimum(p, far) - half, np.maximum(p, far) + half
-            out.append((lo, hi))
+            if from_wrist and self.wrists is not None:
+                p[0] = float(self.wrists[side, 0]) - sign * margin
+            out.append((np.minimum(p, far) - half, np.maximum(p, far) + half))
         return out
 
 
