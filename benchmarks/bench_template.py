@@ -65,8 +65,9 @@ def main() -> None:
     hands = hand_regions(body, cp, cfg)
     cond = pose_condition(torch.stack([f.pose for f in tf])).float()
     model = OccupancyNetwork(body.num_joints, cfg, centre=field.centre.float())
-    model.hidden_bf16 = resolve_precision(cfg.train_precision) == "bfloat16"
-    print(f"training precision {resolve_precision(cfg.train_precision)}")
+    precision = resolve_precision(cfg.train_precision)
+    model.hidden_bf16 = precision == "bfloat16"
+    print(f"training precision {precision}")
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     g = torch.Generator().manual_seed(0)
     n_pts = (cfg.points_per_frame + cfg.global_points_per_frame) * cfg.batch_size

@@ -18,7 +18,7 @@ from fite.template import extract as ex
 from fite.template import train as tr
 from fite.template.config import TemplateConfig
 from fite.template.correspondence import FieldSampler, bone_transforms, init_joint_indices
-from fite.template.hands import hand_regions, hand_samples
+from fite.template.hands import HandRegions, hand_regions, hand_samples
 from fite.template.network import OccupancyNetwork, pose_condition, resolve_precision
 from fite.template.pool import TrainFrame, build_pool, draw_batch, per_step_batch
 
@@ -123,6 +123,7 @@ def build_template(
     cond_all = pose_condition(torch.stack([f.pose for f in tf])).float()  # (F, 3(J-1))
     pools, pool_round = None, -1
     stats["pool_build_s"] = 0.0
+    model.hidden_bf16 = stats["train_precision"] == "bfloat16"
     bar = tqdm(total=cfg.steps, initial=state.step, disable=not progress, desc="template")
     t_train = tr.timer()
     while state.step < cfg.steps:
@@ -147,9 +148,7 @@ def build_template(
             pick = torch.randint(len(hs.x_c), (len(items) * cfg.hand_points,),
                                  generator=state.generator)
             hx, hl = hs.x_c[pick], hs.label[pick]
-        model.hidden_bf16 = stats["train_precision"] == "bfloat16"
         loss, parts = tr.step_loss(model, batch, cond_all[items], hx, hl, cfg)
-        model.hidden_bf16 = False  # extraction and every other caller: float32
         optimiser.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
@@ -165,6 +164,7 @@ def build_template(
         if state.step % cfg.checkpoint_every == 0 or state.step == cfg.steps:
             tr.save_checkpoint(out_dir, state, dataclasses.asdict(cfg))
     bar.close()
+    model.hidden_bf16 = False  # extraction and every later caller: float32
     stats["train_s"] = tr.timer() - t_train
     tr.save_loss_curve(out_dir / "loss.png", state.losses)
     t_ex = tr.timer()
@@ -187,7 +187,7 @@ def build_template(
 
 
 def extract_template_mesh(model: OccupancyNetwork, field: SkinningField, cond: Tensor,
-                          cfg: TemplateConfig, *, hands=None) -> ex.ExtractedMesh:
+                          cfg: TemplateConfig, *, hands: HandRegions | None = None) -> ex.ExtractedMesh:
     """Canonical occupancy (no deformer) with one pose condition, over the field's cube (§3.8);
     with ``hands`` (HandRegions), the finger boxes are filled slice by slice first."""
 
