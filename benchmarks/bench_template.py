@@ -1,12 +1,12 @@
 """Stage 1 benchmark: a training step with the correspondence pool vs Broyden every step, pool build,
 and the compiled vs torch Broyden. Usage: ``python benchmarks/bench_template.py [data/<subject>] [--threads N]``
 (default: a posed smpl-like body as the scans, a 48³ field; torch's thread count unless given).
-Both step cases evaluate the MLP on the same candidates (every start, with its mask; the per-step
-case solves all frames of the step in one batched Broyden call), so their ratio is
-(sampling + labelling + Broyden + MLP) / MLP; the pruned pool case evaluates only the valid,
-de-duplicated candidates. The per-step case runs once with each Broyden backend (the compiled
-kernel, and the batched torch code as the published implementation has it); the pool's step does not
-depend on it. The MLP runs in the preset's training precision, as ``fite template`` runs it."""
+Each step case runs unpruned (the MLP on every start, with its mask) and pruned (only the valid,
+de-duplicated candidates); the per-step case solves all frames of the step in one batched Broyden
+call. Like for like (same pruning) the ratio is (sampling + labelling + Broyden + MLP) / MLP; the
+pruned pool is also set against the published, unpruned per-step step. The per-step case runs
+once with each Broyden backend (the compiled kernel, and the batched torch code as the published
+implementation has it); the pool's step does not depend on it. The MLP runs in the preset's training precision, as ``fite template`` runs it."""
 
 from __future__ import annotations
 
@@ -98,19 +98,23 @@ def main() -> None:
 
     items = list(range(min(cfg.batch_size, len(tf))))
     t_naive = {}
-    for backend in ("numba", "torch"):
-        c = dataclasses.replace(cfg, broyden_backend=backend)
-        t_naive[backend] = time_median(lambda c=c: step(lambda: pl.per_step_batch(
-            tf, items, sampler, idx, hands, c, g)), repeats=5)
-        print(row("template", f"step per-step broyden {backend}", f"{n_pts} pts", "cpu",
-                  t_naive[backend], n_pts, None))
+    for prune in (False, True):
+        for backend in ("numba", "torch"):
+            c = dataclasses.replace(cfg, broyden_backend=backend)
+            t_naive[prune, backend] = time_median(lambda c=c, prune=prune: step(
+                lambda: pl.per_step_batch(tf, items, sampler, idx, hands, c, g, prune=prune)),
+                repeats=5)
+            print(row("template", f"step per-step prune={prune} broyden {backend}", f"{n_pts} pts",
+                      "cpu", t_naive[prune, backend], n_pts, None))
     for prune in (False, True):
         c = dataclasses.replace(cfg, prune=prune)
         t = time_median(lambda c=c, prune=prune: step(lambda: pl.draw_batch(pools[prune], items,
                                                                             c, g)), repeats=5)
-        for backend in ("numba", "torch"):
-            print(row("template", f"step pool prune={prune} vs {backend}", f"{n_pts} pts", "cpu", t,
-                      n_pts, t_naive[backend]))
+        # like for like (the same candidate handling in both), and against the published per-step
+        for against in sorted({prune, False}, reverse=True):
+            for backend in ("numba", "torch"):
+                print(row("template", f"step pool prune={prune} vs per-step prune={against} "
+                          f"{backend}", f"{n_pts} pts", "cpu", t, n_pts, t_naive[against, backend]))
 
 
 if __name__ == "__main__":

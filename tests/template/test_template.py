@@ -168,6 +168,12 @@ def test_per_step_batch_solves_all_frames_in_one_batched_call(rng):
     x_d = _skin(field, x_c, frames[1].B)
     back = _skin(field, x_c, frames[0].B)
     assert float((x_d - back).norm(dim=1).max()) > 1e-2  # the two frames really differ
+    # pruned: both starts reach the same point of a rigid warp, so one candidate per point remains
+    pruned = per_step_batch(frames, [1, 0], FieldSampler(field), [0, 1], None, cfg,
+                            torch.Generator().manual_seed(0), prune=True)
+    assert len(pruned.x_c) == 90 and bool(pruned.valid.all())
+    assert torch.equal(pruned.owner, torch.arange(90))
+    torch.testing.assert_close(pruned.x_c, batch.x_c.reshape(90, 2, 3)[:, 0], atol=1e-4, rtol=0)
 
 
 def test_logit_scale_scales_the_output_and_keeps_the_level_set():

@@ -161,11 +161,12 @@ def draw_batch(pools: list[FramePool], items: list[int], cfg: TemplateConfig,
 
 def per_step_batch(frames: list[TrainFrame], items: list[int], sampler: FieldSampler,
                    init_idx: list[int], hands: HandRegions | None, cfg: TemplateConfig,
-                   generator: torch.Generator) -> Batch:
+                   generator: torch.Generator, *, prune: bool = False) -> Batch:
     """Fresh points for frames ``items``, labelled and solved now (the published per-step way).
 
-    All frames' points go through one batched Broyden call, as the pool's do; the candidates are not
-    pruned (every start is evaluated, with its validity mask), as published.
+    All frames' points go through one batched Broyden call, as the pool's do; by default the
+    candidates are not pruned (every start is evaluated, with its validity mask), as published;
+    ``prune`` keeps the valid de-duplicated ones, as the pruned pool does (for like-for-like timing).
     """
     pts = [sample_points(frames[k], cfg.points_per_frame, cfg.global_points_per_frame, cfg,
                          generator) for k in items]
@@ -179,4 +180,6 @@ def per_step_batch(frames: list[TrainFrame], items: list[int], sampler: FieldSam
     valid = c.valid
     if hands is not None and cfg.hand_handling:
         valid = valid & ~hands.contains(c.x_c)
-    return _flatten(list(c.x_c), list(valid), labels, prune=False)
+    if prune:
+        valid = deduplicate(c.x_c, valid, cfg.dedup_distance)
+    return _flatten(list(c.x_c), list(valid), labels, prune=prune)
