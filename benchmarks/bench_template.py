@@ -104,7 +104,7 @@ def main() -> None:
             t_naive[prune, backend] = time_median(lambda c=c, prune=prune: step(
                 lambda: pl.per_step_batch(tf, items, sampler, idx, hands, c, g, prune=prune)),
                 repeats=5)
-            print(row("template", f"step per-step prune={prune} broyden {backend}", f"{n_pts} pts",
+            print(row("template", f"step per-step{'+prune' * prune} {backend}", f"{n_pts} pts",
                       "cpu", t_naive[prune, backend], n_pts, None))
     for prune in (False, True):
         c = dataclasses.replace(cfg, prune=prune)
@@ -113,8 +113,8 @@ def main() -> None:
         # like for like (the same candidate handling in both), and against the published per-step
         for against in sorted({prune, False}, reverse=True):
             for backend in ("numba", "torch"):
-                print(row("template", f"step pool prune={prune} vs per-step prune={against} "
-                          f"{backend}", f"{n_pts} pts", "cpu", t, n_pts, t_naive[against, backend]))
+                print(row("template", f"step pool{'+prune' * prune} vs per-step{'+prune' * against}"
+                          f" {backend}", f"{n_pts} pts", "cpu", t, n_pts, t_naive[against, backend]))
 
 
 if __name__ == "__main__":

@@ -212,18 +212,19 @@ def cpu_small() -> TemplateConfig:
     """Tuned for ≤ 10 min per outfit on 2 idle CPU cores, pool and extraction included (issue 6).
 
     The published 8×256 network (skip at 4), batch 3 × (1000 + 125) points, 200 near-hand points per
-    frame (a quarter of them uniform in the finger boxes), 9000 steps with a cosine decay of the
-    published learning rate to 5% (deviation: the published rate is constant; the decay sharpens the
-    surface of a short run), the hidden products in bfloat16 where the CPU has it
-    (``train_precision="auto"``), 256³ extraction with the finger gaps filled (``fill_finger_gaps``):
-    55–60 ms a step on two threads of an AMX CPU, 9.3 min for the tights (9500 steps: 10.1 min,
-    over the budget). Measured on the long dress (walk + 4 calibration frames): 4800 float32 steps of
-    batch 4 gave a near-surface IoU of 0.861, 7000 / 8000 bfloat16 steps 0.882 / 0.890, 10000 steps
-    of batch 3 0.897 — more steps help more than a larger batch (batch 8 on the tights: +0.008).
+    frame (a quarter of them uniform in the finger boxes), 8000 steps at twice the published learning
+    rate with a cosine decay to 5% (deviation: the published rate is 1e-3, constant; a short run
+    needs the larger start and the decay sharpens its surface), the hidden products in bfloat16 where
+    the CPU has it (``train_precision="auto"``), 256³ extraction with the finger gaps filled
+    (``fill_finger_gaps``): 60–70 ms a step on two threads of an AMX CPU, 8.4–9.7 min per outfit.
+    Measured on the long dress (walk + 4 calibration frames), near-surface IoU: 4800 float32 steps of
+    batch 4 at 1e-3 → 0.861; bfloat16 at 1e-3, 8000 / 9500 / 10000 steps → 0.890 / 0.889 / 0.897;
+    8000 steps at 2e-3 → 0.904, at 3e-3 → 0.903. A larger batch gained little (tights, 4800 steps:
+    batch 8 +0.008 over batch 4).
     Without AMX / AVX512-BF16 the step runs in float32, about 1.6× slower.
     """
     return dataclasses.replace(_small_network(), width=256, depth=8, skip_layer=4, batch_size=3,
-                               steps=9000, lr_decay="cosine", checkpoint_every=500,
+                               steps=8000, lr=2e-3, lr_decay="cosine", checkpoint_every=500,
                                train_precision="auto", fill_finger_gaps=True, hand_box_fraction=0.25)
 
 
