@@ -6,7 +6,8 @@ de-duplicated candidates); the per-step case solves all frames of the step in on
 call. Like for like (same pruning) the ratio is (sampling + labelling + Broyden + MLP) / MLP; the
 pruned pool is also set against the published, unpruned per-step step. The per-step case runs
 once with each Broyden backend (the compiled kernel, and the batched torch code as the published
-implementation has it); the pool's step does not depend on it. The MLP runs in the preset's training precision, as ``fite template`` runs it."""
+implementation has it); the pool's step does not depend on it. The MLP runs in the preset's
+training precision, as ``fite template`` runs it."""
 
 from __future__ import annotations
 
@@ -111,7 +112,7 @@ def main() -> None:
         t = time_median(lambda c=c, prune=prune: step(lambda: pl.draw_batch(pools[prune], items,
                                                                             c, g)), repeats=5)
         # like for like (the same candidate handling in both), and against the published per-step
-        for against in sorted({prune, False}, reverse=True):
+        for against in ((True, False) if prune else (False,)):
             for backend in ("numba", "torch"):
                 print(row("template", f"step pool{'+prune' * prune} vs per-step{'+prune' * against}"
                           f" {backend}", f"{n_pts} pts", "cpu", t, n_pts, t_naive[against, backend]))

@@ -146,8 +146,9 @@ class TemplateConfig:
     """Points per network call during extraction."""
     fill_finger_gaps: bool = False
     """Before marching cubes, fill every slice across the hands (from ``hand_margin`` inside the wrist
-    joint to the far end of the §3.6 finger box) to the convex hull of its inside part (``extract.fill_slices_convex``): finger gaps below the grid's cell otherwise
-    leave handles, and the template is then not genus 0 (published: not done)."""
+    joint to the far end of the §3.6 finger box) to the convex hull of its inside part
+    (``extract.fill_slices_convex``): finger gaps below the grid's cell otherwise leave handles, and
+    the template is then not genus 0 (published: not done)."""
 
     def validate(self) -> TemplateConfig:
         """Raise ConfigError for inconsistent settings; return self."""

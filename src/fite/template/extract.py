@@ -122,8 +122,9 @@ def fill_slices_convex(vals: np.ndarray, lower: np.ndarray, cell: float, lo: np.
 
     Fingers a few millimetres apart, below the grid's cell, merge in some places and not in others,
     and marching cubes then makes handles (loops) of them. A slice's hull (grown by 0.75 cell) is one
-    convex region, so a run of overlapping slices is a ball: the box holds no handle. Outside values in a hull are
-    mirrored to inside (−v + 2·level), so the new surface passes halfway between grid points.
+    convex region, so a run of overlapping slices is a ball: the box holds no handle. Outside values
+    in a hull are mirrored to inside (−v + 2·level), so the new surface passes halfway between grid
+    points.
     Returns the number of grid points filled.
     """
     from scipy.spatial import ConvexHull

@@ -49,7 +49,8 @@ class HandRegions:
             out |= inside
         return out
 
-    def boxes(self, *, from_wrist: bool = False, margin: float = 0.0) -> list[tuple[np.ndarray, np.ndarray]]:
+    def boxes(self, *, from_wrist: bool = False,
+              margin: float = 0.0) -> list[tuple[np.ndarray, np.ndarray]]:
         """The two finger boxes as axis-aligned (lo, hi) corners, float64 (left, then right);
         ``from_wrist`` starts them ``margin`` metres inside the wrist joint instead of at the palm."""
         out = []

@@ -69,7 +69,7 @@ class OccupancyNetwork(nn.Module):
         self.act = nn.Softplus(beta=float(cfg.softplus_beta))
         self.logit_scale = float(cfg.logit_scale)
         self.hidden_bf16 = False
-        """Run the hidden 256→256 products in bfloat16 (autocast); see ``TemplateConfig.train_precision``."""
+        """Hidden 256→256 products in bfloat16 (autocast); see ``TemplateConfig.train_precision``."""
 
     def forward(self, x_c: Tensor, cond: Tensor) -> Tensor:
         """Occupancy logits.

@@ -92,18 +92,25 @@ def sample_points(fr: TrainFrame, n_local: int, n_global: int, cfg: TemplateConf
     return torch.cat([local, (lo + hi) / 2 + half * u]).float()
 
 
+def _candidates(points: Tensor, B: Tensor, sampler: FieldSampler, init_idx: list[int],
+                hands: HandRegions | None, cfg: TemplateConfig) -> tuple[Tensor, Tensor]:
+    """Candidates (F, N, I, 3) and validity (F, N, I) of (F, N, 3) posed points under (F, J, 4, 4)
+    bone transforms: one batched Broyden call, minus the candidates in the finger boxes (§3.6)."""
+    c = find_correspondences(sampler, points, B, init_idx, max_iterations=cfg.max_iterations,
+                             convergence=cfg.convergence, divergence=cfg.divergence,
+                             chunk_size=cfg.chunk_size, backend=cfg.broyden_backend)
+    valid = c.valid
+    if hands is not None and cfg.hand_handling:
+        valid = valid & ~hands.contains(c.x_c)
+    return c.x_c, valid
+
+
 def solve_frame(points: Tensor, fr: TrainFrame, sampler: FieldSampler, init_idx: list[int],
                 hands: HandRegions | None, cfg: TemplateConfig) -> tuple[Tensor, Tensor, Tensor]:
     """Labels (N,), candidates (N, I, 3) and validity (N, I) of one frame's points."""
     label = torch.from_numpy(fr.occupancy.inside(points.double().numpy())).float()
-    c = find_correspondences(sampler, points[None], fr.B[None], init_idx,
-                             max_iterations=cfg.max_iterations, convergence=cfg.convergence,
-                             divergence=cfg.divergence, chunk_size=cfg.chunk_size,
-                             backend=cfg.broyden_backend)
-    valid = c.valid[0]
-    if hands is not None and cfg.hand_handling:
-        valid = valid & ~hands.contains(c.x_c[0])
-    return label, c.x_c[0], valid
+    x_c, valid = _candidates(points[None], fr.B[None], sampler, init_idx, hands, cfg)
+    return label, x_c[0], valid[0]
 
 
 def build_pool(frames: list[TrainFrame], sampler: FieldSampler, init_idx: list[int],
@@ -173,13 +180,7 @@ def per_step_batch(frames: list[TrainFrame], items: list[int], sampler: FieldSam
     labels = [torch.from_numpy(frames[k].occupancy.inside(p.double().numpy())).float()
               for k, p in zip(items, pts, strict=True)]
     B = torch.stack([frames[k].B for k in items])
-    c = find_correspondences(sampler, torch.stack(pts), B, init_idx,
-                             max_iterations=cfg.max_iterations, convergence=cfg.convergence,
-                             divergence=cfg.divergence, chunk_size=cfg.chunk_size,
-                             backend=cfg.broyden_backend)
-    valid = c.valid
-    if hands is not None and cfg.hand_handling:
-        valid = valid & ~hands.contains(c.x_c)
+    x_c, valid = _candidates(torch.stack(pts), B, sampler, init_idx, hands, cfg)
     if prune:
-        valid = deduplicate(c.x_c, valid, cfg.dedup_distance)
-    return _flatten(list(c.x_c), list(valid), labels, prune=prune)
+        valid = deduplicate(x_c, valid, cfg.dedup_distance)
+    return _flatten(list(x_c), list(valid), labels, prune=prune)
