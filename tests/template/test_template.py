@@ -215,6 +215,9 @@ def test_cosine_learning_rate_schedule():
     assert learning_rate(dataclasses.replace(cfg, lr_decay="none"), 70) == 1e-3
     with pytest.raises(ConfigError, match="lr_decay"):
         dataclasses.replace(cfg, lr_decay="linear").validate()
+    for bad in ({"lr": -1.0}, {"lr": 0.0}, {"grad_clip": 0.0}):
+        with pytest.raises(ConfigError, match="expected > 0"):
+            dataclasses.replace(cfg, **bad).validate()
 
 
 def test_bfloat16_hidden_layers_stay_close_to_float32():

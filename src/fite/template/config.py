@@ -166,6 +166,8 @@ class TemplateConfig:
         if self.lr_decay not in ("none", "cosine") or not 0 < self.lr_final <= 1:
             raise ConfigError(f"template.lr_decay {self.lr_decay!r} / lr_final {self.lr_final}: expected "
                               "'none' or 'cosine' and a final fraction in (0, 1]")
+        if not self.lr > 0 or not self.grad_clip > 0:
+            raise ConfigError(f"template.lr {self.lr} / grad_clip {self.grad_clip}: expected > 0")
         if not 0 <= self.hand_box_fraction <= 1:
             raise ConfigError(f"template.hand_box_fraction {self.hand_box_fraction}: expected a "
                               "fraction in [0, 1]")
