@@ -38,6 +38,7 @@ class SynthSettings:
     motion: str = "walk"
     """Procedural motion of the training and interpolation-test frames."""
     seconds: float = 4.0
+    """Length of ``motion`` (and of ``test_motion``), seconds."""
     frames: int = 20
     """Frames taken evenly from ``motion``; every ``every``-th trains, the others test."""
     every: int = 2
@@ -134,7 +135,8 @@ def demo() -> FiteConfig:
     2 × 1.3 at 3 frames (now 2), report 0.01 minutes."""
     return FiteConfig(
         preset="demo",
-        synth=SynthSettings(frames=20, test_frames=4, poisson_depth=8, points=20_000),
+        synth=SynthSettings(motion="range-of-motion", seconds=22.5, frames=24, test_motion="jumping-jacks",
+                            test_frames=4, poisson_depth=8, points=20_000),
         skinning=SkinningConfig(resolution=128),
         **_stage_presets("demo", "demo"),
         evaluation=EvaluationSettings(frames=2, poisson_depth=8, samples=100_000),

@@ -116,3 +116,42 @@ def test_a_pose_is_still_with_canonical_legs_and_lowered_arms(smpl_like):
         # arms: the upper arm 45° below horizontal
         upper = x[ji(f"{side}_elbow")] - x[ji(f"{side}_shoulder")]
         assert np.degrees(np.arcsin(-upper[1] / np.linalg.norm(upper))) == pytest.approx(45.0, abs=0.5)
+
+
+def test_range_of_motion_passes_through_its_key_poses(smpl_like):
+    from fite.body.rotations import axis_angle_to_matrix, geodesic_angle
+    from fite.motion.procedural import ROM_KEY_S
+
+    period = procedural_period("range-of-motion")
+    assert period == pytest.approx(18 * ROM_KEY_S)
+    fps = 48.0  # every key pose falls on a frame
+    seq = procedural_motion("range-of-motion", smpl_like, seconds=period, fps=fps)
+    seq.validate()
+    R = axis_angle_to_matrix(seq.poses)
+    assert float(geodesic_angle(R[:-1], R[1:]).max()) < np.radians(12) * FPS / fps  # smooth: < 12° at 30 fps
+    x = smpl_like.kinematics(seq.poses, seq.transl).joints.numpy()
+    ji = smpl_like.joint_index
+    feet = [ji(n) for n in ("left_ankle", "right_ankle", "left_foot", "right_foot")]
+    assert np.ptp(x[:, feet, 1].min(1)) < GROUND_TOL_M  # the lowest foot stays on the ground
+    key = lambda k: int(round(k * ROM_KEY_S * fps))  # noqa: E731  frame where key pose k is held
+    stand = x[key(0)]
+    # key 1: both wrists above the head; key 10: the left knee at hip height; key 12: a deep squat
+    assert (x[key(1), [ji("left_wrist"), ji("right_wrist")], 1] > x[key(1), ji("head"), 1]).all()
+    assert x[key(10), ji("left_knee"), 1] > x[key(10), ji("left_hip"), 1] - 0.1
+    assert x[key(12), ji("pelvis"), 1] < stand[ji("pelvis"), 1] - 0.2
+    # key 13: the left foot out to the side (+X) by more than 25 cm from the right
+    assert x[key(13), ji("left_ankle"), 0] - x[key(13), ji("right_ankle"), 0] > \
+        stand[ji("left_ankle"), 0] - stand[ji("right_ankle"), 0] + 0.25
+    # frames between keys blend two neighbours: the wrists rise steadily from key 0 to key 1
+    wy = x[key(0):key(1) + 1, ji("left_wrist"), 1]
+    assert np.all(np.diff(wy) > -1e-9)
+
+
+def test_jumping_jacks_combine_arms_up_and_legs_apart(smpl_like):
+    seq = procedural_motion("jumping-jacks", smpl_like, seconds=1.2, fps=FPS)
+    x = smpl_like.kinematics(seq.poses, seq.transl).joints.numpy()
+    ji = smpl_like.joint_index
+    mid, rest = x[18], x[0]
+    assert (mid[[ji("left_wrist"), ji("right_wrist")], 1] > mid[ji("head"), 1]).all()
+    spread = lambda y: y[ji("left_ankle"), 0] - y[ji("right_ankle"), 0]  # noqa: E731
+    assert spread(mid) > spread(rest) + 0.2

@@ -50,6 +50,9 @@ def predict(model: AvatarModel, g: Tensor, sd: SubjectData, poses: Tensor, trans
         poses: (T, J, 3) float poses. transl: (T, 3) float translations.
         batch_size: frames per forward.
         base: return the LBS-posed template instead (no corrector, no residual).
+
+    With ``model.cfg.novelty_gate`` the subject's ``novelty`` reference gates the outputs (a subject
+    without one runs ungated).
     """
     model.eval()
     xs, ns = [], []
@@ -60,7 +63,8 @@ def predict(model: AvatarModel, g: Tensor, sd: SubjectData, poses: Tensor, trans
         else:
             ids = [0] * len(pose)
             posmaps, grid, p, M = prepare_inputs([sd], ids, pose)
-            out = model(posmaps, grid, g[None].expand(len(pose), -1, -1), p, M)
+            ref = sd.novelty if model.cfg.novelty_gate else None
+            out = model(posmaps, grid, g[None].expand(len(pose), -1, -1), p, M, reference=ref)
             x, n = out.x, out.n
         xs.append(x + transl[i:i + batch_size, None].float())
         ns.append(n)

@@ -125,8 +125,9 @@ def train_run(args) -> int:
     report = {"steps": state.step, "train_seconds": round(secs, 1),
               "final_loss": state.history[-1][2] if state.history else None}
     if args.evaluate:
-        report["test"] = _evaluate(state.model, state.features.g.detach(), subjects, datas, cfg,
-                                   args.evaluate, run_dir)
+        g = state.features.g.detach()
+        datas = attach_novelty(state.model, g, datas, [_training_poses(s) for s in subjects])
+        report["test"] = _evaluate(state.model, g, subjects, datas, cfg, args.evaluate, run_dir)
     with atomic_write(run_dir / "report" / "train.json", "w") as f:
         json.dump(report, f, indent=2)
     print(f"fite train: {state.step} steps in {secs:.0f} s; report in {run_dir / 'report'}")
@@ -156,9 +157,41 @@ def _evaluate(model, feats, subjects, datas, cfg, n, run_dir: Path) -> dict:
 
 
 # ----------------------------------------------------------------------------------- loading a run
-def load_run(run_dir: Path) -> tuple[C.AvatarConfig, dict, AvatarModel, torch.Tensor, list]:
-    """(config, run facts, eval-mode model, (S, C, N) features, SubjectData list) of a run."""
+def _training_poses(subject: Subject) -> torch.Tensor:
+    """(T, J, 3) float32 poses of a subject's training frames."""
+    poses = [read_frame(p).pose for p in subject.frame_paths("train")]
+    if not poses:
+        raise DataError(f"{subject.root / 'train'}: no training frames for the novelty gate's reference")
+    return torch.as_tensor(np.stack(poses), dtype=torch.float32).reshape(len(poses), -1, 3)
+
+
+def attach_novelty(model: AvatarModel, feats: torch.Tensor, datas: list[SubjectData],
+                   poses: list[torch.Tensor]) -> list[SubjectData]:
+    """SubjectData with their novelty-gate references (unchanged when the gate is off)."""
+    import dataclasses
+
+    from fite.avatar.novelty import build_reference
+
+    if not model.cfg.novelty_gate:
+        return datas
+    return [dataclasses.replace(sd, novelty=build_reference(model, feats[i], sd, poses[i],
+                                                            max_frames=model.cfg.novelty_frames))
+            for i, sd in enumerate(datas)]
+
+
+def load_run(run_dir: Path, *, overrides: list[str] | None = None
+             ) -> tuple[C.AvatarConfig, dict, AvatarModel, torch.Tensor, list]:
+    """(config, run facts, eval-mode model, (S, C, N) features, SubjectData list) of a run.
+
+    ``overrides`` (``key=value``) change inference-only settings such as ``novelty_gate``.
+    """
     cfg, extra = C.load_config(run_dir / "config.yaml")
+    for item in overrides or ():
+        key = item.split("=", 1)[0].strip().removeprefix("avatar.")
+        if key not in C.INFERENCE_KEYS:
+            raise ConfigError(f"--set {item!r}: {key!r} is fixed by training; a trained run takes only "
+                              f"{', '.join(C.INFERENCE_KEYS)}")
+    cfg = C.apply_sets(cfg, overrides)
     ckpt = io.latest_checkpoint(run_dir)
     if ckpt is None:
         raise DataError(f"{run_dir / 'checkpoints'}: no checkpoint; train the run first")
@@ -166,11 +199,13 @@ def load_run(run_dir: Path) -> tuple[C.AvatarConfig, dict, AvatarModel, torch.Te
     model = AvatarModel(cfg)
     model.load_state_dict(blob["model"])
     model.eval()
-    _, datas = _subject_datas(extra["subjects"], cfg, extra["stand_in"], extra["seed"])
+    subjects, datas = _subject_datas(extra["subjects"], cfg, extra["stand_in"], extra["seed"])
+    if cfg.novelty_gate:
+        datas = attach_novelty(model, blob["features"], datas, [_training_poses(s) for s in subjects])
     return cfg, extra, model, blob["features"], datas
 
 
-def _find_subject(run_dir: Path, name: str, extra: dict, datas, feats, cfg):
+def _find_subject(run_dir: Path, name: str, extra: dict, datas, feats, cfg, model: AvatarModel):
     names = [d.name for d in datas]
     if name in names:
         i = names.index(name)
@@ -181,6 +216,9 @@ def _find_subject(run_dir: Path, name: str, extra: dict, datas, feats, cfg):
         subj = Subject(info["subject"])
         _, (sd,) = _subject_datas([info["subject"]], cfg, info["stand_in"], 0)
         g = torch.load(fit_dir / "features.pt", weights_only=True)
+        if cfg.novelty_gate:  # the poses the networks were trained on, seen through this template
+            poses = torch.cat([_training_poses(Subject(p)) for p in extra["subjects"]])
+            (sd,) = attach_novelty(model, g[None], [sd], [poses])
         return sd, g, subj
     raise DataError(f"{run_dir}: no subject {name!r}; trained: {', '.join(names)}; fitted: "
                     f"{', '.join(p.name for p in (run_dir / 'fits').glob('*')) or 'none'}")
@@ -220,12 +258,14 @@ def animate_add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--frames", type=int, help="N frames spread over the motion (default all)")
     p.add_argument("--meshes", action="store_true", help="also write screened-Poisson meshes")
     p.add_argument("--no-gif", action="store_true", help="skip animation.gif")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="override an inference setting of the run, e.g. novelty_gate=false")
 
 
 def animate_run(args) -> int:
     run_dir = Path(args.run)
-    cfg, extra, model, feats, datas = load_run(run_dir)
-    sd, g, subj = _find_subject(run_dir, args.subject, extra, datas, feats, cfg)
+    cfg, extra, model, feats, datas = load_run(run_dir, overrides=args.set)
+    sd, g, subj = _find_subject(run_dir, args.subject, extra, datas, feats, cfg, model)
     poses, transl, fps = _motion(args.motion, subj, args.frames)
     out = args.out or run_dir / "outputs" / f"animate-{args.subject}"
     t0 = time.perf_counter()
@@ -270,6 +310,9 @@ def fit_run(args) -> int:
     out = run_dir / "fits" / subj.name
     with atomic_write(out / "features.pt") as f:
         torch.save(res.g, f)
+    if cfg.novelty_gate:  # the poses the networks were trained on, seen through the new template
+        poses = torch.cat([_training_poses(Subject(p)) for p in extra["subjects"]])
+        (sd,) = attach_novelty(model, res.g[None], [sd], [poses])
     info = {"subject": str(path.resolve()), "scan": str(Path(args.scan).resolve()), "init": mode,
             "stand_in": bool(args.stand_in), "iterations": len(res.losses),
             "seconds": round(time.perf_counter() - t0, 1), "loss_first": res.losses[0],

@@ -19,6 +19,9 @@ from fite.errors import ConfigError
 WIRINGS = ("corrected", "published")
 UP_MODES = ("upconv", "upsample")
 FIT_INITS = ("nearest", "zeros", "mean")
+NOVELTY_FALLBACKS = ("nearest", "mean")
+INFERENCE_KEYS = ("novelty_gate", "novelty_low", "novelty_high", "novelty_fallback", "novelty_frames")
+"""Settings a trained run may change at inference (``fite evaluate|animate --set``)."""
 
 
 @dataclass(frozen=True)
@@ -60,6 +63,17 @@ class AvatarConfig:
     """Scale of the corrector offset, metres per unit."""
     feature_init_std: float = 0.01
     """Std of the N(0, σ²) initial geometric features."""
+    novelty_gate: bool = False
+    """At inference, blend residuals and normals towards the nearest training pose's where the pose
+    features are new (:mod:`fite.avatar.novelty`; not in the paper)."""
+    novelty_low: float = 1.0
+    """Pose novelty (distance to the nearest training feature / their spacing) where the gate starts to close."""
+    novelty_high: float = 2.0
+    """Pose novelty where the gate is closed (only the fallback remains)."""
+    novelty_fallback: str = "nearest"
+    """What a closed gate keeps: the ``nearest`` training frame's outputs at that point, or their ``mean``."""
+    novelty_frames: int = 64
+    """Training poses per subject kept in the reference (farthest-point sampled)."""
     # ---------------------------------------------------------------- losses (§4.6)
     w_s2m: float = 1e4
     """Weight of the scan-to-model Chamfer term."""
@@ -113,6 +127,9 @@ class AvatarConfig:
             (self.unet_wiring in WIRINGS, "unet_wiring", f"one of {WIRINGS}"),
             (self.up_mode in UP_MODES, "up_mode", f"one of {UP_MODES}"),
             (self.fit_init in FIT_INITS, "fit_init", f"one of {FIT_INITS}"),
+            (0 < self.novelty_low < self.novelty_high, "novelty_low/novelty_high", "0 < low < high"),
+            (self.novelty_fallback in NOVELTY_FALLBACKS, "novelty_fallback", f"one of {NOVELTY_FALLBACKS}"),
+            (self.novelty_frames >= 2, "novelty_frames", "≥ 2"),
             (self.batch_size > 0 and self.epochs >= 0, "batch_size/epochs", "positive"),
             (self.checkpoint_every > 0 and self.log_every > 0, "checkpoint_every/log_every",
              "positive"),

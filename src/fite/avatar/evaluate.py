@@ -191,12 +191,30 @@ def metrics_table(subjects: Sequence[SubjectMetrics], *, split: str = "test") ->
             cells += [_fmt(c, 3), _fmt(k, 4)]
         cells += [_fmt(float(np.mean(cham)), 3), _fmt(float(np.mean(cos)), 4)]
         lines.append("| " + " | ".join(cells) + " |")
+    if "base" in methods and "fite" in methods:
+        ratios = [s.mean("chamfer") / s.mean("chamfer_base") for s in subjects]
+        cells = ["avatar / base (d_cham ratio; S_cos difference)"]
+        for s, q in zip(subjects, ratios, strict=True):
+            cells += [f"{_fmt(q, 2)}×", f"{s.mean('cos') - s.mean('cos_base'):+.4f}"]
+        cells += [f"{_fmt(float(np.mean(ratios)), 2)}×", ""]
+        lines.append("| " + " | ".join(cells) + " |")
     counts = ", ".join(f"{s.name} {len(s.frames)}" + (f" (+{s.skipped} skipped)" if s.skipped else "")
                        for s in subjects)
     caption = (f"Paper protocol (method §5) on the {split} split: Poisson meshes, bbox-normalised Chamfer "
                f"d_cham ×10⁵ (lower is better) and normal consistency S_cos (higher is better); the mean "
                f"is over subjects. Frames: {counts}.")
-    return "\n".join(lines) + "\n\n" + caption + "\n"
+    return "\n".join(lines) + "\n\n" + caption + "\n" + worse_than_base(subjects)
+
+
+def worse_than_base(subjects: Sequence[SubjectMetrics]) -> str:
+    """Markdown list of every frame whose avatar Chamfer exceeds its base's ("" when there is none)."""
+    items = [f"- {s.name} {name}: avatar {1e5 * a:.3f} vs base {1e5 * b:.3f} ({a / b:.2f}×)"
+             for s in subjects for name, a, b in zip(s.frames, s.chamfer, s.chamfer_base, strict=True)
+             if a > b]
+    if not items:
+        return ""
+    n = sum(len(s.frames) for s in subjects)
+    return f"\nFrames where the avatar is worse than its base ({len(items)} of {n}):\n\n" + "\n".join(items) + "\n"
 
 
 def _columns(methods: Sequence[str]) -> list[tuple[str, str, float]]:
@@ -294,7 +312,8 @@ def evaluate_run(run_dir: str | Path, *, split: str = "test", max_frames: int | 
                  poisson_depth: int = 9, num_samples: int = 200_000, out_dir: str | Path | None = None,
                  seed: int = 0, render_frames: int = 1, views: Sequence[str] = ("front",),
                  render_size: int = 256, error_vmax: float = ERROR_VMAX_M, cmap: str = ERROR_CMAP,
-                 minimal_body: bool = False, progress: bool = True) -> EvaluationResult:
+                 minimal_body: bool = False, progress: bool = True,
+                 overrides: Sequence[str] | None = None) -> EvaluationResult:
     """Evaluate every subject of a trained run on one split (paper protocol) and write the report.
 
     Args:
@@ -312,6 +331,8 @@ def evaluate_run(run_dir: str | Path, *, split: str = "test", max_frames: int | 
         cmap: matplotlib colormap of the error renders.
         minimal_body: also measure the naked body posed by LBS (a third table row).
         progress: show a tqdm bar over the frames.
+        overrides: ``key=value`` settings applied to the run's config before loading (inference
+            settings such as ``novelty_gate=false``).
 
     Returns:
         EvaluationResult with the metrics, the table and the written paths.
@@ -339,7 +360,7 @@ def evaluate_run(run_dir: str | Path, *, split: str = "test", max_frames: int | 
     view_list = parse_views(",".join(views))
     run_dir = Path(run_dir)
     out = Path(out_dir) if out_dir is not None else run_dir / "report"
-    cfg, extra, model, feats, datas = load_run(run_dir)
+    cfg, extra, model, feats, datas = load_run(run_dir, overrides=list(overrides or ()))
     gt_cfg = dataclasses.replace(cfg, scan_points=0)  # the whole scan is the ground truth
     subjects = [Subject(p) for p in extra["subjects"]]
     for s in subjects:  # fail before any slow work
@@ -384,7 +405,7 @@ def evaluate_run(run_dir: str | Path, *, split: str = "test", max_frames: int | 
     settings = {"run": str(run_dir.resolve()), "split": split, "max_frames": max_frames,
                 "poisson_depth": poisson_depth, "num_samples": num_samples, "seed": seed,
                 "minimal_body": minimal_body, "ground_truth": "whole scan", "error_vmax_m": error_vmax,
-                "cmap": cmap}
+                "cmap": cmap, "novelty_gate": cfg.novelty_gate, "overrides": list(overrides or ())}
     _write_json(paths["json"], results, settings)
     save_png(paths["png"], _error_sheet(rows, 3 * len(view_list), split, error_vmax, cmap))
     return EvaluationResult(split, tuple(results), table, paths, skipped)

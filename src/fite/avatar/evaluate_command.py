@@ -32,6 +32,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="also measure the naked body posed by LBS (a third table row)")
     p.add_argument("--views", default="front", help="views of the error renders, e.g. front,side")
     p.add_argument("--threads", type=int, help="torch threads")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="override an inference setting of the run, e.g. novelty_gate=false")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -44,10 +46,12 @@ def run(args: argparse.Namespace) -> int:
     res = evaluate_run(args.run, split=args.split, max_frames=args.frames,
                        poisson_depth=args.poisson_depth, num_samples=args.samples, out_dir=args.out,
                        seed=args.seed, views=[v for v in args.views.split(",") if v.strip()],
-                       minimal_body=args.minimal_body, progress=not args.no_progress)
+                       minimal_body=args.minimal_body, progress=not args.no_progress,
+                       overrides=args.set)
     n = sum(len(s.frames) for s in res.subjects)
     skipped = f", {res.skipped} skipped (Poisson mesh failed)" if res.skipped else ""
-    lines = [res.table, f"fite evaluate: {n} frame(s) of {len(res.subjects)} subject(s) on split "
+    ratios = ", ".join(f"{s.name} {s.mean('chamfer') / s.mean('chamfer_base'):.2f}×" for s in res.subjects)
+    lines = [res.table, f"avatar / base Chamfer on {res.split}: {ratios}", f"fite evaluate: {n} frame(s) of {len(res.subjects)} subject(s) on split "
              f"{res.split} in {time.perf_counter() - t0:.1f} s{skipped}"]
     lines += [f"  wrote {path}" for path in res.paths.values()]
     # A command prints its result, as fite.*.commands do (pyproject allows print only there by name).

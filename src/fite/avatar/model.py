@@ -18,6 +18,7 @@ from torch import Tensor, nn
 from fite._util.checks import check_shape
 from fite.avatar.config import AvatarConfig
 from fite.avatar.decoder import Corrector, ShapeDecoder
+from fite.avatar.novelty import NoveltyReference, gated_outputs
 from fite.avatar.unet import PoseUNet, sample_features
 from fite.body import SkinnedBody, blend_transforms, forward_kinematics, invert_transforms
 from fite.posmap import PUBLISHED_VIEWS, PosmapTemplate
@@ -39,6 +40,7 @@ class SubjectData:
         grid: (K, N, 2) projections of the points into the K views (grid_sample coordinates).
         posmap: the subject's posmap template (mesh rasterised once).
         body: the subject's body.
+        novelty: the training-pose reference of the novelty gate (None until attached).
     """
 
     name: str
@@ -49,6 +51,7 @@ class SubjectData:
     grid: Tensor
     posmap: PosmapTemplate
     body: SkinnedBody
+    novelty: NoveltyReference | None = None
 
 
 def build_subject_data(name: str, body: SkinnedBody, verts_mesh: Tensor, faces_mesh: Tensor,
@@ -117,6 +120,8 @@ class AvatarOutput:
         x_base: (B, N, 3) LBS-posed corrected template points x̄.
         residual: (B, N, 3) rotated scaled residual s·R r (what the residual regulariser sees).
         delta: (B, N, 3) scaled corrector offsets (zeros without the corrector).
+        novelty: (B, N) pose novelty of each point (:mod:`fite.avatar.novelty`), None without a gate.
+        gate: (B, N) the gate applied to the pose-dependent outputs, None without one.
     """
 
     x: Tensor
@@ -124,6 +129,8 @@ class AvatarOutput:
     x_base: Tensor
     residual: Tensor
     delta: Tensor
+    novelty: Tensor | None = None
+    gate: Tensor | None = None
 
 
 class AvatarModel(nn.Module):
@@ -152,7 +159,19 @@ class AvatarModel(nn.Module):
         maps = torch.stack([u(posmaps[:, k]) for k, u in enumerate(self.unets)], dim=1)
         return sample_features(maps, grid)  # (B, K·C, N)
 
-    def forward(self, posmaps: Tensor, grid: Tensor, g: Tensor, p: Tensor, M: Tensor) -> AvatarOutput:
+    def decode(self, z: Tensor, g: Tensor, p: Tensor) -> tuple[Tensor, Tensor]:
+        """Decoder D per point: (B, c_pose, N) z, (B, C_geom, N) g, (B, N, 3) p → r, n (B, N, 3).
+
+        The decoder sees the uncorrected point p, not p + δ (method §4.5 / §6.1.6).
+        """
+        B, N = p.shape[:2]
+        rows = torch.cat([z.transpose(1, 2).reshape(B * N, -1), g.transpose(1, 2).reshape(B * N, -1),
+                          p.reshape(B * N, 3)], dim=1)
+        r, n = self.decoder(rows)
+        return r.view(B, N, 3), n.view(B, N, 3)
+
+    def forward(self, posmaps: Tensor, grid: Tensor, g: Tensor, p: Tensor, M: Tensor, *,
+                reference: NoveltyReference | None = None) -> AvatarOutput:
         """The forward of method §4.5.
 
         Args:
@@ -161,23 +180,27 @@ class AvatarModel(nn.Module):
             g: (B, C_geom, N) geometric features of each item's subject.
             p: (B, N, 3) canonical template points.
             M: (B, N, 4, 4) local transforms (:func:`local_transforms`).
+            reference: the training-pose reference of the items' one subject: gate the residuals and
+                normals by pose novelty (``cfg.novelty_low`` / ``novelty_high`` / ``novelty_fallback``).
         """
         B, N = p.shape[:2]
         cfg = self.cfg
-        g_rows = g.transpose(1, 2).reshape(B * N, -1)  # (BN, C_geom)
         if cfg.predeform:
+            g_rows = g.transpose(1, 2).reshape(B * N, -1)  # (BN, C_geom)
             delta = cfg.predeform_scaling * self.corrector(g_rows).view(B, N, 3)
         else:
             delta = p.new_zeros(B, N, 3)
         R = M[..., :3, :3]  # (B, N, 3, 3)
         x_base = (R @ (p + delta)[..., None])[..., 0] + M[..., :3, 3]
         z = self.pose_features(posmaps, grid)  # (B, c_pose, N)
-        # method §4.5 / §6.1.6: the decoder sees the uncorrected point p, not p + δ.
-        rows = torch.cat([z.transpose(1, 2).reshape(B * N, -1), g_rows, p.reshape(B * N, 3)], dim=1)
-        r, n = self.decoder(rows)
-        residual = cfg.residual_scaling * (R @ r.view(B, N, 3, 1))[..., 0]  # scaling after rotation
-        n_hat = F.normalize((R @ n.view(B, N, 3, 1))[..., 0], dim=-1)
-        return AvatarOutput(x_base + residual, n_hat, x_base, residual, delta)
+        r, n = self.decode(z, g, p)
+        rho = gamma = None
+        if reference is not None:
+            r, n, rho, gamma = gated_outputs(r, n, z.transpose(1, 2), reference, low=cfg.novelty_low,
+                                             high=cfg.novelty_high, fallback=cfg.novelty_fallback)
+        residual = cfg.residual_scaling * (R @ r[..., None])[..., 0]  # scaling after rotation
+        n_hat = F.normalize((R @ n[..., None])[..., 0], dim=-1)
+        return AvatarOutput(x_base + residual, n_hat, x_base, residual, delta, rho, gamma)
 
 
 def prepare_inputs(subjects: Sequence[SubjectData], subject_ids: Sequence[int], poses: Tensor

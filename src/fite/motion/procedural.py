@@ -1,4 +1,4 @@
-"""Procedural motions (walk, arm swing, squat, torso twist) for any body with SMPL joint names.
+"""Procedural motions (walk, arm swing, squat, torso twist, range of motion, …) for any body with SMPL joint names.
 
 Each motion is a set of smooth periodic joint-angle curves in SMPL's world-aligned local axes, as if
 the body rested in its T-pose (``body.tpose``): knee flexion is +X, hip flexion −X, a forward arm
@@ -7,6 +7,12 @@ swing −X, a twist about +Y. The curves are applied on top of a natural standin
 pose, so they look the same on a body that rests in an A-pose. The root keeps the lowest foot joint
 at its standing height (feet on the ground), and motions other than the walk keep the feet in place
 horizontally. Everything is deterministic.
+
+``range-of-motion`` moves through 18 key poses, each blended into the next (standing, arms raised
+sideways, overhead and crossed, a reach, a forward bend, side bends and twists both ways, knee raises,
+a deep squat, legs raised sideways, walking strides, a head nod and turn), so that frames taken
+anywhere in it span what a body does; ``jumping-jacks`` combines arms overhead with legs apart,
+which the range of motion shows only one at a time (a motion to test on).
 """
 
 from __future__ import annotations
@@ -30,6 +36,7 @@ ELBOW_BEND = math.radians(12.0)  # standing pose: relaxed elbows
 _FOOT_JOINTS = ("left_ankle", "right_ankle", "left_foot", "right_foot")
 
 Curves = dict[str, np.ndarray]  # SMPL joint name -> (T, 3) axis-angle, T-pose world-aligned axes
+CurveStack = Curves | list[Curves]  # a list is applied in order (each rotation after the previous)
 
 
 def _x(a: np.ndarray) -> np.ndarray:
@@ -104,6 +111,75 @@ def _a_pose(phi: np.ndarray) -> Curves:
             "left_hip": _z(A_POSE_LEGS * one), "right_hip": _z(-A_POSE_LEGS * one)}
 
 
+def _pair(name: str, left: np.ndarray, right: np.ndarray) -> Curves:
+    return {f"left_{name}": left, f"right_{name}": right}
+
+
+def _rom_keys() -> list[list[Curves]]:
+    """The range-of-motion key poses, in order; each is [first, second] constant curve sets (T = 1)."""
+    up = ARM_DROP + math.radians(77.0)  # arms from the standing pose to 77° above horizontal
+    one = np.ones(1)
+    c = lambda v: v * one  # noqa: E731  (a constant curve of one frame)
+
+    def stride(sign: float) -> Curves:
+        return {**_pair("hip", _x(c(-0.45 * sign)), _x(c(0.45 * sign))),
+                **_pair("knee", _x(c(0.15 + 0.35 * (sign < 0))), _x(c(0.15 + 0.35 * (sign > 0)))),
+                **_pair("shoulder", _x(c(0.35 * sign)), _x(c(-0.35 * sign))), "spine2": _y(c(-0.08 * sign))}
+
+    return [
+        [{}, {}],  # standing
+        [_pair("shoulder", _z(c(up)), _z(c(-up))), {}],  # arms raised sideways
+        [{**_pair("shoulder", _x(c(-2.6)), _x(c(-2.6))), **_pair("elbow", _y(c(-0.6)), _y(c(0.6)))}, {}],
+        [{**_pair("shoulder", _x(c(-2.4)), _x(c(0.8))), "spine3": _y(c(0.3))}, {}],  # reach
+        [{**_pair("shoulder", _x(c(-1.1)), _x(c(-1.1))), **_pair("elbow", _y(c(-1.0)), _y(c(1.0)))},
+         _pair("shoulder", _y(c(-1.0)), _y(c(1.0)))],  # arms crossed in front
+        [{"pelvis": _x(c(0.5)), **_pair("hip", _x(c(-0.5)), _x(c(-0.5))), "spine1": _x(c(0.3)),
+          "spine2": _x(c(0.3)), "spine3": _x(c(0.3))}, {}],  # forward bend
+        [{"spine1": _z(c(0.2)), "spine2": _z(c(0.2)), "spine3": _z(c(0.2))}, {}],  # side bends
+        [{"spine1": _z(c(-0.2)), "spine2": _z(c(-0.2)), "spine3": _z(c(-0.2))}, {}],
+        [{"pelvis": _y(c(0.1)), "spine1": _y(c(0.25)), "spine2": _y(c(0.25)), "spine3": _y(c(0.25)),
+          "neck": _y(c(-0.2))}, {}],  # twists
+        [{"pelvis": _y(c(-0.1)), "spine1": _y(c(-0.25)), "spine2": _y(c(-0.25)), "spine3": _y(c(-0.25)),
+          "neck": _y(c(0.2))}, {}],
+        [{"left_hip": _x(c(-1.5)), "left_knee": _x(c(1.7))}, {}],  # knee raises
+        [{"right_hip": _x(c(-1.5)), "right_knee": _x(c(1.7))}, {}],
+        [{k: v[:1] for k, v in _squat(np.full(1, np.pi)).items()}, {}],  # the deepest squat
+        [{"left_hip": _z(c(0.6))}, {}],  # legs raised sideways
+        [{"right_hip": _z(c(-0.6))}, {}],
+        [stride(1.0), {}],  # walking strides
+        [stride(-1.0), {}],
+        [{"neck": _x(c(0.35)), "head": _y(c(0.6))}, {}],  # head nod and turn
+    ]
+
+
+ROM_KEY_S = 1.25  # seconds from one range-of-motion key pose to the next
+
+
+def _range_of_motion(phi: np.ndarray) -> list[Curves]:
+    """The key poses one after another, each blended into the next (cos² weights summing to 1)."""
+    keys = _rom_keys()
+    K = len(keys)
+    pos = (phi / (2 * np.pi)) % 1.0 * K  # key k is held fully at pos = k
+    k0 = np.floor(pos).astype(np.int64) % K
+    frac = pos - np.floor(pos)
+    w1 = np.sin(0.5 * np.pi * frac) ** 2  # weight of the next key
+    stages: list[Curves] = [{}, {}]
+    for k, key in enumerate(keys):
+        w = np.where(k0 == k, 1.0 - w1, 0.0) + np.where((k0 + 1) % K == k, w1, 0.0)
+        for stage, curves in zip(stages, key, strict=True):
+            for name, aa in curves.items():
+                stage[name] = stage.get(name, 0.0) + w[:, None] * aa
+    return stages
+
+
+def _jumping_jacks(phi: np.ndarray) -> Curves:
+    """Arms overhead sideways and legs apart at once (without leaving the ground)."""
+    s = (1 - np.cos(phi)) / 2
+    up = ARM_DROP + math.radians(70.0)
+    return {**_pair("shoulder", _z(up * s), _z(-up * s)), **_pair("hip", _z(0.35 * s), _z(-0.35 * s)),
+            **_pair("elbow", _y(-0.3 * s), _y(0.3 * s))}
+
+
 def _torso_twist(phi: np.ndarray) -> Curves:
     w = np.sin(phi)
     return {
@@ -117,7 +193,7 @@ def _torso_twist(phi: np.ndarray) -> Curves:
 class _Motion:
     description: str
     period_s: float
-    curves: Callable[[np.ndarray], Curves]
+    curves: Callable[[np.ndarray], CurveStack]
     required: tuple[str, ...]
     planted: bool  # keep the feet in place horizontally
 
@@ -133,6 +209,15 @@ _MOTIONS: dict[str, _Motion] = {
                       "calibration pose)", 1.0, _a_pose, ("pelvis", "left_hip", "right_hip"), True),
     "torso-twist": _Motion("standing, torso turning left and right", 2.0, _torso_twist,
                            ("pelvis", "spine1"), True),
+    "range-of-motion": _Motion(
+        f"18 key poses {ROM_KEY_S:g} s apart, each blended into the next: standing, arms sideways up, "
+        "overhead, a reach, arms crossed, a forward bend, side bends, twists, knee raises, a deep squat, "
+        "legs sideways, walking strides, a head nod and turn", 18 * ROM_KEY_S, _range_of_motion,
+        ("pelvis", "left_hip", "right_hip", "left_knee", "right_knee", "left_shoulder", "right_shoulder",
+         "spine1"), True),
+    "jumping-jacks": _Motion("arms overhead sideways and legs apart together, 1.2 s per jack", 1.2,
+                             _jumping_jacks, ("pelvis", "left_hip", "right_hip", "left_shoulder",
+                                              "right_shoulder"), True),
 }
 
 
@@ -207,7 +292,8 @@ def procedural_motion(name: str, body: SkinnedBody, *, seconds: float = 4.0,
         W = _world_rotations(_tpose_relative(curves, body, n), parents) @ W_T
         return local_from_world(W, parents)  # (n, J, 3, 3) relative to the body's rest pose
 
-    local = to_rest([_standing(T), motion.curves(phi)], T)
+    extra = motion.curves(phi)
+    local = to_rest([_standing(T), *(extra if isinstance(extra, list) else [extra])], T)
     stand = to_rest([_standing(1)], 1)
     x = forward_kinematics(None, joints, body.parents, rotations=torch.from_numpy(local)).joints.numpy()
     x0 = forward_kinematics(None, joints, body.parents, rotations=torch.from_numpy(stand)).joints.numpy()

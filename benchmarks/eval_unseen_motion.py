@@ -1,0 +1,358 @@
+"""Unseen motions: how trained avatars do on scans of a motion they never saw, and why.
+
+For each run, every subject is evaluated on the scans in ``SCANS/<subject>/test`` (a motion the run
+never trained on, e.g. ``fite synth --split extrapolation --test-motion cmu_01_01.bvh``) and on the
+run's own interpolation test split, with the paper protocol (Poisson meshes, bbox-normalised Chamfer,
+S_cos) for the avatar, its base (LBS-posed template) and the naked body. It prints, per outfit, the
+avatar/base ratio, the ratio to the avatar's own interpolation error, S_cos against the base's and
+the worst frame's avatar/base ratio, and checks them against the targets (≤ 0.8× base, ≤ 3× the
+interpolation error, S_cos ≥ base, no frame > 1.1× base).
+
+``--diagnose`` also measures, per frame and body region (points grouped by their dominant joint),
+what leaves the training distribution and what the error is made of:
+
+- posmap values outside the per-pixel range of the subject's training posmaps (> 1 cm beyond it);
+- pose features z (the U-Nets' pixel-aligned features at each point) farther from every training
+  frame's than the training frames are from each other;
+- residual magnitudes |s·R·r| against the largest seen at that point in training;
+- point-to-scan distances of ablated predictions: the avatar, the base, base + corrector (no
+  residual), the avatar with the residual of one region at a time replaced by zero, and the
+  avatar fed the posmaps of the nearest training pose.
+
+    python benchmarks/eval_unseen_motion.py RUN [RUN ...] --scans DIR [--frames 8] [--poisson-depth 8]
+        [--diagnose] [--out docs/img/unseen] [--json out.json]
+    python benchmarks/eval_unseen_motion.py --make-scans DIR --bvh cmu_01_01.bvh --frames 8  # scans first
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from fite._util.knn import KDTree
+from fite.avatar.animate import evaluate_frames, spaced_frames
+from fite.avatar.commands import load_run
+from fite.avatar.model import AvatarModel, SubjectData, base_output, local_transforms
+from fite.avatar.train import load_frames
+from fite.data import Subject
+from fite.eval import PoissonSettings
+
+REGIONS = {
+    "head": ("head", "neck"),
+    "torso": ("pelvis", "spine", "collar"),
+    "arms": ("shoulder", "elbow"),
+    "hands": ("wrist", "hand", "thumb", "index", "middle", "ring", "pinky", "finger"),
+    "legs": ("hip", "knee"),
+    "feet": ("ankle", "foot", "toe"),
+}
+TARGETS = {"avatar/base": 0.8, "avatar/interp": 3.0, "worst frame avatar/base": 1.1}
+POSMAP_OOD_M = 0.01  # a posmap value counts as outside the training range beyond 1 cm of it
+
+
+def joint_regions(names: list[str]) -> np.ndarray:
+    """(J,) int64 region index (order of REGIONS) of each joint, by name; unknown joints → torso."""
+    keys = list(REGIONS)
+    out = np.full(len(names), keys.index("torso"), dtype=np.int64)
+    for j, n in enumerate(names):
+        low = n.lower()
+        for r, words in enumerate(REGIONS.values()):
+            if any(w in low for w in words):
+                out[j] = r
+                break
+        if low in ("left_hip", "right_hip"):
+            out[j] = keys.index("legs")
+    return out
+
+
+def point_regions(sd: SubjectData) -> np.ndarray:
+    """(N,) region of each template point: its dominant joint's."""
+    return joint_regions(list(sd.body.joint_names))[sd.weights.argmax(1).numpy()]
+
+
+# ----------------------------------------------------------------------------------- forward parts
+@torch.no_grad()
+def forward_parts(model: AvatarModel, g: torch.Tensor, sd: SubjectData, pose: torch.Tensor,
+                  posmap_pose: torch.Tensor | None = None) -> dict:
+    """The avatar's forward for one pose, keeping z, r, n, δ (and the posmaps) per point."""
+    model.eval()
+    cfg = model.cfg
+    pose = pose[None].float()
+    posmaps = sd.posmap.posmaps((pose if posmap_pose is None else posmap_pose[None]).float())
+    M = local_transforms(sd, pose)[0]
+    p = sd.points
+    z = model.pose_features(posmaps, sd.grid[None])[0].T  # (N, c_pose)
+    gr = g.T
+    delta = cfg.predeform_scaling * model.corrector(gr) if cfg.predeform else torch.zeros_like(p)
+    R = M[:, :3, :3]
+    x_base = (R @ (p + delta)[..., None])[..., 0] + M[:, :3, 3]
+    r, n = model.decoder(torch.cat([z, gr, p], dim=1))
+    res = cfg.residual_scaling * (R @ r[..., None])[..., 0]
+    n_hat = F.normalize((R @ n[..., None])[..., 0], dim=-1)
+    return {"posmaps": posmaps[0], "z": z, "x_base": x_base, "res": res, "x": x_base + res, "n": n_hat}
+
+
+def _dist(x: np.ndarray, tree: KDTree) -> np.ndarray:
+    return tree.query(x)[0]
+
+
+# ----------------------------------------------------------------------------------- evaluation
+def paper_rows(model, feats, datas, subjects, split_frames, poisson, samples) -> dict:
+    """Per subject: per-frame chamfer / cos of avatar, base, naked body (paper protocol)."""
+    out = {}
+    for i, (s, sd) in enumerate(zip(subjects, datas, strict=True)):
+        acc = {k: [] for k in ("frames", "chamfer", "cos", "chamfer_base", "cos_base", "chamfer_minimal",
+                               "cos_minimal")}
+        for fr in split_frames[i]:
+            r = evaluate_frames(model, feats[i], sd, [fr], num_samples=samples, poisson=poisson,
+                                minimal_body=True)
+            for k in acc:
+                acc[k] += r[k]
+        out[s.name] = {k: (v if k == "frames" else [float(x) for x in v]) for k, v in acc.items()}
+    return out
+
+
+def summary(unseen: dict, interp: dict) -> list[dict]:
+    rows = []
+    for name, u in unseen.items():
+        a, b = np.array(u["chamfer"]), np.array(u["chamfer_base"])
+        ia = np.mean(interp[name]["chamfer"]) if name in interp else float("nan")
+        rows.append({
+            "subject": name, "frames": len(a), "minimal": 1e5 * np.mean(u["chamfer_minimal"]),
+            "base": 1e5 * b.mean(), "avatar": 1e5 * a.mean(), "avatar/base": a.mean() / b.mean(),
+            "interp": 1e5 * ia, "avatar/interp": a.mean() / ia,
+            "cos": np.mean(u["cos"]), "cos_base": np.mean(u["cos_base"]),
+            "cos_minimal": np.mean(u["cos_minimal"]),
+            "worst frame avatar/base": float((a / b).max()), "worse frames": int((a > 1.1 * b).sum()),
+            "interp_base": 1e5 * np.mean(interp[name]["chamfer_base"]) if name in interp else float("nan"),
+            "interp_cos": np.mean(interp[name]["cos"]) if name in interp else float("nan"),
+        })
+    return rows
+
+
+def print_summary(label: str, rows: list[dict]) -> None:
+    print(f"\n## {label}\n")
+    print("| outfit | naked body | base | avatar | avatar / base | interp. avatar (base) | avatar / interp. "
+          "| S_cos avatar / base | worst frame avatar/base | frames > 1.1× base | targets met |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|:---|")
+    for r in rows:
+        ok = [r["avatar/base"] <= TARGETS["avatar/base"], r["avatar/interp"] <= TARGETS["avatar/interp"],
+              r["cos"] >= r["cos_base"], r["worst frame avatar/base"] <= TARGETS["worst frame avatar/base"]]
+        print(f"| {r['subject']} | {r['minimal']:.2f} ({r['cos_minimal']:.3f}) | {r['base']:.2f} | "
+              f"{r['avatar']:.2f} | {r['avatar/base']:.2f}× | {r['interp']:.3f} ({r['interp_base']:.3f}) | "
+              f"{r['avatar/interp']:.1f}× | {r['cos']:.3f} / {r['cos_base']:.3f} | "
+              f"{r['worst frame avatar/base']:.2f}× | {r['worse frames']}/{r['frames']} | "
+              f"{sum(ok)}/4 {'yes' if all(ok) else 'no'} |")
+
+
+# ----------------------------------------------------------------------------------- diagnosis
+@torch.no_grad()
+def diagnose_subject(model, g, sd, train_frames, frames) -> dict:
+    """Per frame and region: OOD measures and ablation distances (means over the region's points)."""
+    regions = point_regions(sd)
+    keys = list(REGIONS)
+    train = [forward_parts(model, g, sd, f.pose) for f in train_frames]
+    pm = torch.stack([t["posmaps"] for t in train])  # (T, K, 3, H, W)
+    lo, hi = pm.amin(0), pm.amax(0)
+    mask = sd.posmap.raster.mask  # (K, H, W)
+    Z = torch.stack([t["z"] for t in train])  # (T, N, C)
+    res_train = torch.stack([t["res"].norm(dim=-1) for t in train])  # (T, N)
+    res_max = res_train.amax(0)
+    # leave-one-out nearest-neighbour distance of each training frame's features, per point
+    D = torch.cdist(Z.permute(1, 0, 2), Z.permute(1, 0, 2))  # (N, T, T)
+    D = D + torch.eye(len(train))[None] * 1e9
+    loo = D.amin(2).median(1).values  # (N,)
+    train_poses = torch.stack([f.pose for f in train_frames])
+    out = []
+    for fr in frames:
+        gt = (fr.points).numpy()  # translation removed, as the forward's output
+        tree = KDTree(gt)
+        fp = forward_parts(model, g, sd, fr.pose)
+        excess = torch.clamp(torch.maximum(lo - fp["posmaps"], fp["posmaps"] - hi), min=0).amax(1)  # (K, H, W)
+        ood_px = (excess > POSMAP_OOD_M) & mask
+        # per point: the largest excess at its projection in any view
+        ex_pt = F.grid_sample(excess[:, None], sd.grid[:, :, None, :], align_corners=False)[:, 0, :, 0].amax(0)
+        z_nn = torch.cdist(fp["z"][:, None], Z.permute(1, 0, 2))[:, 0].amin(1)  # (N,)
+        novelty = (z_nn / loo.clamp_min(1e-12)).numpy()
+        res = fp["res"].norm(dim=-1)
+        variants = {"avatar": fp["x"], "base": base_output(sd, fr.pose[None].float())[0][0],
+                    "base+corrector": fp["x_base"]}
+        for r, name in enumerate(keys):
+            sel = torch.from_numpy(regions == r)
+            if sel.any():
+                x = fp["x"].clone()
+                x[sel] = fp["x_base"][sel]
+                variants[f"no residual: {name}"] = x
+        # the posmaps of the nearest training pose (geodesic sum over joints)
+        from fite.body.rotations import axis_angle_to_matrix, geodesic_angle
+
+        Ra, Rt = axis_angle_to_matrix(fr.pose.double()[None]), axis_angle_to_matrix(train_poses.double())
+        nearest = int(geodesic_angle(Ra, Rt)[:, 1:].sum(1).argmin())
+        variants["avatar, nearest training posmap"] = forward_parts(model, g, sd, fr.pose,
+                                                                    train_frames[nearest].pose)["x"]
+        d = {k: _dist(v.numpy(), tree) for k, v in variants.items()}
+        s2m = {k: tree_s2m(v.numpy(), gt) for k, v in variants.items()}
+        entry = {"frame": fr.name, "posmap_ood_px_frac": float(ood_px.sum() / mask.sum()),
+                 "posmap_excess_cm_mean_ood": float(excess[ood_px].mean() * 100) if ood_px.any() else 0.0,
+                 "chamfer_proxy": {k: float(np.mean(d[k] ** 2) + np.mean(s2m[k] ** 2)) for k in variants},
+                 "regions": {}}
+        for r, name in enumerate(keys):
+            sel = regions == r
+            if not sel.any():
+                continue
+            entry["regions"][name] = {
+                "points": int(sel.sum()),
+                "m2s_mm": {k: float(1e3 * d[k][sel].mean()) for k in variants},
+                "posmap_ood_frac": float((ex_pt.numpy()[sel] > POSMAP_OOD_M).mean()),
+                "feature_novelty_median": float(np.median(novelty[sel])),
+                "residual_mm": float(1e3 * res.numpy()[sel].mean()),
+                "residual_train_max_mm": float(1e3 * res_max.numpy()[sel].mean()),
+                "residual_over_train_max_frac": float((res.numpy()[sel] > res_max.numpy()[sel]).mean()),
+            }
+        entry["_arrays"] = {"novelty": novelty, "excess": ex_pt.numpy(), "res": res.numpy(),
+                            "res_max": res_max.numpy(), "d_avatar": d["avatar"], "d_base": d["base"],
+                            "x": fp["x"].numpy(), "n": fp["n"].numpy(), "x_b": variants["base"].numpy(),
+                            "gt": gt, "gt_n": fr.normals.numpy()}
+        out.append(entry)
+    return {"frames": out, "train_feature_loo_median": float(loo.median())}
+
+
+def tree_s2m(x: np.ndarray, gt: np.ndarray) -> np.ndarray:
+    return KDTree(x).query(gt)[0]
+
+
+def region_table(label: str, diag: dict) -> None:
+    """Mean over frames of each region's point-to-scan distance (mm) per variant and OOD measures."""
+    print(f"\n### {label}: per region (means over frames)\n")
+    keys = [k for k in REGIONS if any(k in f["regions"] for f in diag["frames"])]
+    print("| region | points | avatar mm | base mm | base+corrector mm | this region's residual off mm | "
+          "posmap OOD | feature novelty | residual mm (train max) | > train max |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    for k in keys:
+        fs = [f["regions"][k] for f in diag["frames"] if k in f["regions"]]
+
+        def m(key: str, var: str | None = None, fs=fs) -> float:
+            return float(np.mean([f[key][var] if var else f[key] for f in fs]))
+        print(f"| {k} | {fs[0]['points']} | {m('m2s_mm', 'avatar'):.2f} | {m('m2s_mm', 'base'):.2f} | "
+              f"{m('m2s_mm', 'base+corrector'):.2f} | {m('m2s_mm', f'no residual: {k}'):.2f} | "
+              f"{100 * m('posmap_ood_frac'):.0f}% | {m('feature_novelty_median'):.2f} | "
+              f"{m('residual_mm'):.2f} ({m('residual_train_max_mm'):.2f}) | "
+              f"{100 * m('residual_over_train_max_frac'):.0f}% |")
+    variants = list(diag["frames"][0]["chamfer_proxy"])
+    print("\npoint Chamfer proxy ×1e5 (m², squared distances, both ways), mean over frames:")
+    for v in variants:
+        print(f"  {v:<36} {1e5 * np.mean([f['chamfer_proxy'][v] for f in diag['frames']]):.3f}")
+    print("frames: " + ", ".join(f"{f['frame']} OOD px {100 * f['posmap_ood_px_frac']:.0f}%" for f in diag["frames"]))
+
+
+def figure(path: Path, rows: list[tuple[str, dict]]) -> None:
+    """Per row (one frame): avatar error, base error, feature novelty, residual / train max."""
+    from fite.viz import contact_sheet, frame_views, parse_views, render_points, save_png
+    from fite.viz.render import error_colors
+
+    view = parse_views("front")[0]
+    imgs, labels = [], []
+    for label, e in rows:
+        a = e["_arrays"]
+        fr = frame_views([a["x"], a["gt"]], [view], 256)
+        imgs += [render_points(a["x"], a["n"], colors=error_colors(a["d_avatar"], 0.02), view=view, size=256,
+                               framing=fr, ambient=0.6),
+                 render_points(a["x_b"], None, colors=error_colors(a["d_base"], 0.02), view=view, size=256,
+                               framing=fr, ambient=0.6),
+                 render_points(a["x"], a["n"], colors=error_colors(np.clip(a["novelty"], 0, 4), 4.0), view=view,
+                               size=256, framing=fr, ambient=0.6),
+                 render_points(a["x"], a["n"], colors=error_colors(a["res"] / np.maximum(a["res_max"], 1e-6), 3.0),
+                               view=view, size=256, framing=fr, ambient=0.6),
+                 render_points(a["gt"], a["gt_n"], view=view, size=256, framing=fr)]
+        labels += [f"{label} avatar error 0-2 cm ({1e3 * a['d_avatar'].mean():.1f} mm)",
+                   f"base error ({1e3 * a['d_base'].mean():.1f} mm)", "feature novelty 0-4",
+                   "residual / training max 0-3", "scan"]
+    save_png(path, contact_sheet(imgs, ncols=5, labels=labels,
+                                 title="unseen motion: where the error sits and what left the training range"))
+
+
+def strip(obj):
+    if isinstance(obj, dict):
+        return {k: strip(v) for k, v in obj.items() if k != "_arrays"}
+    if isinstance(obj, list):
+        return [strip(v) for v in obj]
+    return obj
+
+
+def make_scans(out: Path, bvh: Path, frames: int, outfits: list[str]) -> int:
+    from fite.cli import main as fite
+
+    for o in outfits:
+        rc = fite(["synth", "--out", str(out / o), "--outfit", o, "--split", "extrapolation", "--procedural",
+                   "walk", "--frames", "1", "--test-motion", str(bvh), "--test-frames", str(frames),
+                   "--poisson-depth", "8", "--points", "20000", "--no-progress"])
+        if rc:
+            return rc
+    return 0
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("runs", type=Path, nargs="*")
+    p.add_argument("--scans", type=Path, help="folder with <subject>/test/*.npz of the unseen motion")
+    p.add_argument("--frames", type=int, default=8, help="unseen-motion frames per subject")
+    p.add_argument("--interp-frames", type=int, default=2, help="interpolation test frames per subject")
+    p.add_argument("--poisson-depth", type=int, default=8)
+    p.add_argument("--samples", type=int, default=100_000)
+    p.add_argument("--diagnose", action="store_true")
+    p.add_argument("--out", type=Path, default=Path("docs/img"), help="folder of the figures")
+    p.add_argument("--json", type=Path)
+    p.add_argument("--make-scans", type=Path, metavar="DIR")
+    p.add_argument("--bvh", type=Path)
+    p.add_argument("--outfits", nargs="+", default=["tights", "skirt", "long-dress"])
+    a = p.parse_args()
+    torch.set_flush_denormal(True)
+    if a.make_scans:
+        if a.bvh is None or not a.bvh.is_file():
+            print(f"skipped: BVH {a.bvh} not found")
+            return 0
+        return make_scans(a.make_scans, a.bvh, a.frames, a.outfits)
+    poisson = PoissonSettings(depth=a.poisson_depth, full_depth=min(PoissonSettings.full_depth, a.poisson_depth))
+    blob = {}
+    for run in a.runs:
+        t0 = time.perf_counter()
+        cfg, extra, model, feats, datas = load_run(run)
+        gt_cfg = dataclasses.replace(cfg, scan_points=0)
+        subjects = [Subject(s) for s in extra["subjects"]]
+        unseen = [spaced_frames(load_frames(Subject(a.scans / s.name), i, gt_cfg, split="test"), a.frames)
+                  for i, s in enumerate(subjects)]
+        interp = [spaced_frames(load_frames(s, i, gt_cfg, split="test"), a.interp_frames)
+                  for i, s in enumerate(subjects)]
+        u = paper_rows(model, feats, datas, subjects, unseen, poisson, a.samples)
+        it = paper_rows(model, feats, datas, subjects, interp, poisson, a.samples)
+        rows = summary(u, it)
+        print_summary(f"{run} on {a.scans} ({time.perf_counter() - t0:.0f} s)", rows)
+        blob[str(run)] = {"unseen": u, "interp": it, "summary": rows}
+        if a.diagnose:
+            fig_rows = []
+            for i, (s, sd) in enumerate(zip(subjects, datas, strict=True)):
+                train = load_frames(s, i, cfg, split="train")
+                du = diagnose_subject(model, feats[i], sd, train, unseen[i])
+                di = diagnose_subject(model, feats[i], sd, train, interp[i])
+                region_table(f"{s.name}, unseen motion", du)
+                region_table(f"{s.name}, interpolation", di)
+                blob[str(run)][f"diagnosis_{s.name}"] = {"unseen": strip(du), "interp": strip(di)}
+                worst = max(du["frames"], key=lambda f: f["chamfer_proxy"]["avatar"] / f["chamfer_proxy"]["base"])
+                fig_rows += [(f"{s.name} {worst['frame']}", worst), (f"{s.name} interp {di['frames'][0]['frame']}",
+                                                                    di["frames"][0])]
+            a.out.mkdir(parents=True, exist_ok=True)
+            figure(a.out / f"unseen_{run.name}.png", fig_rows)
+    if a.json:
+        a.json.write_text(json.dumps(blob, indent=1, default=float))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
