@@ -38,7 +38,7 @@ import torch
 import torch.nn.functional as F
 
 from fite._util.knn import KDTree
-from fite.avatar.animate import evaluate_frames, spaced_frames
+from fite.avatar.animate import spaced_frames
 from fite.avatar.commands import load_run
 from fite.avatar.model import AvatarModel, SubjectData, base_output, local_transforms
 from fite.avatar.train import load_frames
@@ -104,18 +104,50 @@ def _dist(x: np.ndarray, tree: KDTree) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------------- evaluation
-def paper_rows(model, feats, datas, subjects, split_frames, poisson, samples) -> dict:
-    """Per subject: per-frame chamfer / cos of avatar, base, naked body (paper protocol)."""
-    out = {}
-    for i, (s, sd) in enumerate(zip(subjects, datas, strict=True)):
-        acc = {k: [] for k in ("frames", "chamfer", "cos", "chamfer_base", "cos_base", "chamfer_minimal",
-                               "cos_minimal")}
+def paper_rows(variants: dict, subjects, split_frames, poisson, samples) -> dict:
+    """Per variant and subject: per-frame chamfer / cos of the avatar, its base and the naked body.
+
+    ``variants`` maps a label to (model, feats, datas) of one run; the ground-truth, base and naked-body
+    meshes of a frame are made once and shared by every variant (the base is the template's LBS pose,
+    the same for every variant of a run).
+    """
+    from fite.avatar.animate import predict
+    from fite.errors import MeshError
+    from fite.eval import closed_poisson_mesh, paper_metrics
+
+    out = {label: {} for label in variants}
+    first = next(iter(variants.values()))
+    for i, s in enumerate(subjects):
+        accs = {label: {k: [] for k in ("frames", "chamfer", "cos", "chamfer_base", "cos_base",
+                                        "chamfer_minimal", "cos_minimal")} for label in variants}
+        sd0 = first[2][i]
+        faces = sd0.body.faces.cpu().numpy()
         for fr in split_frames[i]:
-            r = evaluate_frames(model, feats[i], sd, [fr], num_samples=samples, poisson=poisson,
-                                minimal_body=True)
-            for k in acc:
-                acc[k] += r[k]
-        out[s.name] = {k: (v if k == "frames" else [float(x) for x in v]) for k, v in acc.items()}
+            kw = {"num_samples": samples, "rng": 0}
+            pose, transl = fr.pose[None], fr.transl[None]
+            try:
+                gt = closed_poisson_mesh((fr.points + fr.transl).numpy(), fr.normals.numpy(), poisson)
+                pb = predict(first[0], first[1][i], sd0, pose, transl, base=True)
+                mb = paper_metrics(*gt, *closed_poisson_mesh(pb.x[0].numpy(), pb.n[0].numpy(), poisson), **kw)
+                v = (sd0.body.posed_vertices(fr.pose.double()) + fr.transl.double()).cpu().numpy()
+                mm = paper_metrics(*gt, v, faces, **kw)
+                ms = {}
+                for label, (model, feats, datas) in variants.items():
+                    pr = predict(model, feats[i], datas[i], pose, transl)
+                    ms[label] = paper_metrics(*gt, *closed_poisson_mesh(pr.x[0].numpy(), pr.n[0].numpy(),
+                                                                        poisson), **kw)
+            except MeshError as e:
+                print(f"{s.name} {fr.name}: not evaluated ({e})")
+                continue
+            for label, m in ms.items():
+                acc = accs[label]
+                acc["frames"].append(fr.name)
+                for k, val in (("chamfer", m.chamfer), ("cos", m.cos_sim), ("chamfer_base", mb.chamfer),
+                               ("cos_base", mb.cos_sim), ("chamfer_minimal", mm.chamfer),
+                               ("cos_minimal", mm.cos_sim)):
+                    acc[k].append(float(val))
+        for label in variants:
+            out[label][s.name] = accs[label]
     return out
 
 
@@ -123,6 +155,9 @@ def summary(unseen: dict, interp: dict) -> list[dict]:
     rows = []
     for name, u in unseen.items():
         a, b = np.array(u["chamfer"]), np.array(u["chamfer_base"])
+        if not len(a):
+            print(f"{name}: no unseen-motion frame could be evaluated")
+            continue
         ia = np.mean(interp[name]["chamfer"]) if name in interp else float("nan")
         rows.append({
             "subject": name, "frames": len(a), "minimal": 1e5 * np.mean(u["chamfer_minimal"]),
@@ -304,11 +339,15 @@ def main() -> int:
     p.add_argument("--scans", type=Path, help="folder with <subject>/test/*.npz of the unseen motion")
     p.add_argument("--frames", type=int, default=8, help="unseen-motion frames per subject")
     p.add_argument("--interp-frames", type=int, default=2, help="interpolation test frames per subject")
+    p.add_argument("--interp-scans", type=Path,
+                   help="take the interpolation frames from <dir>/<subject>/test instead of the run's own")
     p.add_argument("--poisson-depth", type=int, default=8)
     p.add_argument("--samples", type=int, default=100_000)
     p.add_argument("--diagnose", action="store_true")
     p.add_argument("--out", type=Path, default=Path("docs/img"), help="folder of the figures")
     p.add_argument("--json", type=Path)
+    p.add_argument("--variant", action="append", metavar="KEY=VALUE[,KEY=VALUE]",
+                   help="inference settings to evaluate each run with (repeatable; '' = as trained)")
     p.add_argument("--make-scans", type=Path, metavar="DIR")
     p.add_argument("--bvh", type=Path)
     p.add_argument("--outfits", nargs="+", default=["tights", "skirt", "long-dress"])
@@ -323,30 +362,39 @@ def main() -> int:
     blob = {}
     for run in a.runs:
         t0 = time.perf_counter()
-        cfg, extra, model, feats, datas = load_run(run)
-        gt_cfg = dataclasses.replace(cfg, scan_points=0)
+        variants = {}
+        for v in a.variant or [""]:
+            sets = [x for x in v.split(",") if x]
+            cfg, extra, model, feats, datas = load_run(run, overrides=sets)
+            variants[v or "as trained"] = (model, feats, datas)
+        base_model, base_feats, base_datas = next(iter(variants.values()))
+        gt_cfg = dataclasses.replace(base_model.cfg, scan_points=0)
         subjects = [Subject(s) for s in extra["subjects"]]
         unseen = [spaced_frames(load_frames(Subject(a.scans / s.name), i, gt_cfg, split="test"), a.frames)
                   for i, s in enumerate(subjects)]
-        interp = [spaced_frames(load_frames(s, i, gt_cfg, split="test"), a.interp_frames)
+        interp_root = (lambda s: Subject(a.interp_scans / s.name)) if a.interp_scans else (lambda s: s)
+        interp = [spaced_frames(load_frames(interp_root(s), i, gt_cfg, split="test"), a.interp_frames)
                   for i, s in enumerate(subjects)]
-        u = paper_rows(model, feats, datas, subjects, unseen, poisson, a.samples)
-        it = paper_rows(model, feats, datas, subjects, interp, poisson, a.samples)
-        rows = summary(u, it)
-        print_summary(f"{run} on {a.scans} ({time.perf_counter() - t0:.0f} s)", rows)
-        blob[str(run)] = {"unseen": u, "interp": it, "summary": rows}
+        u = paper_rows(variants, subjects, unseen, poisson, a.samples)
+        it = paper_rows(variants, subjects, interp, poisson, a.samples)
+        blob[str(run)] = {}
+        for label in variants:
+            rows = summary(u[label], it[label])
+            print_summary(f"{run} [{label}] on {a.scans} ({time.perf_counter() - t0:.0f} s)", rows)
+            blob[str(run)][label] = {"unseen": u[label], "interp": it[label], "summary": rows}
         if a.diagnose:
             fig_rows = []
-            for i, (s, sd) in enumerate(zip(subjects, datas, strict=True)):
+            cfg = base_model.cfg
+            for i, (s, sd) in enumerate(zip(subjects, base_datas, strict=True)):
                 train = load_frames(s, i, cfg, split="train")
-                du = diagnose_subject(model, feats[i], sd, train, unseen[i])
-                di = diagnose_subject(model, feats[i], sd, train, interp[i])
+                du = diagnose_subject(base_model, base_feats[i], sd, train, unseen[i])
+                di = diagnose_subject(base_model, base_feats[i], sd, train, interp[i])
                 region_table(f"{s.name}, unseen motion", du)
                 region_table(f"{s.name}, interpolation", di)
                 blob[str(run)][f"diagnosis_{s.name}"] = {"unseen": strip(du), "interp": strip(di)}
                 worst = max(du["frames"], key=lambda f: f["chamfer_proxy"]["avatar"] / f["chamfer_proxy"]["base"])
-                fig_rows += [(f"{s.name} {worst['frame']}", worst), (f"{s.name} interp {di['frames'][0]['frame']}",
-                                                                    di["frames"][0])]
+                fig_rows += [(f"{s.name} {worst['frame']}", worst),
+                             (f"{s.name} interp {di['frames'][0]['frame']}", di["frames"][0])]
             a.out.mkdir(parents=True, exist_ok=True)
             figure(a.out / f"unseen_{run.name}.png", fig_rows)
     if a.json:

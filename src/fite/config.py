@@ -128,7 +128,7 @@ def tiny() -> FiteConfig:
 
 
 def demo() -> FiteConfig:
-    """The main job: 3 outfits × 20 walking frames + 4 squat frames, ≤ 15 min on 2 cores.
+    """The main job: 3 outfits × 24 range-of-motion frames + 4 jumping-jack frames, ≤ 15 min on 2 cores.
 
     Measured on the 2-core machine (warm anny cache): body 0.1 (cold build ≈ 1.1), synth 3.8, skinning
     0.15, templates 3 × 0.4 at 600 steps (now 1800: ≈ 3 × 1), training 2.6, animation 0.2, evaluation
@@ -149,7 +149,8 @@ def cpu_small() -> FiteConfig:
     """The stage issues' CPU settings: 60 frames per outfit, 128³ skinning, cpu-small stages."""
     return FiteConfig(
         preset="cpu-small",
-        synth=SynthSettings(frames=60, test_frames=10, calibration=4, poisson_depth=8),
+        synth=SynthSettings(motion="range-of-motion", seconds=22.5, frames=60, test_motion="jumping-jacks",
+                            test_frames=10, calibration=4, poisson_depth=8),
         skinning=SkinningConfig(resolution=128),
         **_stage_presets("cpu-small", "cpu-small"),
         evaluation=EvaluationSettings(frames=None, poisson_depth=9),
@@ -160,7 +161,8 @@ def paper() -> FiteConfig:
     """The published settings (256³ skinning, 8000 template steps, 401 avatar epochs); for a GPU."""
     return FiteConfig(
         preset="paper",
-        synth=SynthSettings(frames=120, test_frames=30, calibration=4, poisson_depth=9),
+        synth=SynthSettings(motion="range-of-motion", seconds=22.5, frames=120, test_motion="jumping-jacks",
+                            test_frames=30, calibration=4, poisson_depth=9),
         skinning=SkinningConfig(resolution=256),
         **_stage_presets("paper", "paper"),
         evaluation=EvaluationSettings(frames=None, poisson_depth=9),

@@ -98,6 +98,15 @@ def test_evaluate_end_to_end(tiny_run, tiny_subjects, monkeypatch, capsys):
         assert sum(ln.startswith(f"| {label} |") for ln in md.splitlines()) == 1, label
     assert "a d_cham ×1e5" in md and "b S_cos" in md and "mean d_cham" in md and "+1 skipped" in md
     assert md in printed
+    # the avatar/base row and the printed summary: ratios of the per-subject means
+    ratio_row = next(ln for ln in md.splitlines() if ln.startswith("| avatar / base"))
+    for name, info in subj.items():
+        q = info["mean_chamfer_x1e5"] / info["mean_base_chamfer_x1e5"]
+        assert f"{q:.2f}×" in ratio_row and f"{name} {q:.2f}×" in printed
+    # every frame worse than its base is listed, and no other
+    worse = [(r["subject"], r["frame"]) for r in rows if float(r["chamfer_x1e5"]) > float(r["base_chamfer_x1e5"])]
+    listed = [ln for ln in md.splitlines() if ln.startswith("- ") and "vs base" in ln]
+    assert len(listed) == len(worse) and all(any(ln.startswith(f"- {a} {f}:") for ln in listed) for a, f in worse)
 
     img = np.asarray(Image.open(paths["png"]).convert("RGB"))
     assert img.shape[1] == PAD + 3 * (256 + PAD)  # avatar, base, scan at 256 px
