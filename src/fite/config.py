@@ -36,7 +36,10 @@ class SynthSettings:
 
     outfits: tuple[str, ...] = ("tights", "skirt", "long-dress")
     motion: str = "walk"
-    """Procedural motion of the training and interpolation-test frames."""
+    """Procedural motion of the training and interpolation-test frames. On a real CMU motion never
+    trained on, 10 walking frames per outfit gave the loose garments' avatar 0.7× its base error and
+    12 frames of ``range-of-motion`` 1.2–1.4× (docs/unseen-motions.md): at the demo's frame count the
+    range of motion is too sparse, so the presets keep the walk."""
     seconds: float = 4.0
     """Length of ``motion`` (and of ``test_motion``), seconds."""
     frames: int = 20
@@ -128,15 +131,14 @@ def tiny() -> FiteConfig:
 
 
 def demo() -> FiteConfig:
-    """The main job: 3 outfits × 24 range-of-motion frames + 4 jumping-jack frames, ≤ 15 min on 2 cores.
+    """The main job: 3 outfits × 20 walking frames + 4 squat frames, ≤ 15 min on 2 cores.
 
     Measured on the 2-core machine (warm anny cache): body 0.1 (cold build ≈ 1.1), synth 3.8, skinning
     0.15, templates 3 × 0.4 at 600 steps (now 1800: ≈ 3 × 1), training 2.6, animation 0.2, evaluation
     2 × 1.3 at 3 frames (now 2), report 0.01 minutes."""
     return FiteConfig(
         preset="demo",
-        synth=SynthSettings(motion="range-of-motion", seconds=22.5, frames=24, test_motion="jumping-jacks",
-                            test_frames=4, poisson_depth=8, points=20_000),
+        synth=SynthSettings(frames=20, test_frames=4, poisson_depth=8, points=20_000),
         skinning=SkinningConfig(resolution=128),
         **_stage_presets("demo", "demo"),
         evaluation=EvaluationSettings(frames=2, poisson_depth=8, samples=100_000),
@@ -149,8 +151,7 @@ def cpu_small() -> FiteConfig:
     """The stage issues' CPU settings: 60 frames per outfit, 128³ skinning, cpu-small stages."""
     return FiteConfig(
         preset="cpu-small",
-        synth=SynthSettings(motion="range-of-motion", seconds=22.5, frames=60, test_motion="jumping-jacks",
-                            test_frames=10, calibration=4, poisson_depth=8),
+        synth=SynthSettings(frames=60, test_frames=10, calibration=4, poisson_depth=8),
         skinning=SkinningConfig(resolution=128),
         **_stage_presets("cpu-small", "cpu-small"),
         evaluation=EvaluationSettings(frames=None, poisson_depth=9),
@@ -161,8 +162,7 @@ def paper() -> FiteConfig:
     """The published settings (256³ skinning, 8000 template steps, 401 avatar epochs); for a GPU."""
     return FiteConfig(
         preset="paper",
-        synth=SynthSettings(motion="range-of-motion", seconds=22.5, frames=120, test_motion="jumping-jacks",
-                            test_frames=30, calibration=4, poisson_depth=9),
+        synth=SynthSettings(frames=120, test_frames=30, calibration=4, poisson_depth=9),
         skinning=SkinningConfig(resolution=256),
         **_stage_presets("paper", "paper"),
         evaluation=EvaluationSettings(frames=None, poisson_depth=9),

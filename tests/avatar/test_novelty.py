@@ -111,10 +111,10 @@ def test_forward_is_unchanged_at_training_poses_and_falls_back_far_away(tiny_sub
     torch.testing.assert_close(out.residual[0][closed[0]], expect[closed[0]], atol=1e-6, rtol=0)
 
 
-def test_cli_gate_switch_and_refused_overrides(tmp_path, tiny_subjects):
+def test_cli_gate_switch_and_refused_overrides(tmp_path, tiny_subjects, subject_factory):
     import argparse
 
-    from fite.avatar import evaluate_command, train_command
+    from fite.avatar import animate_command, evaluate_command, fit_command, train_command
     from fite.avatar.commands import load_run
     from fite.cli import _common_parser
 
@@ -134,3 +134,10 @@ def test_cli_gate_switch_and_refused_overrides(tmp_path, tiny_subjects):
         load_run(r, overrides=["num_points=10"])
     assert run(evaluate_command, [str(r), "--frames", "1", "--poisson-depth", "6", "--samples", "2000",
                                   "--no-progress", "--set", "novelty_gate=false"]) == 0
+    # a fitted outfit gets a reference from the run's training poses through its own template
+    new = subject_factory(tmp_path / "data" / "c", Subject(tiny_subjects[0]).body, seed=5, offset=0.02)
+    assert run(fit_command, [str(r), "--subject", str(new), "--scan", str(new / "train" / "0000.npz"),
+                             "--stand-in", "--no-progress", "--no-animate"]) == 0
+    assert run(animate_command, [str(r), "--subject", "c", "--out", str(tmp_path / "c"), "--no-progress",
+                                 "--no-gif"]) == 0
+    assert (tmp_path / "c" / "frame-00000.ply").is_file()

@@ -163,10 +163,15 @@ def cpu_small() -> AvatarConfig:
 
 
 def demo() -> AvatarConfig:
-    """``fite demo``: 64² posmaps, 10k points, cpu-small widths; a few minutes for 3 subjects."""
+    """``fite demo``: 64² posmaps, 10k points, cpu-small widths; a few minutes for 3 subjects.
+
+    The novelty gate is on: on a real CMU motion never trained on it took the walk-trained demo avatar
+    from 0.54 / 0.73 / 0.72× its base error to 0.30 / 0.78 / 0.70× (tights / skirt / long dress) and
+    its worst frames from 1.25 / 1.21 / 2.08× to 0.49 / 1.19 / 1.87×, within 4% on the test split
+    (docs/unseen-motions.md)."""
     return dataclasses.replace(cpu_small(), posmap_size=64, scan_points=5000, epochs=40,
                                normal_start_epoch=24, decay_start=24, checkpoint_every=100,
-                               preview_every=0)
+                               preview_every=0, novelty_gate=True)
 
 
 def smoke() -> AvatarConfig:
