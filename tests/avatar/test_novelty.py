@@ -75,7 +75,8 @@ def _subject(tiny_subjects, cfg):
 
 
 def test_forward_is_unchanged_at_training_poses_and_falls_back_far_away(tiny_subjects, tiny_cfg):
-    cfg = dataclasses.replace(tiny_cfg, novelty_gate=True)
+    cfg = dataclasses.replace(tiny_cfg, novelty_gate=True, novelty_low=1.0, novelty_high=2.0,
+                              novelty_fallback="nearest")
     torch.manual_seed(0)
     model = AvatarModel(cfg).eval()
     sd = _subject(tiny_subjects, cfg)

@@ -64,14 +64,14 @@ class AvatarConfig:
     feature_init_std: float = 0.01
     """Std of the N(0, σ²) initial geometric features."""
     novelty_gate: bool = False
-    """At inference, blend residuals and normals towards the nearest training pose's where the pose
-    features are new (:mod:`fite.avatar.novelty`; not in the paper)."""
-    novelty_low: float = 1.0
+    """At inference, blend residuals and normals towards what training saw where the pose features
+    are new (:mod:`fite.avatar.novelty`; not in the paper)."""
+    novelty_low: float = 2.0
     """Pose novelty (distance to the nearest training feature / their spacing) where the gate starts to close."""
-    novelty_high: float = 2.0
+    novelty_high: float = 4.0
     """Pose novelty where the gate is closed (only the fallback remains)."""
-    novelty_fallback: str = "nearest"
-    """What a closed gate keeps: the ``nearest`` training frame's outputs at that point, or their ``mean``."""
+    novelty_fallback: str = "mean"
+    """What a closed gate keeps: the training frames' ``mean`` outputs at that point, or the ``nearest`` frame's."""
     novelty_frames: int = 64
     """Training poses per subject kept in the reference (farthest-point sampled)."""
     # ---------------------------------------------------------------- losses (§4.6)
@@ -166,9 +166,9 @@ def demo() -> AvatarConfig:
     """``fite demo``: 64² posmaps, 10k points, cpu-small widths; a few minutes for 3 subjects.
 
     The novelty gate is on: on a real CMU motion never trained on it took the walk-trained demo avatar
-    from 0.54 / 0.73 / 0.72× its base error to 0.30 / 0.78 / 0.70× (tights / skirt / long dress) and
-    its worst frames from 1.25 / 1.21 / 2.08× to 0.49 / 1.19 / 1.87×, within 4% on the test split
-    (docs/unseen-motions.md)."""
+    from 0.54 / 0.73 / 0.72× its base error to 0.31 / 0.92 / 0.62× (tights / skirt / long dress), its
+    worst frames from 1.25 / 1.21 / 2.08× to 0.49 / 1.10 / 1.06× and its S_cos above the base's for
+    every outfit, with the test split unchanged (docs/unseen-motions.md)."""
     return dataclasses.replace(cpu_small(), posmap_size=64, scan_points=5000, epochs=40,
                                normal_start_epoch=24, decay_start=24, checkpoint_every=100,
                                preview_every=0, novelty_gate=True)
