@@ -1,4 +1,4 @@
-"""Novel scan (issue 7): fit a never-trained MakeHuman outfit from ONE scan into a trained run.
+"""Novel scan: fit a never-trained MakeHuman outfit from ONE scan into a trained run.
 
 Synthesises the outfit on the run's body (one training scan, test frames of the same motion), copies
 the run's skinning field (same body), builds its template from that one scan, freezes the networks and

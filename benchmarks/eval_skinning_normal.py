@@ -1,4 +1,4 @@
-"""|∂w/∂n| of the skinning field at the surface, measured independently of the solver (issue 5).
+"""|∂w/∂n| of the skinning field at the surface, measured independently of the solver.
 
 Central finite differences of the stored field along the face normal (h = 2 mm) on area-uniform
 surface samples, against the exact tangential gradient of the body's piecewise-linear weights on

@@ -1,4 +1,4 @@
-"""Stage 1 evaluation: every Must-show number of issue 6 for a subject's trained template.
+"""Stage 1 evaluation: the quality numbers of a subject's trained template.
 
 Usage: ``python benchmarks/eval_template.py data/<subject> [--template PATH] [--quick]``
 

@@ -20,8 +20,8 @@ from fite.errors import BodyModelError, FiteError
 from fite.testing import random_pose
 
 ATOL_SAME = 1e-9  # float64, the same products in a different order (anny's FK vs ours)
-ATOL_REST = 1e-6  # the bound for rest positions under the axis change
-TPOSE_DEG = 5.0  # the bound for T-pose bone directions
+ATOL_REST = 1e-6  # bound for rest positions under the axis change
+TPOSE_DEG = 5.0  # bound for T-pose bone directions
 
 
 def _unit(v: torch.Tensor) -> torch.Tensor:

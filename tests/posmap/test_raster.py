@@ -18,7 +18,7 @@ from fite.posmap import (
 )
 
 EDGE_EPS = 1e-4  # pixel centres closer than this (in barycentric units) to an edge are "on" it
-BARY_ATOL = 1e-5  # issue 7: barycentrics agree within 1e-5 (float32 storage, ~6e-8)
+BARY_ATOL = 1e-5  # barycentrics agree within 1e-5 (float32 storage, ~6e-8)
 FRONT = (PosmapView("front", 0.0, 0.0, 1.0),)  # camera on +z, no stretch
 
 

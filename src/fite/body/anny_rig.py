@@ -36,7 +36,7 @@ FEATURE = "the embedded Anny body"
 ANNY_RIG = "cmu_mb"
 BONES_TO_REMOVE = ("LHipJoint", "RHipJoint", "LThumb", "RThumb", "LeftHandFinger1", "RightHandFinger1", "Neck1")
 BODY_TOPOLOGY = "anny-noeyes-notongue"
-# Deviation (issue: "makehuman topology"): the eye and tongue faces are left out. The 19158 vertices,
+# Deviation ("makehuman topology"): the eye and tongue faces are left out. The 19158 vertices,
 # their weights and blend shapes are the same as with eyes, and anny then reuses the body topology's
 # source data (one cold load instead of two: about 50 s and 0.5 GB of cache saved).
 MAKEHUMAN_TOPOLOGY = "makehuman-noeyes-notongue-tris"

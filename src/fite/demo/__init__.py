@@ -1,4 +1,4 @@
-"""``fite demo``: the embedded default, every stage end to end, with a report (issue 8)."""
+"""``fite demo``: the embedded default, every stage end to end, with a report."""
 
 from fite.demo.pipeline import DemoResult, StageRecord, run_demo, stage_commands
 

@@ -1,4 +1,4 @@
-"""``fite demo``: the embedded default end to end, offline (issue 8, Deliver 3).
+"""``fite demo``: the embedded default end to end, offline.
 
 Anny adult body → three embedded outfits scanned on a procedural walk (interpolation split) plus a
 squat (extrapolation test) → stage 0 (one skinning field, shared by the subjects: same body) → stage 1

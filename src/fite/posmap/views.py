@@ -44,7 +44,7 @@ __all__ = [
     "ndc_to_pixels",
 ]
 
-FRAME_MARGIN = 0.95  # issue 7: every template vertex projects inside [−0.95, 0.95]² in every view
+FRAME_MARGIN = 0.95  # every template vertex projects inside [−0.95, 0.95]² in every view
 PUBLISHED_Y_SHIFT = 0.25  # method §4.1, configs/projection_list.yaml (SMPL placement)
 
 

@@ -27,7 +27,7 @@ FORMAT_VERSION = 1
 BRICK = 8
 COARSE_FACTOR = 4
 QMAX = 65535.0  # uint16 fixed point in [0, 1]
-TOL_NEAR = 5e-4  # half of issue 5's 1e-3 bound within 10 cm, leaving room for float32 round-off
+TOL_NEAR = 5e-4  # half of the field's 1e-3 bound within 10 cm, leaving room for float32 round-off
 TOL_FAR = 5e-3  # half of the 1e-2 bound elsewhere in the cube
 NEAR_DISTANCE = 0.10  # metres
 

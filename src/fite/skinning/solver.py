@@ -282,7 +282,7 @@ def solve_skinning_field(
         out[sl] = full.detach().cpu().numpy() if isinstance(full, torch.Tensor) else full
         del full
     bar.close()
-    # errors before renormalisation, on the clamped field (issue 5's surface error)
+    # errors before renormalisation, on the clamped field (the surface error the field is held to)
     np.clip(out, 0.0, 1.0, out=out)
     held = interpolate_on_faces(v_c, faces, w_body, cons.gradients[:V], V, seed=cfg.seed + 1)
     val_v, grad_v = sample_grid(out, spec, v_c)

@@ -212,7 +212,7 @@ def _small_network() -> TemplateConfig:
 
 
 def cpu_small() -> TemplateConfig:
-    """Tuned for ≤ 10 min per outfit on 2 idle CPU cores, pool and extraction included (issue 6).
+    """Tuned for ≤ 10 min per outfit on 2 idle CPU cores, pool and extraction included.
 
     The published 8×256 network (skip at 4), batch 3 × (1000 + 125) points, 200 near-hand points per
     frame (a quarter of them uniform in the finger boxes), 8000 steps at twice the published learning

@@ -1,4 +1,4 @@
-"""Pose-dependent garment deformation: collision, hanging skirts, folds, purity (issue 4)."""
+"""Pose-dependent garment deformation: collision, hanging skirts, folds, purity."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from fite.data.synth import DeformOptions, embedded_outfit, pose_body_visible, p
 from fite.data.synth.deform import bend_angles
 from fite.motion.procedural import procedural_motion
 
-PENETRATION_M = -1e-3  # issue 4: ≥ 99% of garment vertices at signed distance ≥ −1 mm
+PENETRATION_M = -1e-3  # ≥ 99% of garment vertices at signed distance ≥ −1 mm
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,4 @@
-"""Garments: embedded outfits, .mhclo parsing and fitting, skirt detection (issue 4)."""
+"""Garments: embedded outfits, .mhclo parsing and fitting, skirt detection."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""`fite synth` end to end on tiny settings: frames, splits, resume, ground truth, check (issue 4)."""
+"""`fite synth` end to end on tiny settings: frames, splits, resume, ground truth, check."""
 
 from __future__ import annotations
 

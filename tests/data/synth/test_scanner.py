@@ -1,4 +1,4 @@
-"""The simulated scanner: occlusion, orientation of open sheets, closed single-component scans (issue 4)."""
+"""The simulated scanner: occlusion, orientation of open sheets, closed single-component scans."""
 
 from __future__ import annotations
 

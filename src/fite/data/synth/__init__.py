@@ -1,4 +1,4 @@
-"""Synthetic clothed scans (issue 4): garments and outfits fitted on the Anny body, and their
+"""Synthetic clothed scans: garments and outfits fitted on the Anny body, and their
 pose-dependent deformation (hanging skirts, folds, collision with the body), the simulated scanner
 and the `fite synth` driver."""
 

@@ -1,4 +1,4 @@
-"""``fite synth``: generate a synthetic clothed-scan subject (issue 4).
+"""``fite synth``: generate a synthetic clothed-scan subject.
 
     fite synth --out data/<subject> [--outfit tights|skirt|long-dress|FILE.mhclo ...]
                [--motion FILE.bvh|motion.npz | --procedural walk [--seconds S]] [--fps 30] [--frames N]

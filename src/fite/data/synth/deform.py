@@ -1,4 +1,4 @@
-"""Pose-dependent garment deformation that plain LBS cannot produce (issue 4, Deliver 3).
+"""Pose-dependent garment deformation that plain LBS cannot produce.
 
 A :class:`Deformer` runs a list of steps over all garments of an outfit for one frame; each step maps
 the garments' current world vertices to new ones and sees the frame's :class:`FrameContext`. The
@@ -35,7 +35,7 @@ default steps, each a pure function of the current pose (history only through ``
    instead of denting) → push, a few rounds, and the last operation is an exact push.
    A physical cloth simulator would replace steps 2–5 (same signature).
 
-# Deviation (issue 4): bend angles are measured from the body's rest pose (anny's A-pose, in which the
+# Deviation: bend angles are measured from the body's rest pose (anny's A-pose, in which the
 garments are fitted and have no folds), not from the T-pose.
 """
 

@@ -1,4 +1,4 @@
-"""Garments of the synthetic clothed-scan generator: embedded outfits and MakeHuman garments (issue 4).
+"""Garments of the synthetic clothed-scan generator: embedded outfits and MakeHuman garments.
 
 Every garment is fitted in the rest pose of the phenotype's body (canonical frame, metres) and skinned
 with weights blended from its reference vertices on anny's ``makehuman`` topology (hm08, helper layers

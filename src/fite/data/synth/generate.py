@@ -1,4 +1,4 @@
-"""The synthetic clothed-scan generator (`fite synth`, issue 4 Deliver 5–6): body, motion, splits, scans.
+"""The synthetic clothed-scan generator (`fite synth`): body, motion, splits, scans.
 
 :func:`generate_subject` writes a subject folder: ``body.npz`` (Anny of the given phenotype),
 ``train/`` and ``test/`` frames (pose, transl and a closed scan from :mod:`.scanner` for every frame),
@@ -52,8 +52,8 @@ __all__ = ["SynthReport", "generate_subject", "resolve_motion", "pick_frames", "
 
 STAGES = ("posing", "ray_casting", "poisson", "sampling", "writing")
 HAND_JOINTS = ("left_wrist", "right_wrist", "left_hand", "right_hand")
-INSIDE_M = -0.002  # issue 4: scan points more than 2 mm inside the posed body
-PENETRATION_M = -0.001  # issue 4: garment vertices more than 1 mm inside the posed body
+INSIDE_M = -0.002  # scan points more than 2 mm inside the posed body
+PENETRATION_M = -0.001  # garment vertices more than 1 mm inside the posed body
 GAP_SAMPLES = 9  # points on each leg-gap segment (inner 80% of it)
 HEM_MARGIN_M = 0.03  # a leg-gap segment is measured when the rest hem hangs this far below its height
 PREVIEW_FRAMES = 6
@@ -190,7 +190,7 @@ def gap_segments(body, outfit) -> tuple[str, ...]:
 
 def frame_quality(body, pose, transl, garments, body_full: tuple, result, *,
                   segments: tuple[str, ...] = ()) -> dict:
-    """Measurements of one frame (issue 4, Must show).
+    """Quality measurements of one frame.
 
     Args:
         body: the SkinnedBody; pose (J, 3), transl (3,) float64 arrays.

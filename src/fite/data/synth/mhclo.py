@@ -1,4 +1,4 @@
-"""MakeHuman garment files: the ``.mhclo`` binding to the hm08 base mesh and the garment ``.obj`` (issue 4).
+"""MakeHuman garment files: the ``.mhclo`` binding to the hm08 base mesh and the garment ``.obj``.
 
 A ``.mhclo`` file holds header lines (``name``, ``obj_file``, ``x_scale i j s``, ``y_scale …``,
 ``z_scale …``, ``z_depth``, ``material``, …), then a ``verts 0`` block with one line per garment

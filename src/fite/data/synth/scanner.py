@@ -1,4 +1,4 @@
-"""A simulated multi-view scanner: the outer visible surface of posed body + garments (issue 4, Deliver 4).
+"""A simulated multi-view scanner: the outer visible surface of posed body + garments.
 
 Ray casting from many directions is an orthographic z-buffer rasterisation (:mod:`fite.viz.raster`)
 of all meshes together, from ``num_views`` directions spread evenly (a Fibonacci spiral) over the
