@@ -81,22 +81,14 @@ def point_regions(sd: SubjectData) -> np.ndarray:
 @torch.no_grad()
 def forward_parts(model: AvatarModel, g: torch.Tensor, sd: SubjectData, pose: torch.Tensor,
                   posmap_pose: torch.Tensor | None = None) -> dict:
-    """The avatar's forward for one pose, keeping z, r, n, δ (and the posmaps) per point."""
+    """The avatar's ungated forward for one pose, with its posmaps and per-point pose features z."""
     model.eval()
-    cfg = model.cfg
     pose = pose[None].float()
     posmaps = sd.posmap.posmaps((pose if posmap_pose is None else posmap_pose[None]).float())
-    M = local_transforms(sd, pose)[0]
-    p = sd.points
+    out = model(posmaps, sd.grid[None], g[None], sd.points[None], local_transforms(sd, pose))
     z = model.pose_features(posmaps, sd.grid[None])[0].T  # (N, c_pose)
-    gr = g.T
-    delta = cfg.predeform_scaling * model.corrector(gr) if cfg.predeform else torch.zeros_like(p)
-    R = M[:, :3, :3]
-    x_base = (R @ (p + delta)[..., None])[..., 0] + M[:, :3, 3]
-    r, n = model.decoder(torch.cat([z, gr, p], dim=1))
-    res = cfg.residual_scaling * (R @ r[..., None])[..., 0]
-    n_hat = F.normalize((R @ n[..., None])[..., 0], dim=-1)
-    return {"posmaps": posmaps[0], "z": z, "x_base": x_base, "res": res, "x": x_base + res, "n": n_hat}
+    return {"posmaps": posmaps[0], "z": z, "x_base": out.x_base[0], "res": out.residual[0], "x": out.x[0],
+            "n": out.n[0]}
 
 
 def _dist(x: np.ndarray, tree: KDTree) -> np.ndarray:

@@ -179,6 +179,16 @@ def attach_novelty(model: AvatarModel, feats: torch.Tensor, datas: list[SubjectD
             for i, sd in enumerate(datas)]
 
 
+def _with_run_reference(model: AvatarModel, g: torch.Tensor, sd: SubjectData, extra: dict) -> SubjectData:
+    """A fitted outfit's SubjectData with its gate reference: the run's training poses seen through
+    its own template (unchanged when the gate is off)."""
+    if not model.cfg.novelty_gate:
+        return sd
+    poses = torch.cat([_training_poses(Subject(p)) for p in extra["subjects"]])
+    (sd,) = attach_novelty(model, g[None], [sd], [poses])
+    return sd
+
+
 def load_run(run_dir: Path, *, overrides: list[str] | None = None
              ) -> tuple[C.AvatarConfig, dict, AvatarModel, torch.Tensor, list]:
     """(config, run facts, eval-mode model, (S, C, N) features, SubjectData list) of a run.
@@ -216,10 +226,7 @@ def _find_subject(run_dir: Path, name: str, extra: dict, datas, feats, cfg, mode
         subj = Subject(info["subject"])
         _, (sd,) = _subject_datas([info["subject"]], cfg, info["stand_in"], 0)
         g = torch.load(fit_dir / "features.pt", weights_only=True)
-        if cfg.novelty_gate:  # the poses the networks were trained on, seen through this template
-            poses = torch.cat([_training_poses(Subject(p)) for p in extra["subjects"]])
-            (sd,) = attach_novelty(model, g[None], [sd], [poses])
-        return sd, g, subj
+        return _with_run_reference(model, g, sd, extra), g, subj
     raise DataError(f"{run_dir}: no subject {name!r}; trained: {', '.join(names)}; fitted: "
                     f"{', '.join(p.name for p in (run_dir / 'fits').glob('*')) or 'none'}")
 
@@ -310,9 +317,7 @@ def fit_run(args) -> int:
     out = run_dir / "fits" / subj.name
     with atomic_write(out / "features.pt") as f:
         torch.save(res.g, f)
-    if cfg.novelty_gate:  # the poses the networks were trained on, seen through the new template
-        poses = torch.cat([_training_poses(Subject(p)) for p in extra["subjects"]])
-        (sd,) = attach_novelty(model, res.g[None], [sd], [poses])
+    sd = _with_run_reference(model, res.g, sd, extra)
     info = {"subject": str(path.resolve()), "scan": str(Path(args.scan).resolve()), "init": mode,
             "stand_in": bool(args.stand_in), "iterations": len(res.losses),
             "seconds": round(time.perf_counter() - t0, 1), "loss_first": res.losses[0],
