@@ -49,11 +49,25 @@ def test_foreground_fraction():
 
 def test_refuses_foreign_folder(tmp_path):
     (tmp_path / "notes.txt").write_text("mine")
-    with pytest.raises(ConfigError, match="not a fite demo folder"):
+    with pytest.raises(ConfigError, match="fite did not write"):
         run_demo(preset("tiny"), tmp_path)
     assert (tmp_path / "notes.txt").read_text() == "mine"  # nothing lost
     with pytest.raises(ConfigError, match="not a folder"):
         run_demo(preset("tiny"), tmp_path / "notes.txt")
+
+
+def test_fresh_keeps_the_users_files(tmp_path):
+    root = tmp_path / "demo"
+    run_demo(preset("tiny"), root, stop_after="body", progress=False)
+    first = (root / "stages" / "body.json").read_text()
+    (root / "notes.txt").write_text("mine")
+    (root / "sub").mkdir()
+    (root / "sub" / "data.txt").write_text("mine")
+    (root / "report" / "my-figure.png").write_bytes(b"mine")
+    run_demo(preset("tiny"), root, stop_after="body", progress=False, fresh=True)
+    assert (root / "notes.txt").read_text() == "mine" and (root / "sub" / "data.txt").read_text() == "mine"
+    assert (root / "report" / "my-figure.png").read_bytes() == b"mine"
+    assert json.loads((root / "stages" / "body.json").read_text())["seconds"] != json.loads(first)["seconds"]
 
 
 def test_demo_tiny_end_to_end(tmp_path):

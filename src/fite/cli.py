@@ -1,7 +1,9 @@
 """The ``fite`` command: one subcommand per stage; each handler loads, calls one stage function and saves.
 
 Subcommand modules (``fite.<stage>.commands``) expose ``add_arguments(parser)`` and ``run(args) -> int``.
-User errors (FiteError) print one line, ``fite: error: <message>``, and exit 2.
+User errors (FiteError) and refusals of the file system (OSError) print one line, ``fite: error: <message>``,
+and exit 2; any other exception prints ``fite: internal error: …`` on one line (``-v`` adds the
+traceback) and exits 1.
 """
 
 from __future__ import annotations
@@ -107,11 +109,42 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(importlib.import_module(args._module).run(args) or 0)
     except FiteError as e:
-        print(f"fite: error: {e}", file=sys.stderr)
+        print(f"fite: error: {_one_line(e)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("fite: interrupted", file=sys.stderr)
         return 130
+    except OSError as e:  # the file system said no: a full disk, a folder where a file goes, permissions
+        _traceback_if(args.verbose)
+        where = f"{e.filename}: " if e.filename else ""
+        print(f"fite: error: {where}{e.strerror or type(e).__name__}{_RERUN if not args.verbose else ''}",
+              file=sys.stderr)
+        return 2
+    except MemoryError:
+        _traceback_if(args.verbose)
+        print("fite: error: out of memory; use a smaller preset or --set values that need less", file=sys.stderr)
+        return 1
+    except Exception as e:  # a bug of fite's: one line, the traceback on request
+        _traceback_if(args.verbose)
+        print(f"fite: internal error: {type(e).__name__}: {_one_line(e)}{_RERUN if not args.verbose else ''}",
+              file=sys.stderr)
+        return 1
+
+
+_RERUN = " (re-run with -v for the traceback)"
+
+
+def _one_line(e: BaseException) -> str:
+    """The message on one line, cut to a length a terminal shows."""
+    text = " ".join(str(e).split())
+    return text if len(text) <= 600 else text[:597] + "..."
+
+
+def _traceback_if(verbose: bool) -> None:
+    if verbose:
+        import traceback
+
+        traceback.print_exc()
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -82,3 +82,22 @@ def test_mismatched_template_is_refused(tmp_path, tiny_subjects):
         io.subject_data(s.name, s.body, tpl, tiny())
     with pytest.raises(DataError, match="template"):
         io.load_subject_template(s, tiny())  # no stage-1 template on disk
+
+
+def test_two_trainings_on_one_run_folder(tmp_path, tiny_subjects):
+    from fite._util.owned import LOCK, owned_folder
+    from fite.avatar.commands import RUN_KIND
+    from fite.errors import ConfigError
+
+    run = tmp_path / "r"
+    a, b = (str(p) for p in tiny_subjects)
+    argv = [str(run), "--subjects", a, b, "--preset", "tiny", "--stand-in", "--epochs", "1", "--no-progress"]
+    with owned_folder(run, RUN_KIND):  # another fite process is training here
+        with pytest.raises(ConfigError, match="in use by another fite process"):
+            _run(train_command, argv)
+    assert not (run / LOCK).exists()
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine" / "log.jsonl").write_text("the user's log")
+    with pytest.raises(ConfigError, match="fite did not write"):
+        _run(train_command, [str(tmp_path / "mine"), *argv[1:]])
+    assert (tmp_path / "mine" / "log.jsonl").read_text() == "the user's log"

@@ -318,6 +318,27 @@ def test_scans_import(tmp_path, scan_folder, capsys):
     _check_ok(out)
 
 
+def test_scans_overwrite_keeps_the_users_files(tmp_path, scan_folder, capsys):
+    src, body, _, _ = scan_folder
+    out = tmp_path / "s"
+    argv = ["scans", str(src), "--body", str(body), "--out", str(out), "--num-points", "300"]
+    assert _import(argv) == 0
+    (out / "train" / "mine.npz").write_bytes(b"user")
+    (out / "train" / "readme.txt").write_text("user")
+    assert _import(argv + ["--overwrite"]) == 0, capsys.readouterr().err
+    assert (out / "train" / "mine.npz").read_bytes() == b"user"
+    assert (out / "train" / "readme.txt").read_text() == "user"
+    assert sorted(p.stem for p in Subject(out).frame_paths("train")) == ["frame0", "frame1", "frame2", "mine"]
+    foreign = tmp_path / "foreign"
+    (foreign / "train").mkdir(parents=True)
+    (foreign / "train" / "mine.npz").write_bytes(b"user")
+    capsys.readouterr()
+    assert _import(["scans", str(src), "--body", str(body), "--out", str(foreign), "--num-points", "300",
+                    "--overwrite"]) == 2
+    assert "fite did not write" in _error(capsys)
+    assert (foreign / "train" / "mine.npz").read_bytes() == b"user"
+
+
 def test_scans_open_mesh_and_close(tmp_path, scan_folder, capsys):
     src, body, _, _ = scan_folder
     m = trimesh.load(src / "frame0.ply", process=False)

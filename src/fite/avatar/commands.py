@@ -18,6 +18,7 @@ import torch
 
 from fite import __version__
 from fite._util.io import atomic_write
+from fite._util.owned import owned_folder
 from fite.avatar import config as C
 from fite.avatar import io
 from fite.avatar.animate import animate_sequence, evaluate_frames, render_pair
@@ -26,6 +27,8 @@ from fite.avatar.model import AvatarModel, SubjectData
 from fite.avatar.train import load_frames, save_loss_curves, to_train_frame, train_avatar
 from fite.data import NEEDS, Subject, read_frame
 from fite.errors import ConfigError, DataError
+
+RUN_KIND = "avatar run"
 
 log = logging.getLogger(__name__)
 
@@ -112,26 +115,27 @@ def train_run(args) -> int:
                  "stand_in": bool(args.stand_in), "seed": int(args.seed)}
     if args.epochs is not None:
         cfg = C.from_dict({"epochs": args.epochs}, base=cfg, where="--epochs")
-    C.save_config(cfg_path, cfg, extra)
-    subjects, datas = _subject_datas(extra["subjects"], cfg, extra["stand_in"], extra["seed"])
-    frames = [f for i, s in enumerate(subjects) for f in load_frames(s, i, cfg, seed=extra["seed"])]
-    print(f"fite train: {len(subjects)} subject(s), {len(frames)} frames, preset {extra['preset']}, "
-          f"{cfg.posmap_size}² posmaps, {cfg.num_points} points; run {run_dir}")
-    t0 = time.perf_counter()
-    state = train_avatar(datas, frames, cfg, run_dir=run_dir, seed=extra["seed"], resume=args.resume,
-                         progress=not args.no_progress, preview=_preview(run_dir, datas))
-    secs = time.perf_counter() - t0
-    save_loss_curves(run_dir / "report" / "loss_curves.png", state.history)
-    report = {"steps": state.step, "train_seconds": round(secs, 1),
-              "final_loss": state.history[-1][2] if state.history else None}
-    if args.evaluate:
-        g = state.features.g.detach()
-        datas = attach_novelty(state.model, g, datas, [_training_poses(s) for s in subjects])
-        report["test"] = _evaluate(state.model, g, subjects, datas, cfg, args.evaluate, run_dir)
-    with atomic_write(run_dir / "report" / "train.json", "w") as f:
-        json.dump(report, f, indent=2)
-    print(f"fite train: {state.step} steps in {secs:.0f} s; report in {run_dir / 'report'}")
-    return 0
+    with owned_folder(run_dir, RUN_KIND, legacy_marker="config.yaml"):
+        C.save_config(cfg_path, cfg, extra)
+        subjects, datas = _subject_datas(extra["subjects"], cfg, extra["stand_in"], extra["seed"])
+        frames = [f for i, s in enumerate(subjects) for f in load_frames(s, i, cfg, seed=extra["seed"])]
+        print(f"fite train: {len(subjects)} subject(s), {len(frames)} frames, preset {extra['preset']}, "
+              f"{cfg.posmap_size}² posmaps, {cfg.num_points} points; run {run_dir}")
+        t0 = time.perf_counter()
+        state = train_avatar(datas, frames, cfg, run_dir=run_dir, seed=extra["seed"], resume=args.resume,
+                             progress=not args.no_progress, preview=_preview(run_dir, datas))
+        secs = time.perf_counter() - t0
+        save_loss_curves(run_dir / "report" / "loss_curves.png", state.history)
+        report = {"steps": state.step, "train_seconds": round(secs, 1),
+                  "final_loss": state.history[-1][2] if state.history else None}
+        if args.evaluate:
+            g = state.features.g.detach()
+            datas = attach_novelty(state.model, g, datas, [_training_poses(s) for s in subjects])
+            report["test"] = _evaluate(state.model, g, subjects, datas, cfg, args.evaluate, run_dir)
+        with atomic_write(run_dir / "report" / "train.json", "w") as f:
+            json.dump(report, f, indent=2)
+        print(f"fite train: {state.step} steps in {secs:.0f} s; report in {run_dir / 'report'}")
+        return 0
 
 
 def _evaluate(model, feats, subjects, datas, cfg, n, run_dir: Path) -> dict:

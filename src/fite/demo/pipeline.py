@@ -18,7 +18,6 @@ from __future__ import annotations
 import json
 import logging
 import os
-import shutil
 import subprocess
 import sys
 import time
@@ -27,6 +26,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from fite._util.io import atomic_write
+from fite._util.owned import check_writable, inherit_env, owned_folder
 from fite.config import STAGES, FiteConfig, to_dict
 from fite.errors import ConfigError, FiteError
 
@@ -35,6 +35,7 @@ log = logging.getLogger(__name__)
 __all__ = ["StageRecord", "DemoResult", "run_demo", "stage_commands"]
 
 CONFIG_FILE = "demo.yaml"
+DEMO_KIND = "demo run"
 
 
 class StageFailed(FiteError):
@@ -141,24 +142,27 @@ def _share_skinning(cfg: FiteConfig, root: Path) -> None:
             shutil.copyfile(src, other.artefact_dir / src.name)
 
 
-def _prepare_root(cfg: FiteConfig, root: Path, fresh: bool) -> None:
+def _check_preset(cfg: FiteConfig, root: Path, fresh: bool) -> None:
+    """Continuing a run needs the preset it was started with; ``fresh`` starts over instead."""
     import yaml
 
     record = root / CONFIG_FILE
-    if root.exists() and not root.is_dir():
-        raise ConfigError(f"{root}: exists and is not a folder; --out expects a run folder")
-    if root.exists() and any(root.iterdir()):
-        if not record.is_file():
-            raise ConfigError(f"{root}: exists and is not a fite demo folder (no {CONFIG_FILE}); "
-                              "choose another --out")
-        old = yaml.safe_load(record.read_text()) or {}
-        if fresh:
-            shutil.rmtree(root)
-        elif old.get("preset") != cfg.preset:
-            raise ConfigError(f"{record}: made with preset {old.get('preset')!r}, not {cfg.preset!r}; "
-                              "use --fresh to start over")
-    root.mkdir(parents=True, exist_ok=True)
-    with atomic_write(record, "w") as f:
+    if fresh or not record.is_file():
+        return
+    try:
+        old = yaml.safe_load(record.read_text())
+    except yaml.YAMLError as e:
+        raise ConfigError(f"{record}: not YAML ({type(e).__name__}); use --fresh to start over") from e
+    old_preset = old.get("preset") if isinstance(old, dict) else None
+    if old_preset != cfg.preset:
+        raise ConfigError(f"{record}: made with preset {old_preset!r}, not {cfg.preset!r}; "
+                          "use --fresh to start over")
+
+
+def _write_record(cfg: FiteConfig, root: Path) -> None:
+    import yaml
+
+    with atomic_write(root / CONFIG_FILE, "w") as f:
         yaml.safe_dump(to_dict(cfg), f, sort_keys=False)
 
 
@@ -173,17 +177,26 @@ def run_demo(cfg: FiteConfig, root: str | os.PathLike, *, seed: int = 0, fresh: 
         ConfigError: ``root`` belongs to something else or to another preset (without ``fresh``).
         StageFailed: a stage's command failed (finished stages stay; a re-run continues there).
     """
-    from fite.demo.report import write_report
-
     cfg.validate()
     root = Path(root)
     if stop_after is not None and stop_after not in STAGES:
         raise ConfigError(f"--stop-after {stop_after!r}: expected one of {', '.join(STAGES)}")
-    _prepare_root(cfg, root, fresh)
+    check_writable(root, DEMO_KIND, legacy_marker=CONFIG_FILE)
+    _check_preset(cfg, root, fresh)
+    with owned_folder(root, DEMO_KIND, legacy_marker=CONFIG_FILE, fresh=fresh):
+        return _run_stages(cfg, root, seed=seed, progress=progress, stop_after=stop_after, device=device,
+                           echo=echo)
+
+
+def _run_stages(cfg: FiteConfig, root: Path, *, seed: int, progress: bool, stop_after: str | None,
+                device: str, echo: Callable[[str], None]) -> DemoResult:
+    from fite.demo.report import write_report
+
+    _write_record(cfg, root)
     (root / "stages").mkdir(exist_ok=True)
     (root / "report").mkdir(exist_ok=True)
     commands = stage_commands(cfg, root, seed=seed, progress=progress, device=device)
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    env = inherit_env({**os.environ, "PYTHONUNBUFFERED": "1"}, root)
     result = DemoResult(root)
     for name in STAGES:
         marker = root / "stages" / f"{name}.json"

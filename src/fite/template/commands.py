@@ -13,16 +13,17 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
-import shutil
 
 import torch
 
 from fite import runtime
+from fite._util.owned import owned_folder
 from fite.data import NEEDS, Subject
 from fite.errors import DataError
 
 HELP = "stage 1: implicit canonical template (occupancy through the fixed skinning) -> template.npz"
 RUN_DIR = "template_run"
+RUN_KIND = "template run"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -105,11 +106,10 @@ def run(args: argparse.Namespace) -> int:
     if not frames:
         raise DataError(f"{subject.root / 'train'}: no training frames")
     run_dir = subject.artefact_dir / RUN_DIR
-    if args.fresh and run_dir.exists():
-        shutil.rmtree(run_dir)
-    res = build_template(body, field, frames, cfg, out_dir=run_dir,
-                         generator=torch.Generator().manual_seed(args.seed),
-                         progress=not args.no_progress, resume=args.resume)
+    with owned_folder(run_dir, RUN_KIND, legacy_marker="log.jsonl", fresh=args.fresh):
+        res = build_template(body, field, frames, cfg, out_dir=run_dir,
+                             generator=torch.Generator().manual_seed(args.seed),
+                             progress=not args.no_progress, resume=args.resume)
     out = subject.artefact_dir / io.TEMPLATE_FILE
     settings = {"preset": args.preset, **dataclasses.asdict(cfg)}
     io.save_template(out, res, body_hash=body.hash, field_header=read_field_header(field_path),

@@ -82,6 +82,24 @@ def test_synth_end_to_end_resume_and_check(tmp_path, anny_build, capsys):
     # Other settings need --fresh.
     with pytest.raises(ConfigError, match="--fresh"):
         _run("--out", str(out), "--outfit", "tights", "--frames", "3", "--workers", "1", *TINY)
+    # --fresh redoes fite's files and leaves the user's.
+    (out / "train" / "mine.npz").write_bytes(b"user")
+    (out / "notes.txt").write_text("user")
+    assert _run(*args, "--fresh") == 0
+    assert (out / "train" / "00000.npz").stat().st_mtime_ns != mtime
+    assert (out / "train" / "mine.npz").read_bytes() == b"user" and (out / "notes.txt").read_text() == "user"
+
+
+def test_synth_refuses_a_folder_it_did_not_make(tmp_path, capsys):
+    mine = tmp_path / "mine"
+    (mine / "train").mkdir(parents=True)
+    (mine / "train" / "mine.npz").write_bytes(b"user")
+    for extra in ((), ("--fresh",)):
+        assert cli.main(["synth", "--out", str(mine), "--outfit", "tights", "--frames", "2", "--workers", "1",
+                         *TINY, *extra]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "fite did not write" in err[0], err
+    assert [p.relative_to(mine).as_posix() for p in mine.rglob("*")] == ["train", "train/mine.npz"]
 
 
 @pytest.mark.slow

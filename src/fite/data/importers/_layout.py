@@ -13,7 +13,6 @@ from __future__ import annotations
 import fnmatch
 import json
 import logging
-import shutil
 import sys
 import time
 import zlib
@@ -24,11 +23,14 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from fite._util.owned import owned_folder, recorded
 from fite.body import SkinnedBody
 from fite.data.frame import ScanFrame, write_frame
 from fite.data.importers._mesh import body_to_scan_mm, sample_points
 from fite.data.subject import INFO_FILE, SPLITS, Subject
 from fite.errors import ConfigError, DataError, FiteError
+
+IMPORT_KIND = "imported subject"
 
 log = logging.getLogger(__name__)
 
@@ -82,7 +84,7 @@ class ImportSettings:
         close: close open meshes with screened Poisson instead of refusing them.
         poisson_depth: octree depth of the Poisson reconstruction.
         resume: keep frames already written in the output folder and import only the others.
-        overwrite: delete an existing output folder's frames first.
+        overwrite: delete what earlier imports wrote into the output folder first (nothing else).
     """
 
     num_points: int = 40000
@@ -245,19 +247,14 @@ def frame_rng(settings: ImportSettings, name: str) -> np.random.Generator:
 
 
 # --------------------------------------------------------------------------- the writer
-def _prepare(out: Path, settings: ImportSettings) -> None:
+def _check_existing(out: Path, settings: ImportSettings) -> None:
+    """An output that already holds frames needs --resume (continue) or --overwrite (start over)."""
     existing = [p for s in SPLITS for p in (out / s).glob("*.npz")] if out.is_dir() else []
-    if existing and settings.overwrite:
-        for s in SPLITS:
-            if (out / s).is_dir():
-                shutil.rmtree(out / s)
-        (out / INFO_FILE).unlink(missing_ok=True)
-    elif existing and not settings.resume:
+    if existing and not (settings.resume or settings.overwrite):
         raise DataError(
             f"{out}: already holds {len(existing)} frame(s); use --resume to continue that import "
             "or --overwrite to replace it"
         )
-    out.mkdir(parents=True, exist_ok=True)
 
 
 def _frame_error(e: Exception, src: SourceFrame) -> FiteError:
@@ -303,56 +300,59 @@ def write_subject(
         raise DataError(f"{out}: no frames to import (check the source folder and --frames)")
     check_unique(frames)
     assigned = assign_splits(frames, split)
-    _prepare(out, settings)
-    body.save(out / "body.npz")
-    subject = Subject(out)
-    info = {
-        "source": source, "settings": asdict(settings), "split": asdict(split),
-        "body_hash": body.hash, "num_points": settings.num_points, "complete": False,
-        **(extra or {}),
-    }
-    from fite import __version__
+    _check_existing(out, settings)
+    with owned_folder(out, IMPORT_KIND, legacy_marker=INFO_FILE, fresh=settings.overwrite):
+        mine = recorded(out)
+        body.save(out / "body.npz")
+        subject = Subject(out)
+        info = {
+            "source": source, "settings": asdict(settings), "split": asdict(split),
+            "body_hash": body.hash, "num_points": settings.num_points, "complete": False,
+            **(extra or {}),
+        }
+        from fite import __version__
 
-    info["fite_version"] = __version__
-    records: dict[str, dict] = {}
-    splits: dict[str, list[str]] = {s: [] for s in SPLITS}
-    skipped = closed = 0
-    todo = [(src, s) for src, s in zip(frames, assigned, strict=True) if s is not None]
-    bar = tqdm(todo, desc="import", unit="frame", file=sys.stderr, disable=not progress)
-    for src, s in bar:
-        dest = out / s / f"{src.name}.npz"
-        other = out / ("test" if s == "train" else "train") / f"{src.name}.npz"
-        other.unlink(missing_ok=True)  # a resumed import with a new split moves the frame
-        if settings.resume and dest.is_file():
-            skipped += 1
+        info["fite_version"] = __version__
+        records: dict[str, dict] = {}
+        splits: dict[str, list[str]] = {s: [] for s in SPLITS}
+        skipped = closed = 0
+        todo = [(src, s) for src, s in zip(frames, assigned, strict=True) if s is not None]
+        bar = tqdm(todo, desc="import", unit="frame", file=sys.stderr, disable=not progress)
+        for src, s in bar:
+            dest = out / s / f"{src.name}.npz"
+            other = out / ("test" if s == "train" else "train") / f"{src.name}.npz"
+            if other.relative_to(out).as_posix() in mine:  # a resumed import with a new split moves the frame
+                other.unlink(missing_ok=True)
+            if settings.resume and dest.is_file():
+                skipped += 1
+                splits[s].append(src.name)
+                records[src.name] = {"source": str(src.path), "split": s, "resumed": True}
+                continue
+            try:
+                frame, record = make_frame(src, frame_rng(settings, src.name))
+                _check_pose(frame, body, src)
+                if frame.scan_pc is None:
+                    pc, n = sample_points(frame.scan_v, frame.scan_f, settings, frame_rng(settings, src.name))
+                    frame = ScanFrame(frame.pose, frame.transl, frame.scan_v, frame.scan_f, pc, n)
+                dist = body_to_scan_mm(body, frame)
+                write_frame(dest, frame)
+            except Exception as e:
+                info.update(frames=records, splits=splits, error=str(_frame_error(e, src)))
+                subject.write_info(json_ready(info))
+                raise _frame_error(e, src) from e
+            if dist > BODY_SCAN_WARN_MM:
+                log.warning("%s: the posed body lies %.0f mm (mean) from the scan; check pose/transl",
+                            src.path, dist)
+            closed += bool(record.get("closed_by_poisson"))
+            records[src.name] = {"source": str(src.path), "split": s, "body_to_scan_mm": round(dist, 3),
+                                 "scan_vertices": int(len(frame.scan_v)), **record}
             splits[s].append(src.name)
-            records[src.name] = {"source": str(src.path), "split": s, "resumed": True}
-            continue
-        try:
-            frame, record = make_frame(src, frame_rng(settings, src.name))
-            _check_pose(frame, body, src)
-            if frame.scan_pc is None:
-                pc, n = sample_points(frame.scan_v, frame.scan_f, settings, frame_rng(settings, src.name))
-                frame = ScanFrame(frame.pose, frame.transl, frame.scan_v, frame.scan_f, pc, n)
-            dist = body_to_scan_mm(body, frame)
-            write_frame(dest, frame)
-        except Exception as e:
-            info.update(frames=records, splits=splits, error=str(_frame_error(e, src)))
-            subject.write_info(json_ready(info))
-            raise _frame_error(e, src) from e
-        if dist > BODY_SCAN_WARN_MM:
-            log.warning("%s: the posed body lies %.0f mm (mean) from the scan; check pose/transl",
-                        src.path, dist)
-        closed += bool(record.get("closed_by_poisson"))
-        records[src.name] = {"source": str(src.path), "split": s, "body_to_scan_mm": round(dist, 3),
-                             "scan_vertices": int(len(frame.scan_v)), **record}
-        splits[s].append(src.name)
-    left_out = [src.name for src, s in zip(frames, assigned, strict=True) if s is None]
-    info.update(frames=records, splits=splits, left_out=left_out, complete=True)
-    info.pop("error", None)
-    subject.write_info(json_ready(info))
-    return ImportResult(out, splits, settings.num_points, time.perf_counter() - t0, skipped,
-                        closed, info)
+        left_out = [src.name for src, s in zip(frames, assigned, strict=True) if s is None]
+        info.update(frames=records, splits=splits, left_out=left_out, complete=True)
+        info.pop("error", None)
+        subject.write_info(json_ready(info))
+        return ImportResult(out, splits, settings.num_points, time.perf_counter() - t0, skipped,
+                            closed, info)
 
 
 def _check_pose(frame: ScanFrame, body: SkinnedBody, src: SourceFrame) -> None:

@@ -39,6 +39,8 @@ import torch
 
 from fite import __version__
 from fite._util.io import load_npz, save_npz
+from fite._util.owned import owned_folder
+from fite._util.workers import die_with_parent
 from fite.data.frame import ScanFrame, write_frame
 from fite.data.subject import SPLITS, Subject
 from fite.data.synth.deform import DeformOptions, pose_body_visible, pose_outfit
@@ -57,6 +59,7 @@ PENETRATION_M = -0.001  # garment vertices more than 1 mm inside the posed body
 GAP_SAMPLES = 9  # points on each leg-gap segment (inner 80% of it)
 HEM_MARGIN_M = 0.03  # a leg-gap segment is measured when the rest hem hangs this far below its height
 PREVIEW_FRAMES = 6
+SUBJECT_KIND = "synth subject"
 
 
 @dataclass(frozen=True)
@@ -306,14 +309,10 @@ def _preview(out: Path, paths: list[Path]) -> None:
     save_png(out / "preview.png", contact_sheet(images, len(pick), labels, title=f"{out.name}: scans"))
 
 
-def _prepare(out: Path, fresh: bool, record: dict) -> None:
+def _check_settings(out: Path, fresh: bool, record: dict) -> None:
+    """Resuming needs the settings the folder was made with; ``fresh`` starts over instead."""
     subject_file = out / "subject.json"
-    if fresh:
-        for split in SPLITS:
-            for p in (out / split).glob("*.npz") if (out / split).is_dir() else ():
-                p.unlink()
-        (out / "fite" / "gt_canonical.npz").unlink(missing_ok=True)
-    elif subject_file.is_file():
+    if not fresh and subject_file.is_file():
         old = Subject(out).info.get("settings")
         if old is not None and json.loads(json.dumps(record)) != old:
             raise ConfigError(f"{subject_file}: the folder was generated with other settings; pass --fresh "
@@ -386,58 +385,60 @@ def generate_subject(out_dir: str | os.PathLike, *, phenotype: dict | None = Non
     record = _settings_record(phenotype, outfit_spec, seq, test_seq, split, every, scanner, deform, seed, jobs)
     record["body_surface"] = body_surface
     record["calibration"] = int(calibration)
-    out.mkdir(parents=True, exist_ok=True)
-    _prepare(out, fresh, record)
-    body.save(out / "body.npz")
-    info = {} if fresh else Subject(out).info  # resuming keeps the measurements of earlier runs
-    Subject(out).write_info({**info, "settings": record})
-    common = {"phenotype": json.dumps(phenotype, sort_keys=True), "outfit": outfit_spec, "deform": deform,
-              "scanner": scanner, "measure": measure,
-              "body_surface": body_surface}
-    todo, skipped = [], 0
-    canonical = out / "fite" / "gt_canonical.npz"
-    if not canonical.is_file():
-        todo.append({**common, "kind": "canonical", "key": "fite/gt_canonical", "path": str(canonical),
-                     "pose": body.canonical_pose(15.0).detach().cpu().numpy().astype(np.float64),
-                     "transl": np.zeros(3), "seed": [seed, 2, 0]})
-    for sp, name, i, from_test in jobs:
-        path = out / sp / f"{name}.npz"
-        if path.is_file():
-            skipped += 1
-            continue
-        s = sources[from_test]
-        todo.append({**common, "kind": "frame", "key": f"{sp}/{name}", "path": str(path),
-                     "pose": s.poses[i].detach().cpu().numpy().astype(np.float64),
-                     "transl": s.transl[i].detach().cpu().numpy().astype(np.float64),
-                     "seed": [seed, 3 if from_test == "calibration" else int(from_test), i]})
-    results = []
-    with tqdm(total=len(todo), desc=f"synth {out.name}", unit="frame", disable=not progress) as bar:
-        if workers == 1 or len(todo) <= 1:
-            for job in todo:
-                results.append(_run_job(job))
-                bar.update()
-        else:
-            ctx = multiprocessing.get_context("spawn")
-            with ProcessPoolExecutor(min(workers, len(todo)), mp_context=ctx) as pool:
-                for fut in as_completed([pool.submit(_run_job, job) for job in todo]):
-                    results.append(fut.result())
-                    bar.set_postfix_str(f"poisson {results[-1]['timings'].get('poisson', 0.0):.1f}s")  # 0: failed
+    _check_settings(out, fresh, record)
+    with owned_folder(out, SUBJECT_KIND, legacy_marker="subject.json", fresh=fresh):
+        body.save(out / "body.npz")
+        info = {} if fresh else Subject(out).info  # resuming keeps the measurements of earlier runs
+        Subject(out).write_info({**info, "settings": record})
+        common = {"phenotype": json.dumps(phenotype, sort_keys=True), "outfit": outfit_spec, "deform": deform,
+                  "scanner": scanner, "measure": measure,
+                  "body_surface": body_surface}
+        todo, skipped = [], 0
+        canonical = out / "fite" / "gt_canonical.npz"
+        if not canonical.is_file():
+            todo.append({**common, "kind": "canonical", "key": "fite/gt_canonical", "path": str(canonical),
+                         "pose": body.canonical_pose(15.0).detach().cpu().numpy().astype(np.float64),
+                         "transl": np.zeros(3), "seed": [seed, 2, 0]})
+        for sp, name, i, from_test in jobs:
+            path = out / sp / f"{name}.npz"
+            if path.is_file():
+                skipped += 1
+                continue
+            s = sources[from_test]
+            todo.append({**common, "kind": "frame", "key": f"{sp}/{name}", "path": str(path),
+                         "pose": s.poses[i].detach().cpu().numpy().astype(np.float64),
+                         "transl": s.transl[i].detach().cpu().numpy().astype(np.float64),
+                         "seed": [seed, 3 if from_test == "calibration" else int(from_test), i]})
+        results = []
+        with tqdm(total=len(todo), desc=f"synth {out.name}", unit="frame", disable=not progress) as bar:
+            if workers == 1 or len(todo) <= 1:
+                for job in todo:
+                    results.append(_run_job(job))
                     bar.update()
-    failed = {r["key"]: r["error"] for r in results if "error" in r}
-    frames_done = [r for r in results if r["key"] != "fite/gt_canonical" and "error" not in r]
-    timings = {k: float(sum(r["timings"].get(k, 0.0) for r in frames_done)) for k in STAGES}
-    written = {s: sum(r["key"].startswith(s + "/") for r in frames_done) for s in SPLITS}
-    if not any(sp == "extrapolation" for sp, *_ in jobs):  # an optional split: listed only when made
-        written.pop("extrapolation")
-    quality = {r["key"]: r["quality"] for r in frames_done if r["quality"]}
-    info = Subject(out).info
-    info.setdefault("quality", {}).update(quality)
-    info["timings_last_run"] = {"frames": len(frames_done), "seconds": timings}
-    info["failed_last_run"] = failed
-    Subject(out).write_info(info)
-    if preview:
-        paths = sorted(Subject(out).frame_paths("train") + Subject(out).frame_paths("test"),  # one motion
-                       key=lambda p: (p.stem, p.parent.name))  # in motion order
-        if paths:
-            _preview(out, paths)
-    return SynthReport(out, written, skipped, timings, quality, time.perf_counter() - t_start, failed)
+            else:
+                ctx = multiprocessing.get_context("spawn")
+                with ProcessPoolExecutor(min(workers, len(todo)), mp_context=ctx, initializer=die_with_parent,
+                                         initargs=(os.getpid(),)) as pool:
+                    for fut in as_completed([pool.submit(_run_job, job) for job in todo]):
+                        results.append(fut.result())
+                        bar.set_postfix_str(f"poisson {results[-1]['timings'].get('poisson', 0.0):.1f}s")  # 0: failed
+                        bar.update()
+        failed = {r["key"]: r["error"] for r in results if "error" in r}
+        frames_done = [r for r in results if r["key"] != "fite/gt_canonical" and "error" not in r]
+        timings = {k: float(sum(r["timings"].get(k, 0.0) for r in frames_done)) for k in STAGES}
+        written = {s: sum(r["key"].startswith(s + "/") for r in frames_done) for s in SPLITS}
+        if not any(sp == "extrapolation" for sp, *_ in jobs):  # an optional split: listed only when made
+            written.pop("extrapolation")
+        quality = {r["key"]: r["quality"] for r in frames_done if r["quality"]}
+        info = Subject(out).info
+        info.setdefault("quality", {}).update(quality)
+        info["timings_last_run"] = {"frames": len(frames_done), "seconds": timings}
+        info["failed_last_run"] = failed
+        Subject(out).write_info(info)
+        if preview:
+            paths = sorted((out / sp / f"{name}.npz" for sp, name, *_ in jobs  # fite's frames, not others
+                            if sp in ("train", "test") and (out / sp / f"{name}.npz").is_file()),
+                           key=lambda p: (p.stem, p.parent.name))  # in motion order
+            if paths:
+                _preview(out, paths)
+        return SynthReport(out, written, skipped, timings, quality, time.perf_counter() - t_start, failed)
