@@ -101,3 +101,16 @@ def test_two_trainings_on_one_run_folder(tmp_path, tiny_subjects):
     with pytest.raises(ConfigError, match="fite did not write"):
         _run(train_command, [str(tmp_path / "mine"), *argv[1:]])
     assert (tmp_path / "mine" / "log.jsonl").read_text() == "the user's log"
+
+
+def test_resume_with_other_networks_is_a_one_line_error(tmp_path, tiny_subjects, capsys):
+    from fite import cli
+
+    run = tmp_path / "r"
+    a, b = (str(p) for p in tiny_subjects)
+    assert cli.main(["train", str(run), "--subjects", a, b, "--preset", "tiny", "--stand-in", "--epochs", "1",
+                     "--no-progress"]) == 0
+    capsys.readouterr()
+    assert cli.main(["train", str(run), "--resume", "--set", "nf=8", "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "does not fit the configured networks" in err[0], err

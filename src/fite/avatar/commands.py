@@ -47,9 +47,7 @@ def _config_args(p: argparse.ArgumentParser) -> None:
 def _resolve_config(args) -> C.AvatarConfig:
     cfg = C.preset(args.preset or "paper")
     if args.config:
-        import yaml
-
-        blob = yaml.safe_load(Path(args.config).read_text()) or {}
+        blob = C.read_yaml_mapping(args.config, "avatar settings")
         cfg = C.from_dict(blob.get("avatar", blob), base=cfg, where=str(args.config))
     return C.apply_sets(cfg, args.set)
 
@@ -211,7 +209,7 @@ def load_run(run_dir: Path, *, overrides: list[str] | None = None
         raise DataError(f"{run_dir / 'checkpoints'}: no checkpoint; train the run first")
     blob = io.load_checkpoint(ckpt)
     model = AvatarModel(cfg)
-    model.load_state_dict(blob["model"])
+    io.load_model(model, blob, ckpt)
     model.eval()
     subjects, datas = _subject_datas(extra["subjects"], cfg, extra["stand_in"], extra["seed"])
     if cfg.novelty_gate:

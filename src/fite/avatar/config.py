@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -133,6 +134,17 @@ class AvatarConfig:
             (self.batch_size > 0 and self.epochs >= 0, "batch_size/epochs", "positive"),
             (self.checkpoint_every > 0 and self.log_every > 0, "checkpoint_every/log_every",
              "positive"),
+            (min(self.nf, self.c_geom, self.hidden, self.corrector_hidden) > 0,
+             "nf/c_geom/hidden/corrector_hidden", "positive widths"),
+            (0.0 <= self.leg_angle_deg <= 45.0, "leg_angle_deg", "0 to 45 degrees"),
+            (min(self.residual_scaling, self.predeform_scaling, self.feature_init_std) >= 0.0,
+             "residual_scaling/predeform_scaling/feature_init_std", "≥ 0"),
+            (min(self.w_s2m, self.w_m2s, self.w_normal, self.w_rgl, self.w_latent) >= 0.0,
+             "w_s2m/w_m2s/w_normal/w_rgl/w_latent", "loss weights ≥ 0"),
+            (min(self.lr, self.lr_geomfeat, self.fit_lr) > 0.0, "lr/lr_geomfeat/fit_lr", "positive"),
+            (min(self.normal_start_epoch, self.decay_start, self.preview_every, self.fit_iterations) >= 0,
+             "normal_start_epoch/decay_start/preview_every/fit_iterations", "≥ 0"),
+            (min(self.decay_every, self.rise_every) > 0, "decay_every/rise_every", "positive"),
             (self.unet_wiring != "published" or self.posmap_size >= 128, "unet_wiring",
              "'corrected' for posmaps below 128² (the published reuse needs ≥ 6 levels)"),
         ]
@@ -208,27 +220,53 @@ def _nearest_key(key: str) -> str:
     return f"; did you mean {close[0]!r}?" if close else ""
 
 
+_TRUE, _FALSE = ("true", "yes", "1"), ("false", "no", "0")
+
+
 def _coerce(name: str, value, where: str):
+    """``value`` as the field's type, without silent coercion: 2.7 is not an int, 5 is not a bool.
+
+    YAML gives typed values (checked as they are); ``--set`` gives text (parsed as the field's type)."""
     field_type = {f.name: f.type for f in dataclasses.fields(AvatarConfig)}[name]
-    kind = {"int": int, "float": float, "bool": bool, "str": str}[field_type]
-    if kind is bool and isinstance(value, str):
-        if value.lower() not in ("true", "false", "1", "0", "yes", "no"):
-            raise ConfigError(f"{where}: key {name!r} is {value!r}; expected true or false")
-        return value.lower() in ("true", "1", "yes")
-    try:
-        return kind(value)
-    except (TypeError, ValueError) as e:
-        raise ConfigError(f"{where}: key {name!r} is {value!r}; expected {field_type}") from e
+    expected = {"int": "an integer", "float": "a finite number", "bool": "true or false", "str": "text"}[field_type]
+    bad = ConfigError(f"{where}: key {name!r} is {value!r}; expected {expected}")
+    if isinstance(value, str) and field_type != "str":
+        text = value.strip().lower()
+        if field_type == "bool":
+            if text not in _TRUE + _FALSE:
+                raise bad
+            return text in _TRUE
+        try:
+            value = int(text) if field_type == "int" else float(text)
+        except ValueError:
+            raise bad from None
+    if field_type == "bool":
+        if not isinstance(value, bool):
+            raise bad
+        return value
+    if field_type == "int":
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise bad
+        return int(value)
+    if field_type == "float":
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise bad
+        return float(value)
+    if not isinstance(value, str):
+        raise bad
+    return value
 
 
 def from_dict(d: dict, *, base: AvatarConfig | None = None, where: str = "config") -> AvatarConfig:
     """Rebuild a config from plain data over ``base``; unknown keys raise ConfigError."""
     base = AvatarConfig() if base is None else base
+    if not isinstance(d, dict):
+        raise ConfigError(f"{where}: expected a mapping of avatar settings (key: value), got {type(d).__name__}")
     names = {f.name for f in dataclasses.fields(AvatarConfig)}
     changes = {}
     for key, value in d.items():
-        if key not in names:
-            raise ConfigError(f"{where}: unknown key {key!r}{_nearest_key(key)}")
+        if not isinstance(key, str) or key not in names:
+            raise ConfigError(f"{where}: unknown key {key!r}{_nearest_key(str(key))}")
         changes[key] = _coerce(key, value, where)
     return dataclasses.replace(base, **changes).validate()
 
@@ -256,18 +294,31 @@ def save_config(path: str | os.PathLike, cfg: AvatarConfig, extra: dict) -> None
         yaml.safe_dump(blob, f, sort_keys=False)
 
 
-def load_config(path: str | os.PathLike) -> tuple[AvatarConfig, dict]:
-    """Read ``config.yaml`` written by :func:`save_config` → (config, the other entries)."""
+def read_yaml_mapping(path: str | os.PathLike, what: str) -> dict:
+    """The mapping a YAML file holds; a missing file, bad YAML or a non-mapping is a ConfigError."""
     import yaml
 
     path = Path(path)
     if not path.is_file():
-        raise ConfigError(f"{path}: file not found; is this a fite run folder?")
+        raise ConfigError(f"{path}: file not found; expected a YAML file of {what}")
     try:
-        blob = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as e:
-        raise ConfigError(f"{path}: not valid YAML ({e})") from e
-    if not isinstance(blob, dict) or "avatar" not in blob:
+        blob = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except (yaml.YAMLError, UnicodeDecodeError) as e:
+        raise ConfigError(f"{path}: not valid YAML ({' '.join(str(e).split())})") from e
+    if blob is None:
+        return {}
+    if not isinstance(blob, dict):
+        raise ConfigError(f"{path}: expected a mapping of {what} (key: value), got {type(blob).__name__}")
+    return blob
+
+
+def load_config(path: str | os.PathLike) -> tuple[AvatarConfig, dict]:
+    """Read ``config.yaml`` written by :func:`save_config` → (config, the other entries)."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"{path}: file not found; is this a fite run folder?")
+    blob = read_yaml_mapping(path, "run settings")
+    if "avatar" not in blob:
         raise ConfigError(f"{path}: missing key 'avatar'; not a fite avatar run config")
     cfg = from_dict(blob.pop("avatar"), where=str(path))
     return cfg, blob

@@ -149,6 +149,21 @@ def load_checkpoint(path: str | os.PathLike) -> dict:
         raise DataError(f"{path}: not a readable checkpoint ({type(e).__name__}: {e})") from e
 
 
+def checkpoint_mismatch(path: str | os.PathLike, e: Exception) -> DataError:
+    """The error for a checkpoint whose tensors do not fit the configured networks."""
+    first = " ".join(str(e).split())[:300]
+    return DataError(f"{path}: the checkpoint does not fit the configured networks ({type(e).__name__}: {first}); "
+                     "use the settings it was trained with, or start a new run")
+
+
+def load_model(model: torch.nn.Module, blob: dict, path: str | os.PathLike) -> None:
+    """``model.load_state_dict(blob["model"])``; a checkpoint of another configuration is a DataError."""
+    try:
+        model.load_state_dict(blob["model"])
+    except (KeyError, RuntimeError, TypeError, ValueError) as e:
+        raise checkpoint_mismatch(path, e) from e
+
+
 # ----------------------------------------------------------------------------------- point clouds
 def write_points_ply(path: str | os.PathLike, x: np.ndarray, n: np.ndarray) -> None:
     """Binary little-endian PLY of points with normals (x, y, z, nx, ny, nz float32), atomically."""

@@ -180,7 +180,10 @@ def train_avatar(
         blob = io.load_checkpoint(ckpt)
         if blob["subjects"] != names:
             raise DataError(f"{ckpt}: trained on subjects {blob['subjects']}, not {names}")
-        order = restore_state(state, blob)
+        try:
+            order = restore_state(state, blob)
+        except (KeyError, RuntimeError, TypeError, ValueError) as e:
+            raise io.checkpoint_mismatch(ckpt, e) from e
         _truncate_log(log_path, state.step)
         log.info("resumed from %s (step %d of %d)", ckpt, state.step, total)
     elif log_path.exists():

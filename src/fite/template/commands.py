@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 import os
 
 import torch
@@ -78,6 +79,8 @@ def parse_overrides(items: list[str]) -> dict:
                 out[key] = tuple(element(x) for x in text.split(","))
             else:
                 out[key] = kind(text)
+                if kind is float and not math.isfinite(out[key]):
+                    raise ValueError(text)
         except ValueError:
             raise ConfigError(f"--set {item!r}: {key} expects a {kind.__name__}") from None
     return out

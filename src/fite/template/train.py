@@ -21,6 +21,7 @@ from torch import Tensor
 from torch.nn import functional as F
 
 from fite._util.io import atomic_write
+from fite.errors import DataError
 from fite.template.config import TemplateConfig
 from fite.template.network import OccupancyNetwork
 from fite.template.pool import Batch
@@ -127,14 +128,22 @@ def latest_checkpoint(out_dir: Path) -> Path | None:
 
 def load_checkpoint(path: Path, state: TrainState) -> None:
     """Restore ``state`` in place from a checkpoint (``torch.load(weights_only=True)``)."""
-    blob = torch.load(path, map_location="cpu", weights_only=True)
-    state.model.load_state_dict(blob["model"])
-    state.optimiser.load_state_dict(blob["optimiser"])
-    state.step = int(blob["step"])
-    state.base_seed = int(blob["base_seed"])
-    state.generator.set_state(blob["generator"])
-    torch.set_rng_state(blob["torch_rng"])
-    state.losses = blob["losses"].tolist()
+    try:
+        blob = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # a truncated or foreign file; weights_only refuses code
+        raise DataError(f"{path}: not a readable checkpoint ({type(e).__name__}: {e})") from e
+    try:
+        state.model.load_state_dict(blob["model"])
+        state.optimiser.load_state_dict(blob["optimiser"])
+        state.step = int(blob["step"])
+        state.base_seed = int(blob["base_seed"])
+        state.generator.set_state(blob["generator"])
+        torch.set_rng_state(blob["torch_rng"])
+        state.losses = blob["losses"].tolist()
+    except (KeyError, RuntimeError, TypeError, ValueError, AttributeError) as e:
+        first = " ".join(str(e).split())[:300]
+        raise DataError(f"{path}: the checkpoint does not fit this template configuration "
+                        f"({type(e).__name__}: {first}); use the settings it was trained with, or --fresh") from e
 
 
 def frame_order(num_frames: int, batch_size: int, step: int, seed: int) -> list[int]:
