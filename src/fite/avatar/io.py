@@ -138,15 +138,27 @@ def save_checkpoint(run_dir: str | os.PathLike, blob: dict) -> Path:
     return path
 
 
+CHECKPOINT_KEYS = ("model", "features", "optimiser", "step", "seed", "torch_rng", "data_order", "subjects",
+                   "config", "history")
+
+
 def load_checkpoint(path: str | os.PathLike) -> dict:
     """Read a checkpoint with ``torch.load(weights_only=True)`` (no code is unpickled)."""
     path = Path(path)
     if not path.is_file():
         raise DataError(f"{path}: checkpoint not found")
     try:
-        return torch.load(path, map_location="cpu", weights_only=True)
+        blob = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:  # a truncated or foreign file
         raise DataError(f"{path}: not a readable checkpoint ({type(e).__name__}: {e})") from e
+    missing = [k for k in CHECKPOINT_KEYS if not isinstance(blob, dict) or k not in blob]
+    if missing:
+        raise DataError(f"{path}: not a fite avatar checkpoint (missing {', '.join(missing)})")
+    if not isinstance(blob["model"], dict) or not isinstance(blob["features"], torch.Tensor) \
+            or blob["features"].ndim != 3:
+        raise DataError(f"{path}: not a fite avatar checkpoint ('model' must map names to tensors and "
+                        "'features' be an (S, C, N) tensor)")
+    return blob
 
 
 def checkpoint_mismatch(path: str | os.PathLike, e: Exception) -> DataError:

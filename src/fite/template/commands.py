@@ -95,16 +95,16 @@ def run(args: argparse.Namespace) -> int:
     threads = args.threads if args.threads is not None else default_threads()
     if threads is not None:
         runtime.setup(num_threads=threads)
+    over = {k: v for k, v in (("steps", args.steps), ("correspondences", args.correspondences))
+            if v is not None}
+    over.update(parse_overrides(args.set))
+    cfg = preset(args.preset, **over)  # settings first: a typo costs no loading
     subject = Subject(args.subject)
     body = subject.body
     field_path = subject.artefact_dir / "skinning.npz"
     if not field_path.is_file():
         raise DataError(f"{field_path}: file not found; run `fite skinning {args.subject}` first")
     field = load_skinning_field(field_path, body=body, leg_angle_deg=args.leg_angle)
-    over = {k: v for k, v in (("steps", args.steps), ("correspondences", args.correspondences))
-            if v is not None}
-    over.update(parse_overrides(args.set))
-    cfg = preset(args.preset, **over)
     frames = list(subject.iter_frames("train", needs=NEEDS["template"]))
     if not frames:
         raise DataError(f"{subject.root / 'train'}: no training frames")
