@@ -106,6 +106,7 @@ class Fixtures:
 
     def _scans(self, root: Path) -> Path:
         import trimesh
+
         from fite.testing import random_pose
 
         root.mkdir(parents=True)

@@ -84,7 +84,7 @@ def test_legacy_folders_resume_but_are_never_emptied(tmp_path):
 def test_second_process_is_refused_and_stale_locks_are_taken(tmp_path):
     root = tmp_path / "run"
     with owned_folder(root, "thing"):
-        with pytest.raises(ConfigError, match=r"in use by another fite process \(pid %d" % os.getpid()):
+        with pytest.raises(ConfigError, match=rf"in use by another fite process \(pid {os.getpid()}"):
             with owned_folder(root, "thing"):
                 pass
     assert not (root / LOCK).exists()
