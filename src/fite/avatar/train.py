@@ -66,12 +66,17 @@ def to_train_frame(fr: ScanFrame, subject_id: int, cfg: AvatarConfig,
 
 def load_frames(subject: Subject, subject_id: int, cfg: AvatarConfig, *, split: str = "train",
                 seed: int = 0) -> list[TrainFrame]:
-    """Read a split's frames; keep ``cfg.scan_points`` scan points per frame (fixed, seeded)."""
+    """Read a split's frames; keep ``cfg.scan_points`` scan points per frame (fixed, seeded).
+
+    Frames may hold different point counts (the losses take each frame's points separately), but
+    every pose must have the body's joint count, checked here rather than deep in the batching.
+    """
     paths = subject.frame_paths(split)
     if not paths:
         raise DataError(f"{subject.root / split}: no frames; stage 2 needs {split} scans")
     rng = np.random.default_rng(seed)
-    return [to_train_frame(read_frame(p, needs=NEEDS["avatar"]), subject_id, cfg, rng)
+    J = subject.num_joints
+    return [to_train_frame(read_frame(p, needs=NEEDS["avatar"], num_joints=J), subject_id, cfg, rng)
             for p in paths]
 
 

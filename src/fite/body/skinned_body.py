@@ -168,6 +168,10 @@ class SkinnedBody:
         for name in ("vertices", "weights", "joints", "tpose"):
             check_finite(name, getattr(self, name), where=where)
         V, J = dims["V"], dims["J"]
+        if V == 0 or J == 0:
+            raise BodyModelError(
+                f"{where}: the body has {V} vertices and {J} joints; expected at least one of each"
+            )
         if len(self.joint_names) != J:
             raise BodyModelError(
                 f"{where}: field 'joint_names' has {len(self.joint_names)} names; expected J={J}"
@@ -216,7 +220,13 @@ class SkinnedBody:
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> SkinnedBody:
-        """Read and validate a ``body.npz``; every problem is a BodyModelError naming the file."""
+        """Read and validate a ``body.npz``; every problem is a FiteError naming the file and field.
+
+        Raises:
+            DataError: a missing or unreadable file (see :func:`fite._util.io.load_npz`).
+            BodyModelError: a missing field, a wrong dtype or shape, NaN, bad weights or tree, an
+                altered file, or a newer format.
+        """
         path = Path(path)
         z = load_npz(path)
         required = ("vertices", "faces", "weights", "joints", "parents", "joint_names", "tpose")
@@ -225,29 +235,54 @@ class SkinnedBody:
             raise BodyModelError(
                 f"{path}: missing field(s) {', '.join(missing)}; a body.npz needs {', '.join(required)}"
             )
-        if "format_version" in z and int(z["format_version"]) > FORMAT_VERSION:
+        version = int(_field(path, z, "format_version", "iu", ())) if "format_version" in z else 1
+        if version > FORMAT_VERSION:
             raise BodyModelError(
-                f"{path}: format_version {int(z['format_version'])} is newer than this fite ({FORMAT_VERSION})"
+                f"{path}: format_version {version} is newer than this fite ({FORMAT_VERSION})"
             )
+        names = _field(path, z, "joint_names", "U", None)
+        if names.ndim != 1:
+            raise BodyModelError(
+                f"{path}: field 'joint_names' has shape {names.shape}; expected (J,) strings"
+            )
+        source = str(_field(path, z, "source", "U", ())) if "source" in z else "{}"
         try:
-            body = cls(
-                vertices=torch.from_numpy(np.asarray(z["vertices"], dtype=np.float64)),
-                faces=torch.from_numpy(np.asarray(z["faces"]).astype(np.int64)),
-                weights=torch.from_numpy(np.asarray(z["weights"], dtype=np.float64)),
-                joints=torch.from_numpy(np.asarray(z["joints"], dtype=np.float64)),
-                parents=torch.from_numpy(np.asarray(z["parents"]).astype(np.int64)),
-                joint_names=tuple(str(s) for s in np.atleast_1d(z["joint_names"])),
-                tpose=torch.from_numpy(np.asarray(z["tpose"], dtype=np.float64)),
-                source=str(z["source"]) if "source" in z else "{}",
-            )
-        except (ValueError, TypeError) as e:
-            raise BodyModelError(f"{path}: fields cannot be read as numbers ({e})") from e
+            if not isinstance(json.loads(source), dict):
+                raise ValueError("not a JSON object")
+        except ValueError as e:
+            raise BodyModelError(f"{path}: field 'source' is not a JSON object ({e})") from e
+        floats = {k: torch.from_numpy(_field(path, z, k, "biuf", None).astype(np.float64))
+                  for k in ("vertices", "weights", "joints", "tpose")}
+        ints = {k: torch.from_numpy(_field(path, z, k, "iu", None).astype(np.int64))
+                for k in ("faces", "parents")}
+        body = cls(**floats, **ints, joint_names=tuple(names.tolist()), source=source)
         try:
             body.validate(where=str(path))
         except FiteError as e:
             raise BodyModelError(str(e)) from e
-        if "body_hash" in z and str(z["body_hash"]) != body.hash:
+        stored = str(_field(path, z, "body_hash", "U", ())) if "body_hash" in z else body.hash
+        if stored != body.hash:
             raise BodyModelError(
-                f"{path}: field 'body_hash' is {z['body_hash']} but the content hashes to {body.hash}; the file was altered"
+                f"{path}: field 'body_hash' is {stored} but the content hashes to {body.hash}; "
+                "the file was altered"
             )
         return body
+
+
+_KIND_NAMES = {"biuf": "numbers", "iu": "integers", "U": "text"}
+
+
+def _field(path: Path, z: dict, key: str, kinds: str, shape: tuple | None) -> np.ndarray:
+    """``z[key]`` when its dtype kind is one of ``kinds`` (and its shape is ``shape`` if given).
+
+    Checked before any cast: strings would parse as numbers, complex values lose their imaginary
+    part and float faces would be truncated.
+    """
+    a = z[key]
+    if a.dtype.kind not in kinds:
+        raise BodyModelError(
+            f"{path}: field {key!r} has dtype {a.dtype}; expected {_KIND_NAMES[kinds]}"
+        )
+    if shape is not None and a.shape != shape:
+        raise BodyModelError(f"{path}: field {key!r} has shape {a.shape}; expected {shape}")
+    return a

@@ -11,11 +11,13 @@ zero, as FITE does (method §1.1). The SMPL rest pose is a T-pose, so ``tpose`` 
 from __future__ import annotations
 
 import importlib
+import io
 import json
+import math
 import os
 import pickle
+import pickletools
 import re
-import zipfile
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,6 +25,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from fite._util.io import load_npz
 from fite.body.skinned_body import SMPL_JOINT_NAMES, SkinnedBody
 from fite.errors import BodyModelError, FiteError
 
@@ -37,6 +40,8 @@ JOINT_NAMES = {
     "smplx": SMPL_JOINT_NAMES[:22] + ("jaw", "left_eye_smplhf", "right_eye_smplhf") + _HANDS,
 }
 _REQUIRED = ("v_template", "shapedirs", "J_regressor", "weights", "kintree_table", "f")
+MAX_CHUMPY_DEPTH = 32  # chumpy expressions in model files nest a few levels; deeper ones are hostile
+MIN_DENSE_BUDGET = 1 << 20  # elements a sparse matrix may expand to, at least (small test files)
 
 
 @dataclass(frozen=True)
@@ -106,6 +111,51 @@ def _latin1_encode(text: str, encoding: str = "utf-8") -> bytes:
     return text.encode(encoding)
 
 
+def _check_dtype(dtype) -> None:
+    """Refuse a dtype whose unpickled flags differ from a fresh one's, or that is not plain.
+
+    numpy trusts a dtype's flags: an "object items" flag set on float64 makes it treat the numbers
+    as object pointers (errors or crashes), so only plain numbers and strings pass.
+    """
+    if (
+        not isinstance(dtype, np.dtype)
+        or dtype.kind not in "biufUS"
+        or dtype.fields is not None
+        or dtype.flags != np.dtype(dtype.str).flags
+    ):
+        raise pickle.UnpicklingError(f"refuses array dtype {dtype!r}")
+
+
+class _CheckedArray(np.ndarray):
+    """The array a numpy pickle rebuilds, with its dtype checked before numpy takes its data."""
+
+    def __setstate__(self, state) -> None:
+        if not isinstance(state, tuple) or len(state) not in (4, 5):
+            raise pickle.UnpicklingError("refuses an array state that is not numpy's")
+        _check_dtype(state[-3])  # (version,) shape, dtype, is_fortran, data
+        super().__setstate__(state)
+
+
+def _checked_numpy(module: str, name: str):
+    """numpy's ``_reconstruct``, ``scalar`` or ``_frombuffer``, with shape and dtype checks.
+
+    numpy pickles an array as ``_reconstruct(ndarray, (0,), b"b")`` and then sets its state; a
+    non-empty shape would allocate memory the file does not hold.
+    """
+    func = _numpy_attr(module, name)
+
+    def reconstruct(subtype, shape, dtype):
+        if subtype is not np.ndarray or not isinstance(shape, tuple) or math.prod(shape) != 0:
+            raise pickle.UnpicklingError(f"refuses {module}.{name} of shape {shape!r}")
+        return func(_CheckedArray, shape, dtype)
+
+    def with_dtype(*args):  # scalar(dtype, data) and _frombuffer(buf, dtype, shape, order)
+        _check_dtype(args[0] if name == "scalar" else args[1])
+        return func(*args)
+
+    return reconstruct if name == "_reconstruct" else with_dtype
+
+
 def _reconstructor(cls, base, state):
     # copy_reg._reconstructor for protocol 0/1 objects, limited to our stubs on a plain object base.
     if base is not object or not issubclass(cls, _Stub):
@@ -140,7 +190,7 @@ class _SmplUnpickler(pickle.Unpickler):
 
     def find_class(self, module: str, name: str):
         if (module, name) in _NUMPY_NAMES:
-            return _numpy_attr(module, name)
+            return _checked_numpy(module, name)
         if module == "numpy" and name in ("ndarray", "dtype"):
             return getattr(np, name)
         if module == "_codecs" and name == "encode":
@@ -162,36 +212,98 @@ class _SmplUnpickler(pickle.Unpickler):
 _CH_BINARY = {"add": np.add, "subtract": np.subtract, "multiply": np.multiply, "divide": np.divide}
 
 
-def _to_array(obj, path: str, key: str):
-    """Turn a chumpy stand-in or sparse stand-in into a numpy array; other values pass through."""
+def _to_array(obj, path: str, key: str, budget: int, depth: int = 0):
+    """Turn a chumpy stand-in or sparse stand-in into a numpy array; other values pass through.
+
+    ``budget`` bounds the elements a sparse matrix may expand to or a chumpy operation may
+    produce (the file's size), so a small file cannot claim gigabytes.
+    """
+    if isinstance(obj, np.ndarray):
+        return np.asarray(obj)  # a plain ndarray view of a _CheckedArray
     if not isinstance(obj, _Stub):
         return obj
+    if depth > MAX_CHUMPY_DEPTH:
+        raise BodyModelError(
+            f"{path}: field {key!r} nests chumpy objects deeper than {MAX_CHUMPY_DEPTH} levels"
+        )
     s, name = obj.state, obj.named.rsplit(".", 1)[-1]
     if obj.named.startswith("scipy."):
-        import scipy.sparse as sp
-
-        try:
-            shape = tuple(int(n) for n in s.get("_shape", s.get("shape")))
-            cls = sp.csc_matrix if name.startswith("csc") else sp.csr_matrix
-            return cls((s["data"], s["indices"], s["indptr"]), shape=shape).toarray()
-        except (KeyError, TypeError, ValueError) as e:
-            raise BodyModelError(f"{path}: field {key!r} is an unreadable sparse matrix ({e})") from e
+        return _sparse_to_dense(s, name, path, key, budget)
     try:
         if "x" in s:  # a Ch leaf holds its value in x
-            return np.asarray(_to_array(s["x"], path, key))
-        a = np.asarray(_to_array(s["a"], path, key))
+            return np.asarray(_to_array(s["x"], path, key, budget, depth + 1))
+        a = np.asarray(_to_array(s["a"], path, key, budget, depth + 1))
         if name in _CH_BINARY and "b" in s:
-            return _CH_BINARY[name](a, np.asarray(_to_array(s["b"], path, key)))
+            b = np.asarray(_to_array(s["b"], path, key, budget, depth + 1))
+            if a.dtype.kind not in "biuf" or b.dtype.kind not in "biuf":
+                raise TypeError(f"operands of dtype {a.dtype} and {b.dtype}; expected numbers")
+            if math.prod(np.broadcast_shapes(a.shape, b.shape)) > max(a.size + b.size, budget):
+                raise ValueError(f"operands of shape {a.shape} and {b.shape} broadcast too far")
+            with np.errstate(all="ignore"):  # inf or NaN results are refused as non-finite later
+                return _CH_BINARY[name](a, b)
         if name == "Select" and "idxs" in s:
             out = a.ravel()[np.asarray(s["idxs"], dtype=np.int64)]
             shape = s.get("preferred_shape")
             return out if shape is None else out.reshape(tuple(shape))
         return a
-    except (KeyError, TypeError, ValueError, IndexError) as e:
+    except (KeyError, TypeError, ValueError, IndexError, OverflowError) as e:
         raise BodyModelError(
             f"{path}: field {key!r} is a chumpy {obj.named} object without a readable array "
             f"({type(e).__name__}: {e})"
         ) from e
+
+
+def _sparse_to_dense(s: dict, name: str, path: str, key: str, budget: int) -> np.ndarray:
+    """A pickled scipy csc/csr matrix's state as a dense array of at most ``budget`` elements."""
+    import scipy.sparse as sp
+
+    try:
+        shape = tuple(int(n) for n in s.get("_shape", s.get("shape")))
+        if len(shape) != 2 or min(shape) < 0 or math.prod(shape) > budget:
+            raise ValueError(f"shape {shape} is not a matrix of at most {budget} elements")
+        cls = sp.csc_matrix if name.startswith("csc") else sp.csr_matrix
+        m = cls((s["data"], s["indices"], s["indptr"]), shape=shape)
+        m.check_format(full_check=True)  # toarray trusts indices and indptr: out of range crashes
+        return m.toarray()
+    except (KeyError, TypeError, ValueError, IndexError, OverflowError) as e:
+        raise BodyModelError(f"{path}: field {key!r} is an unreadable sparse matrix ({e})") from e
+
+
+_OPCODES = {op.code.encode("latin1"): op for op in pickletools.opcodes}
+_LENGTH_BYTES = {  # (bytes, signed) of the length before a variable-size opcode argument
+    pickletools.TAKEN_FROM_ARGUMENT1: (1, False), pickletools.TAKEN_FROM_ARGUMENT4: (4, True),
+    pickletools.TAKEN_FROM_ARGUMENT4U: (4, False), pickletools.TAKEN_FROM_ARGUMENT8U: (8, False),
+}
+
+
+def _check_lengths(raw: bytes) -> None:
+    """Walk the opcodes (building nothing) and refuse one whose argument runs past the file's end.
+
+    The unpickler allocates the length a bytes opcode claims before it reads the bytes, so a small
+    file claiming 2 GB would allocate 2 GB; this walk skips arguments without decoding them.
+    """
+    pos, end = 0, len(raw)
+    while pos < end:
+        op = _OPCODES.get(raw[pos : pos + 1])
+        if op is None:
+            raise pickle.UnpicklingError(f"unknown opcode {raw[pos:pos + 1]!r} at byte {pos}")
+        pos += 1
+        if op.name == "STOP":
+            return
+        n = op.arg.n if op.arg is not None else 0
+        if n >= 0:
+            pos += n
+        elif n == pickletools.UP_TO_NEWLINE:  # GLOBAL and INST take two lines (module, name)
+            for _ in range(2 if op.arg.name == "stringnl_noescape_pair" else 1):
+                pos = raw.index(b"\n", pos) + 1
+        else:
+            width, signed = _LENGTH_BYTES[n]
+            size = int.from_bytes(raw[pos : pos + width], "little", signed=signed)
+            pos += width + max(size, 0)
+        if pos > end:
+            raise pickle.UnpicklingError(
+                f"{op.name} claims more bytes than the {end}-byte file holds"
+            )
 
 
 def read_safe_pickle(path: str | os.PathLike) -> dict:
@@ -202,41 +314,34 @@ def read_safe_pickle(path: str | os.PathLike) -> dict:
     """
     path = Path(path)
     try:
-        with open(path, "rb") as f:
-            data = _SmplUnpickler(f, str(path)).load()
+        raw = path.read_bytes()
+        _check_lengths(raw)
+        data = _SmplUnpickler(io.BytesIO(raw), str(path)).load()
     except FiteError:
         raise
     except Exception as e:  # a corrupt or hostile pickle can raise almost anything
         raise BodyModelError(f"{path}: not a readable SMPL-family pickle ({type(e).__name__}: {e})") from e
     if not isinstance(data, dict):
         raise BodyModelError(f"{path}: holds a {type(data).__name__}; expected a dict of model arrays")
-    return {str(k): _to_array(v, str(path), str(k)) for k, v in data.items()}
-
-
-def _read_npz(path: Path, keys: Sequence[str]) -> dict:
-    out = {}
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            for key in keys:
-                if key in z.files:
-                    try:
-                        out[key] = z[key]
-                    except ValueError as e:
-                        raise BodyModelError(
-                            f"{path}: field {key!r} needs pickle to load; fite reads .npz model files "
-                            "without pickle, so re-save it with plain numeric arrays"
-                        ) from e
-    except (zipfile.BadZipFile, OSError, EOFError) as e:
-        raise BodyModelError(f"{path}: not a readable npz file ({type(e).__name__}: {e})") from e
-    return out
+    bad = [k for k in data if not isinstance(k, (str, bytes))]
+    if bad:
+        raise BodyModelError(
+            f"{path}: has a key of type {type(bad[0]).__name__}; expected text keys"
+        )
+    budget = max(len(raw), MIN_DENSE_BUDGET)
+    keys = [k.decode("latin1") if isinstance(k, bytes) else k for k in data]
+    return {k: _to_array(v, str(path), k, budget) for k, v in zip(keys, data.values(), strict=True)}
 
 
 # --------------------------------------------------------------------------- validation
 def _numeric(path: str, key: str, value, dtype) -> np.ndarray:
     try:
         arr = np.asarray(value)
-        if arr.dtype == object or not (np.issubdtype(arr.dtype, np.number) or arr.dtype == bool):
+        if arr.dtype.kind not in "biuf":  # complex, strings, objects, dates
             raise TypeError(f"dtype {arr.dtype}")
+        if np.issubdtype(dtype, np.integer) and arr.dtype.kind == "f":
+            if not ((np.abs(arr) < 2**53) & (arr == np.round(arr))).all():  # NaN fails too
+                raise TypeError(f"dtype {arr.dtype} with non-integer values; expected indices")
         arr = arr.astype(dtype)
     except (TypeError, ValueError) as e:
         raise BodyModelError(f"{path}: field {key!r} is not a numeric array ({e})") from e
@@ -311,7 +416,7 @@ def read_smpl_model(path: str | os.PathLike) -> SmplModel:
     if suffix == ".pkl":
         raw = read_safe_pickle(p)
     elif suffix == ".npz":
-        raw = _read_npz(p, _REQUIRED + ("posedirs", "faces"))
+        raw = load_npz(p, _REQUIRED + ("posedirs", "faces"), error=BodyModelError)
     else:
         raise BodyModelError(f"{where}: unknown model file type {suffix!r}; expected .pkl or .npz")
     if "f" not in raw and "faces" in raw:
@@ -325,6 +430,8 @@ def read_smpl_model(path: str | os.PathLike) -> SmplModel:
     kintree = _numeric(where, "kintree_table", raw["kintree_table"], np.int64)
     dims: dict[str, int] = {}
     _expect(where, "v_template", v, "V 3", dims)
+    if dims["V"] == 0:
+        raise BodyModelError(f"{where}: field 'v_template' is empty; expected (V, 3) with V >= 1")
     _expect(where, "kintree_table", kintree, "2 J", dims)
     J = dims["J"]
     if J not in KIND_BY_JOINTS:

@@ -55,6 +55,11 @@ class Subject:
         return SkinnedBody.load(self.body_path)
 
     @property
+    def num_joints(self) -> int | None:
+        """The body's joint count, which every frame's pose must have; None without a body.npz."""
+        return self.body.num_joints if self.body_path.is_file() else None
+
+    @property
     def info(self) -> dict:
         """Contents of ``subject.json`` (split record, source, outfit...), {} when absent."""
         path = self.root / INFO_FILE
@@ -84,7 +89,12 @@ class Subject:
     def read(
         self, split: str, index: int | str, *, needs: Iterable[str] = POSE_FIELDS
     ) -> ScanFrame:
-        """Frame ``index`` (position in the sorted list, or the frame name) of a split."""
+        """Frame ``index`` (position in the sorted list, or the frame name) of a split.
+
+        Raises:
+            DataError: an unknown split, a frame out of range, or an unreadable frame.
+            ShapeError: a pose for another joint count than the body's (see :func:`read_frame`).
+        """
         paths = self.frame_paths(split)
         if isinstance(index, str):
             path = self.root / split / f"{index}.npz"
@@ -94,11 +104,12 @@ class Subject:
                     f"{self.root / split}: frame {index} out of range ({len(paths)} frames)"
                 )
             path = paths[index]
-        return read_frame(path, needs=tuple(needs))
+        return read_frame(path, needs=tuple(needs), num_joints=self.num_joints)
 
     def iter_frames(self, split: str, *, needs: Iterable[str] = POSE_FIELDS) -> Iterator[ScanFrame]:
+        """The split's frames in sorted order, each checked as :meth:`read` does."""
         for path in self.frame_paths(split):
-            yield read_frame(path, needs=tuple(needs))
+            yield read_frame(path, needs=tuple(needs), num_joints=self.num_joints)
 
     def __repr__(self) -> str:
         counts = ", ".join(f"{s}={len(self.frame_paths(s))}" for s in SPLITS)

@@ -72,8 +72,8 @@ def read_pose_file(path: Path, num_joints: int) -> tuple[np.ndarray, np.ndarray]
     else:
         try:
             z = json.loads(path.read_text())
-        except (json.JSONDecodeError, UnicodeDecodeError) as e:
-            raise DataError(f"{path}: not valid JSON ({e})") from e
+        except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as e:
+            raise DataError(f"{path}: not valid JSON ({type(e).__name__}: {e})") from e
         if not isinstance(z, dict):
             raise DataError(f"{path}: expected a JSON object with 'pose' and 'transl'")
     missing = [k for k in ("pose", "transl") if k not in z]
@@ -82,7 +82,7 @@ def read_pose_file(path: Path, num_joints: int) -> tuple[np.ndarray, np.ndarray]
     try:
         pose = np.asarray(z["pose"], dtype=np.float64)
         transl = np.asarray(z["transl"], dtype=np.float64).reshape(-1)
-    except (TypeError, ValueError) as e:
+    except (TypeError, ValueError, OverflowError) as e:
         raise DataError(f"{path}: pose/transl are not numeric arrays ({e})") from e
     if pose.ndim == 1 and pose.size % 3 == 0:
         pose = pose.reshape(-1, 3)
@@ -101,7 +101,15 @@ def read_pose_file(path: Path, num_joints: int) -> tuple[np.ndarray, np.ndarray]
 
 
 def read_mesh(path: Path) -> tuple[np.ndarray, np.ndarray]:
-    """(V, 3) float64 vertices and (F, 3) int64 triangles of a .ply/.obj, vertex order kept."""
+    """(V, 3) float64 vertices and (F, 3) int64 triangles of a .ply/.obj, vertex order kept.
+
+    trimesh checks a binary PLY's claimed counts against the file's length and reads ASCII rows as
+    they come, so a small file claiming a huge count allocates nothing large.
+
+    Raises:
+        DataError: an unreadable file, no triangles, NaN/Inf vertices, or faces indexing outside
+            the vertices.
+    """
     import trimesh
 
     try:
@@ -114,6 +122,10 @@ def read_mesh(path: Path) -> tuple[np.ndarray, np.ndarray]:
         raise DataError(f"{path}: expected a triangle mesh, got vertices {v.shape}, faces {f.shape}")
     if not np.isfinite(v).all():
         raise DataError(f"{path}: vertices contain NaN or Inf")
+    if f.min() < 0 or f.max() >= len(v):
+        raise DataError(
+            f"{path}: faces index outside the {len(v)} vertices (min {f.min()}, max {f.max()})"
+        )
     return v, f
 
 

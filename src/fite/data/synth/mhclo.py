@@ -22,6 +22,11 @@ from fite.errors import DataError
 __all__ = ["MhcloBinding", "read_mhclo", "read_obj_polygons", "fit_binding"]
 
 _AXES = {"x_scale": 0, "y_scale": 1, "z_scale": 2}
+MAX_BASE_VERTICES = 1 << 17
+"""Bound on base-mesh vertex indices: hm08 has 19,158 vertices (helpers included), so a larger index
+is a corrupt line; it also bounds the memory that expanding ``delete_verts`` ranges takes."""
+MAX_INDEX = 2**31 - 1  # OBJ indices above this are corrupt (and would overflow index arrays)
+BARY_SUM_TOL = 1e-3  # MakeHuman writes weights with 5 decimals, so true rows are off by < 2e-5
 
 
 @dataclass(frozen=True)
@@ -56,35 +61,81 @@ class MhcloBinding:
 
 def _numbers(words: list[str], where: str, what: str, cast=float) -> list:
     try:
-        return [cast(w) for w in words]
+        out = [cast(w) for w in words]
     except ValueError:
         raise DataError(f"{where}: {what} has a non-numeric value in {' '.join(words)!r}") from None
+    if cast is int and any(abs(i) > MAX_INDEX for i in out):
+        raise DataError(f"{where}: {what} has an index beyond {MAX_INDEX} in {' '.join(words)!r}")
+    return out
 
 
-def _delete_ranges(words: list[str], where: str) -> list[int]:
-    """``1 2 - 5 9`` → [1, 2, 3, 4, 5, 9]; a range may continue across lines only as whole ranges."""
+def _base_index(i: int, where: str, what: str) -> int:
+    if not 0 <= i < MAX_BASE_VERTICES:
+        raise DataError(
+            f"{where}: {what} {i} is outside [0, {MAX_BASE_VERTICES}); expected a base-mesh vertex"
+        )
+    return i
+
+
+def _delete_ranges(words: list[str], where: str) -> list[tuple[int, int]]:
+    """``1 2 - 5 9`` → [(1, 1), (2, 5), (9, 9)]; lines hold whole ranges (inclusive pairs)."""
     out, k = [], 0
     while k < len(words):
-        a = _numbers([words[k]], where, "delete_verts", int)[0]
+        a = _base_index(_numbers([words[k]], where, "delete_verts", int)[0], where, "delete_verts")
         if k + 1 < len(words) and words[k + 1] == "-":
             if k + 2 >= len(words):
                 raise DataError(f"{where}: delete_verts range '{a} -' has no end")
-            b = _numbers([words[k + 2]], where, "delete_verts", int)[0]
+            b = _base_index(_numbers([words[k + 2]], where, "delete_verts", int)[0], where,
+                            "delete_verts")
             if b < a:
                 raise DataError(f"{where}: delete_verts range {a} - {b} is reversed")
-            out.extend(range(a, b + 1))
+            out.append((a, b))
             k += 3
         else:
-            out.append(a)
+            out.append((a, a))
             k += 1
     return out
+
+
+def _expand_ranges(ranges: list[tuple[int, int]]) -> np.ndarray:
+    """(K,) int64 sorted vertices in inclusive ranges, from a +1/−1 count (no loop per vertex)."""
+    if not ranges:
+        return np.zeros(0, dtype=np.int64)
+    r = np.asarray(ranges, dtype=np.int64)  # (R, 2)
+    count = np.zeros(int(r[:, 1].max()) + 2, dtype=np.int64)
+    np.add.at(count, r[:, 0], 1)
+    np.add.at(count, r[:, 1] + 1, -1)
+    return np.flatnonzero(np.cumsum(count) > 0).astype(np.int64, copy=False)
+
+
+def _check_rows(path: Path, linenos: np.ndarray, refs: np.ndarray, bary: np.ndarray,
+                offs: np.ndarray) -> None:
+    """Base-mesh references in range, finite values, weights summing to 1; names the bad line."""
+    bad_ref = ((refs < 0) | (refs >= MAX_BASE_VERTICES)).any(1)
+    bad_value = ~(np.isfinite(bary).all(1) & np.isfinite(offs).all(1))
+    sums = bary.sum(1)
+    bad_sum = np.abs(sums - 1.0) > BARY_SUM_TOL
+    if bad_ref.any():
+        k = int(np.argmax(bad_ref))
+        raise DataError(f"{path}:{linenos[k]}: vertex line references base vertices "
+                        f"{refs[k].tolist()}; expected indices in [0, {MAX_BASE_VERTICES})")
+    if bad_value.any():
+        raise DataError(f"{path}:{linenos[int(np.argmax(bad_value))]}: vertex line has a NaN or "
+                        "Inf weight or offset")
+    if bad_sum.any():
+        k = int(np.argmax(bad_sum))
+        raise DataError(f"{path}:{linenos[k]}: vertex line's weights {bary[k].tolist()} sum to "
+                        f"{sums[k]:.6g}; expected barycentric weights summing to 1 (within "
+                        f"{BARY_SUM_TOL})")
 
 
 def read_mhclo(path: str | os.PathLike) -> MhcloBinding:
     """Parse a ``.mhclo`` garment binding (see the module docstring for the format).
 
     Raises:
-        DataError: a missing file or a malformed line, named as ``file:line``.
+        DataError: a missing file or a malformed line, named as ``file:line``: a wrong value count,
+            a non-numeric or non-finite value, a base-mesh index outside [0, MAX_BASE_VERTICES),
+            weights that do not sum to 1, a non-positive scale, a reversed delete range.
     """
     path = Path(path)
     try:
@@ -93,7 +144,7 @@ def read_mhclo(path: str | os.PathLike) -> MhcloBinding:
         raise DataError(f"{path}: cannot read the .mhclo file ({e})") from e
     name, obj_file = path.stem, None
     scales = np.full((3, 3), -1.0)
-    refs, bary, offs, delete = [], [], [], []
+    refs, bary, offs, linenos, delete = [], [], [], [], []
     block = None
     for lineno, raw in enumerate(lines, 1):
         where = f"{path}:{lineno}"
@@ -113,10 +164,12 @@ def read_mhclo(path: str | os.PathLike) -> MhcloBinding:
             if len(words) == 1:
                 i = _numbers(words, where, "a single-reference vertex line", int)[0]
                 refs.append((i, i, i)), bary.append((1.0, 0.0, 0.0)), offs.append((0.0, 0.0, 0.0))
+                linenos.append(lineno)
             elif len(words) == 9:
                 idx = _numbers(words[:3], where, "a vertex line's references", int)
                 vals = _numbers(words[3:], where, "a vertex line's weights/offsets")
                 refs.append(idx), bary.append(vals[:3]), offs.append(vals[3:])
+                linenos.append(lineno)
             else:
                 raise DataError(f"{where}: vertex line has {len(words)} values; expected 1 (i) or 9 "
                                 "(i1 i2 i3 w1 w2 w3 ox oy oz)")
@@ -128,10 +181,10 @@ def read_mhclo(path: str | os.PathLike) -> MhcloBinding:
         if key in _AXES:
             if len(words) != 4:
                 raise DataError(f"{where}: {key} needs 3 values (i j s); found {len(words) - 1}")
-            i, j = _numbers(words[1:3], where, key, int)
+            i, j = (_base_index(n, where, key) for n in _numbers(words[1:3], where, key, int))
             s = _numbers(words[3:4], where, key)[0]
-            if s <= 0:
-                raise DataError(f"{where}: {key} scale {s} must be positive")
+            if not 0 < s < float("inf"):
+                raise DataError(f"{where}: {key} scale {s} must be positive and finite")
             scales[_AXES[key]] = (i, j, s)
         elif key == "name" and len(words) > 1:
             name = " ".join(words[1:])
@@ -141,12 +194,12 @@ def read_mhclo(path: str | os.PathLike) -> MhcloBinding:
         raise DataError(f"{path}: no garment vertices (expected a 'verts 0' block)")
     if obj_file is None:
         raise DataError(f"{path}: no 'obj_file' line naming the garment mesh")
-    refs_a = np.asarray(refs, dtype=np.int64)
-    if refs_a.min() < 0:
-        raise DataError(f"{path}: negative base-mesh vertex index {int(refs_a.min())}")
+    refs_a = np.asarray(refs, dtype=np.int64)  # (G, 3)
+    bary_a, offs_a = np.asarray(bary, dtype=np.float64), np.asarray(offs, dtype=np.float64)
+    _check_rows(path, np.asarray(linenos), refs_a, bary_a, offs_a)
     return MhcloBinding(path=path, name=name, obj_path=path.parent / obj_file, refs=refs_a,
-                        bary=np.asarray(bary, dtype=np.float64), offsets=np.asarray(offs, dtype=np.float64),
-                        scales=scales, delete_verts=np.unique(np.asarray(delete, dtype=np.int64)))
+                        bary=bary_a, offsets=offs_a, scales=scales,
+                        delete_verts=_expand_ranges(delete))
 
 
 def read_obj_polygons(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
@@ -156,20 +209,22 @@ def read_obj_polygons(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
         v: (V, 3) float64 vertices in the file's units; faces: (F, 3) int64, 0-based.
 
     Raises:
-        DataError: a missing file or a malformed ``v``/``f`` line (``file:line``).
+        DataError: a missing file, a malformed or non-finite ``v`` line or a malformed ``f`` line
+            (``file:line``), or face indices outside the vertices.
     """
     path = Path(path)
     try:
         lines = path.read_text(encoding="utf-8", errors="replace").splitlines()
     except OSError as e:
         raise DataError(f"{path}: cannot read the garment mesh ({e})") from e
-    verts, tris = [], []
+    verts, v_lines, tris = [], [], []
     for lineno, line in enumerate(lines, 1):
         if line.startswith("v "):
             xyz = line.split()[1:4]
             if len(xyz) != 3:
                 raise DataError(f"{path}:{lineno}: 'v' line needs 3 coordinates")
             verts.append(_numbers(xyz, f"{path}:{lineno}", "'v' line"))
+            v_lines.append(lineno)
         elif line.startswith("f "):
             idx = _numbers([w.split("/")[0] for w in line.split()[1:]], f"{path}:{lineno}", "'f' line", int)
             if len(idx) < 3:
@@ -178,6 +233,10 @@ def read_obj_polygons(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
             tris.extend((idx[0], idx[k], idx[k + 1]) for k in range(1, len(idx) - 1))
     v = np.asarray(verts, dtype=np.float64).reshape(-1, 3)
     f = np.asarray(tris, dtype=np.int64).reshape(-1, 3)
+    bad = ~np.isfinite(v).all(1)
+    if bad.any():
+        line = v_lines[int(np.argmax(bad))]
+        raise DataError(f"{path}:{line}: 'v' line has a NaN or Inf coordinate")
     if len(f) and (f.min() < 0 or f.max() >= len(v)):
         raise DataError(f"{path}: face indices outside the {len(v)} vertices")
     return v, f
