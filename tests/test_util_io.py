@@ -45,3 +45,49 @@ def test_load_npz_refuses_pickled_objects(tmp_path):
     np.savez(p, bad=np.array([{"a": 1}], dtype=object))
     with pytest.raises(DataError, match="d.npz"):
         load_npz(p)
+
+
+def test_a_full_disk_leaves_the_old_file_and_no_temporary(tmp_path, monkeypatch):
+    import errno
+
+    from fite._util import io as fio
+
+    p = tmp_path / "m.npz"
+    save_npz(p, {"x": np.arange(3)})
+
+    def full(fd):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(fio.os, "fsync", full)
+    with pytest.raises(OSError, match="No space left"):
+        save_npz(p, {"x": np.arange(10)})
+    assert np.array_equal(load_npz(p)["x"], np.arange(3))
+    assert [x.name for x in tmp_path.iterdir()] == ["m.npz"]
+
+
+def test_a_full_disk_through_the_cli_is_one_line(tmp_path, monkeypatch, capsys, tiny):
+    import errno
+
+    from fite import cli
+    from fite._util import io as fio
+
+    body = tmp_path / "body.npz"
+    tiny.save(body)
+    out = tmp_path / "walk.npz"
+    out.write_bytes(b"the old file")
+    monkeypatch.setattr(fio.os, "fsync", lambda fd: (_ for _ in ()).throw(OSError(errno.ENOSPC, "No space left on device")))
+    assert cli.main(["motion", "--procedural", "walk", "--seconds", "0.2", "--body", str(body), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("fite: error: ") and "No space left on device" in err[0], err
+    assert out.read_bytes() == b"the old file"
+    assert sorted(x.name for x in tmp_path.iterdir()) == ["body.npz", "walk.npz"]
+
+
+def test_writing_onto_a_folder_or_under_a_file_is_a_data_error(tmp_path):
+    (tmp_path / "d.npz").mkdir()
+    with pytest.raises(DataError, match="is a folder"):
+        save_npz(tmp_path / "d.npz", {"x": np.arange(3)})
+    (tmp_path / "f").write_text("mine")
+    with pytest.raises(DataError, match="is a file, not a folder"):
+        save_npz(tmp_path / "f" / "sub" / "x.npz", {"x": np.arange(3)})
+    assert (tmp_path / "f").read_text() == "mine"

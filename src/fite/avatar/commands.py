@@ -161,7 +161,7 @@ def _evaluate(model, feats, subjects, datas, cfg, n, run_dir: Path) -> dict:
 # ----------------------------------------------------------------------------------- loading a run
 def _training_poses(subject: Subject) -> torch.Tensor:
     """(T, J, 3) float32 poses of a subject's training frames."""
-    poses = [read_frame(p).pose for p in subject.frame_paths("train")]
+    poses = [read_frame(p, num_joints=subject.num_joints).pose for p in subject.frame_paths("train")]
     if not poses:
         raise DataError(f"{subject.root / 'train'}: no training frames for the novelty gate's reference")
     return torch.as_tensor(np.stack(poses), dtype=torch.float32).reshape(len(poses), -1, 3)
@@ -236,7 +236,7 @@ def _find_subject(run_dir: Path, name: str, extra: dict, datas, feats, cfg, mode
 def _motion(path: Path | None, subj: Subject, frames: int | None):
     body = subj.body
     if path is None:
-        fr = [read_frame(p) for p in subj.frame_paths("test")]
+        fr = [read_frame(p, num_joints=subj.num_joints) for p in subj.frame_paths("test")]
         if not fr:
             raise DataError(f"{subj.root / 'test'}: no test frames; pass --motion")
         poses = torch.as_tensor(np.stack([f.pose for f in fr]))
@@ -309,7 +309,7 @@ def fit_run(args) -> int:
     if subj.name in [d.name for d in datas]:
         raise DataError(f"--subject {subj.name}: already trained in {run_dir}; fit a new outfit")
     _, (sd,) = _subject_datas([str(path.resolve())], cfg, args.stand_in, 0)
-    scan = to_train_frame(read_frame(args.scan, needs=NEEDS["avatar"]), 0, cfg,
+    scan = to_train_frame(read_frame(args.scan, needs=NEEDS["avatar"], num_joints=subj.num_joints), 0, cfg,
                           np.random.default_rng(0))
     mode = args.init or cfg.fit_init
     g0 = transfer_features(sd.points, datas, feats, mode=mode)
