@@ -110,7 +110,7 @@ def test_select_frames(small):
     (lambda s: s.replace("-7 -10 4 0 0.5 180 0 33", "-7 -10 4 0 0.5 180 0"), r"small\.bvh:21: frame 2 has 7"),
     (lambda s: s.replace("5 30 -1 45 2 60 90 -20", "5 30 -1 45 2 x 90 -20"), r"small\.bvh:20: frame 1"),
     (lambda s: s.replace("MOTION", "MOTON"), r"small\.bvh: no 'MOTION'"),
-    (lambda s: s.replace("Frames: 3", "Frames: 4"), r"small\.bvh:22: frame 3 has 0"),
+    (lambda s: s.replace("Frames: 3", "Frames: 4"), r"small\.bvh:17: field 'Frames' is '4'; .* 1 to 3"),
     (lambda s: s.replace("Frame Time: 0.0333333", "Frame Tim 0.03"), r"small\.bvh:18: .*Frame Time"),
     (lambda s: s.replace("JOINT Arm", "JOINT Base"), r"small\.bvh: joint name\(s\) Base"),
     (lambda s: s.replace("    End Site", "    End Sight"), r"small\.bvh:10: found 'Sight'"),

@@ -20,7 +20,7 @@ from scipy.spatial.transform import Rotation
 
 from fite.body.kinematics import forward_kinematics
 from fite.body.skinned_body import SkinnedBody
-from fite.errors import BodyModelError, DataError
+from fite.errors import BodyModelError, DataError, NonFiniteError
 from fite.motion.bvh import BvhMotion
 from fite.motion.sequence import MotionSequence
 
@@ -28,9 +28,15 @@ log = logging.getLogger(__name__)
 
 CMU_UNIT = 0.05644  # metres per CMU BVH unit (1/0.45 inch)
 ZERO_BONE = 1e-6  # file units: a bone shorter than this has no direction (zero OFFSETs in CMU files)
+ZERO_BODY_BONE = 1e-9  # metres: the same for the body's rest joints
 FOOT_JOINTS = ("left_ankle", "right_ankle", "left_foot", "right_foot")
 FLOOR_PERCENTILE = 5.0  # foot contact height: robust to jumps and to a few bad frames
 RESAMPLE_SNAP = 1e-9  # source frame positions this close to an integer are taken as that frame
+MAX_UPSAMPLE = 100  # resampling makes at most this many frames per source frame: beyond, an fps is a typo
+ZERO_DIR = 1e-9  # a frame's second direction this close to parallel to the first gives no frame
+# Limb joints: a BVH lacking any of them would leave a limb segment frozen while the body moves.
+CORE_JOINTS = tuple(f"{s}_{j}" for s in ("left", "right")
+                    for j in ("hip", "knee", "ankle", "shoulder", "elbow", "wrist"))
 
 # SMPL joint name -> (BVH joint giving the position, BVH joint whose world rotation drives it).
 # The two differ where two BVH neck joints collapse into one target neck (the upper one's world
@@ -110,10 +116,18 @@ def _unit(v: np.ndarray) -> np.ndarray:
     return v / np.linalg.norm(v)
 
 
-def _frame(primary: np.ndarray, secondary: np.ndarray) -> np.ndarray:
-    """(3, 3) orthonormal frame with columns e1 ∥ primary, e2 in the primary–secondary plane."""
+def _frame(primary: np.ndarray, secondary: np.ndarray, zero: float) -> np.ndarray | None:
+    """(3, 3) orthonormal frame with columns e1 ∥ primary, e2 in the primary–secondary plane.
+
+    None where the directions span no plane: a bone shorter than ``zero``, or parallel bones.
+    """
+    if np.linalg.norm(primary) < zero or np.linalg.norm(secondary) < zero:
+        return None
     e1 = _unit(primary)
-    e2 = _unit(secondary - (secondary @ e1) * e1)
+    perp = secondary - (secondary @ e1) * e1
+    if np.linalg.norm(perp) < ZERO_DIR * np.linalg.norm(secondary):
+        return None
+    e2 = _unit(perp)
     return np.stack([e1, e2, np.cross(e1, e2)], axis=1)
 
 
@@ -141,15 +155,20 @@ class _Rest:
         self.parents = body.parents.tolist()
         self.pos = {n: bvh.names.index(p) for n, (p, r) in table.items()
                     if n in self.names and p in bvh.names and r in bvh.names}
+        # First (lowest-index) child of each BVH joint, −1 for none: chains are walked in O(length).
+        J = bvh.num_joints
+        first = np.full(J, J)
+        kids = np.flatnonzero(bvh.parents >= 0)
+        np.minimum.at(first, bvh.parents[kids], kids)
+        self.first_child = np.where(first < J, first, -1)
 
     def bvh_dir(self, name: str, target: str | tuple[str, str]) -> np.ndarray:
         a, b = (name, target) if isinstance(target, str) else target
         i, k = self.pos[a], self.pos[b]
         d = self.bvh_x[k] - self.bvh_x[i]
         while np.linalg.norm(d) < ZERO_BONE:  # e.g. Spine1 -> Neck: follow the first child chain
-            kids = self.bvh.children(k)
-            if kids:
-                k = kids[0]
+            if self.first_child[k] >= 0:
+                k = int(self.first_child[k])
                 d = self.bvh_x[k] - self.bvh_x[i]
                 continue
             ends = np.flatnonzero(self.bvh.end_site_parents == k)
@@ -176,13 +195,14 @@ def _alignment(rest: _Rest, j: int, align: np.ndarray) -> np.ndarray:
     name = rest.names[j]
     frame = _FRAME_JOINTS.get(name)
     if frame and all(n in rest.pos for d in frame for n in ((d,) if isinstance(d, str) else d)):
-        F_bvh = _frame(rest.bvh_dir(name, frame[0]), rest.bvh_dir(name, frame[1]))
-        F_body = _frame(rest.body_dir(name, frame[0]), rest.body_dir(name, frame[1]))
-        return F_bvh @ F_body.T
+        F_bvh = _frame(rest.bvh_dir(name, frame[0]), rest.bvh_dir(name, frame[1]), ZERO_BONE)
+        F_body = _frame(rest.body_dir(name, frame[0]), rest.body_dir(name, frame[1]), ZERO_BODY_BONE)
+        if F_bvh is not None and F_body is not None:  # else: degenerate rest bones, as for one child
+            return F_bvh @ F_body.T
     child = rest.first_mapped_descendant(j)
     if child is not None:
         d_bvh, d_body = rest.bvh_dir(name, child), rest.body_dir(name, child)
-        if np.linalg.norm(d_bvh) > ZERO_BONE and np.linalg.norm(d_body) > 1e-9:
+        if np.linalg.norm(d_bvh) > ZERO_BONE and np.linalg.norm(d_body) > ZERO_BODY_BONE:
             return _rotation_between(d_body, d_bvh)
     # A leaf (head, toes, hands): keep the nearest mapped ancestor's alignment.
     p = rest.parents[j]
@@ -191,13 +211,35 @@ def _alignment(rest: _Rest, j: int, align: np.ndarray) -> np.ndarray:
     return align[p] if p >= 0 else np.eye(3)
 
 
+def _check_sources(bvh: BvhMotion, body: SkinnedBody, rest: _Rest, variant: str) -> None:
+    """Refuse a BVH lacking a limb joint the body has; warn about other body joints left unmapped."""
+    table = BVH_VARIANTS[variant]
+    lost = [n for n in body.joint_names if n in table and n not in rest.pos]
+    core = [n for n in lost if n in CORE_JOINTS]
+    if core:
+        raise DataError(
+            f"{bvh.path or 'bvh'}: no BVH joint for body joint(s) "
+            + ", ".join(f"{n} ({'/'.join(dict.fromkeys(table[n]))})" for n in core)
+            + f" in {variant} naming; expected every limb joint, or the limb would stay frozen"
+        )
+    if lost:
+        log.warning("%s: body joint(s) %s get no BVH joint (%s naming) and keep their rest pose",
+                    bvh.path or "bvh", ", ".join(lost), variant)
+
+
 def build_retarget_map(bvh: BvhMotion, body: SkinnedBody, *, unit: float = CMU_UNIT,
                        variant: str = "auto", scale_to_body: bool = True) -> RetargetMap:
     """Joint correspondence, rest alignments and root scale of ``bvh`` onto ``body``.
 
+    A body joint named in the variant's table whose BVH joint is absent gets no source joint. For a
+    limb joint (``CORE_JOINTS``: hips, knees, ankles, shoulders, elbows, wrists) that is an error,
+    since the limb would stay frozen while the rest moves; any other such joint (spine, neck, head,
+    collars, feet, hands) keeps its rest pose relative to its parent, and a warning names it.
+
     Raises:
         BodyModelError: the body lacks the pelvis or any hip/knee pair (needed to scale the motion).
-        DataError: unknown variant, or the BVH matches no naming.
+        DataError: unknown variant, the BVH matches no naming, lacks a limb joint the body has, or
+            its legs have no length in the rest pose (all-zero OFFSETs).
     """
     if variant == "auto":
         variant = detect_variant(bvh)
@@ -210,12 +252,17 @@ def build_retarget_map(bvh: BvhMotion, body: SkinnedBody, *, unit: float = CMU_U
             f"body {body.hash}: no joint named 'pelvis' (or the BVH has no {table['pelvis'][0]!r}); "
             f"retargeting needs SMPL joint names, found {', '.join(body.joint_names[:6])}, ..."
         )
+    _check_sources(bvh, body, rest, variant)
     segs = [s for s in _LEG_SEGMENTS if s[0] in rest.pos and s[1] in rest.pos]
     if not segs:
         raise BodyModelError(f"body {body.hash}: no hip/knee joints (left_hip, left_knee, ...) "
                              "to scale the BVH root trajectory")
     leg_body = sum(np.linalg.norm(rest.body_dir(*s)) for s in segs)
     leg_bvh = sum(np.linalg.norm(rest.bvh_x[rest.pos[b]] - rest.bvh_x[rest.pos[a]]) for a, b in segs)
+    if scale_to_body and not (leg_bvh > ZERO_BONE and leg_body > ZERO_BODY_BONE):
+        raise DataError(f"{bvh.path or 'bvh'}: rest leg length (hip→knee→ankle) is {leg_bvh:g} BVH units, "
+                        f"{leg_body:g} m on the body; expected positive lengths to scale the root path "
+                        "(are the OFFSETs all zero?)")
     J = body.num_joints
     bvh_pos, bvh_rot = np.full(J, -1, dtype=np.int64), np.full(J, -1, dtype=np.int64)
     align = np.broadcast_to(np.eye(3), (J, 3, 3)).copy()
@@ -253,9 +300,18 @@ def retarget_bvh(bvh: BvhMotion, body: SkinnedBody, *, fps: float | None = None,
     Returns:
         MotionSequence with (T, J, 3) poses relative to the body's rest pose and (T, 3) transl such
         that the posed pelvis follows the scaled BVH pelvis (floor at the BVH's y = 0).
+
+    Raises:
+        DataError: the BVH is inconsistent, lacks a limb joint the body has (see
+            ``build_retarget_map``, which also warns about other unmapped joints), has zero-length
+            legs, or ``unit``/``fps`` is not a positive number or would resample out of bounds.
+        NonFiniteError: the BVH or the result holds NaN or Inf.
+        BodyModelError: the body lacks the SMPL joints retargeting needs.
     """
-    if not unit > 0:
-        raise DataError(f"{bvh.path or 'bvh'}: unit {unit} m per BVH unit; expected a positive number")
+    where = bvh.path or "bvh"
+    if not (unit > 0 and np.isfinite(unit)):
+        raise DataError(f"{where}: unit {unit} m per BVH unit; expected a positive number")
+    bvh.validate()
     m = build_retarget_map(bvh, body, unit=unit, variant=variant, scale_to_body=scale_to_body)
     W_bvh, x_bvh = bvh.world()  # (T, Jb, 3, 3), (T, Jb, 3)
     T, J = bvh.num_frames, body.num_joints
@@ -274,6 +330,9 @@ def retarget_bvh(bvh: BvhMotion, body: SkinnedBody, *, fps: float | None = None,
     transl = target - kin.joints[:, pelvis].numpy()
     if align_floor:
         transl[:, 1] += _floor_shift(body, m, kin.joints.numpy() + transl[:, None], x_bvh)
+    if not (np.isfinite(local).all() and np.isfinite(transl).all()):  # scipy would raise LinAlgError
+        raise NonFiniteError(f"{where}: retargeted rotations or root path hold NaN or Inf; expected "
+                             "finite values (BVH values too large?)")
     poses = Rotation.from_matrix(local.reshape(-1, 3, 3)).as_rotvec().reshape(T, J, 3)
     log.debug("retarget %s (%s): %d frames, scale %.4f m/unit", bvh.path, m.variant, T, m.scale)
     seq = MotionSequence(
@@ -281,7 +340,7 @@ def retarget_bvh(bvh: BvhMotion, body: SkinnedBody, *, fps: float | None = None,
         joint_names=tuple(body.joint_names), body_hash=body.hash,
         name=Path(bvh.path).stem if bvh.path else "bvh",
     )
-    return seq if fps is None or fps == seq.fps else resample_sequence(seq, fps)
+    return seq if fps is None or fps == seq.fps else resample_sequence(seq, fps, where=where)
 
 
 def _floor_shift(body: SkinnedBody, m: RetargetMap, x_body: np.ndarray, x_bvh: np.ndarray) -> float:
@@ -304,7 +363,7 @@ def local_from_world(W: np.ndarray, parents: list[int]) -> np.ndarray:
     return local
 
 
-def resample_sequence(seq: MotionSequence, fps: float) -> MotionSequence:
+def resample_sequence(seq: MotionSequence, fps: float, *, where: str = "motion") -> MotionSequence:
     """Resample to ``fps``: slerp of each joint's rotation, lerp of transl, over the same time span.
 
     Frames that fall on a source frame are copied exactly (120 -> 30 fps is every 4th frame).
@@ -312,16 +371,26 @@ def resample_sequence(seq: MotionSequence, fps: float) -> MotionSequence:
     Args:
         seq: a MotionSequence at ``seq.fps``.
         fps: the new frame rate, > 0.
+        where: the source named in error messages.
 
     Returns:
         MotionSequence of floor(duration · fps) + 1 frames, duration = (T − 1) / seq.fps.
+
+    Raises:
+        DataError: ``fps`` or ``seq.fps`` is not a positive number, or the result would hold more
+            than ``MAX_UPSAMPLE`` frames per source frame (checked before allocating).
     """
     if not (fps > 0 and np.isfinite(fps)):
-        raise DataError(f"fps is {fps}; expected a positive number")
+        raise DataError(f"{where}: fps is {fps}; expected a positive number")
+    if not (seq.fps > 0 and np.isfinite(seq.fps)):
+        raise DataError(f"{where}: field 'fps' is {seq.fps}; expected a positive number")
     poses = seq.poses.detach().cpu().numpy().astype(np.float64)
     transl = seq.transl.detach().cpu().numpy().astype(np.float64)
     T, J = poses.shape[:2]
     ratio = seq.fps / fps
+    if (T - 1) / MAX_UPSAMPLE > ratio * T:  # n − 1 > MAX_UPSAMPLE · T, not dividing by a tiny ratio
+        raise DataError(f"{where}: resampling {T} frames from {seq.fps:g} to {fps:g} fps; expected at "
+                        f"most {MAX_UPSAMPLE} output frames per source frame")
     n = int(np.floor((T - 1) / ratio + RESAMPLE_SNAP)) + 1
     s = np.arange(n) * ratio
     near = np.round(s)

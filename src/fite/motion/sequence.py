@@ -13,7 +13,9 @@ from torch import Tensor
 from fite._util.checks import check_finite, check_shape
 from fite._util.io import load_npz, save_npz
 from fite._util.tensors import dataclass_to
-from fite.errors import DataError, FiteError
+from fite.errors import DataError, FiteError, ShapeError
+
+FIELDS = ("poses", "transl", "fps", "joint_names", "body_hash", "name")  # "name" is optional
 
 
 @dataclass(frozen=True)
@@ -46,6 +48,11 @@ class MotionSequence:
     def validate(self, *, where: str = "motion") -> MotionSequence:
         dims = check_shape("poses", self.poses, "T J 3", where=where, kind="float")
         check_shape("transl", self.transl, "T 3", dims=dims, where=where, kind="float")
+        if dims["T"] < 1 or dims["J"] < 1:
+            raise ShapeError(
+                f"{where}: field 'poses' has shape {tuple(self.poses.shape)}; expected "
+                "(T, J, 3) with at least one frame and one joint"
+            )
         check_finite("poses", self.poses, where=where)
         check_finite("transl", self.transl, where=where)
         if len(self.joint_names) != dims["J"]:
@@ -89,25 +96,46 @@ class MotionSequence:
 
     @classmethod
     def load(cls, path: str | os.PathLike, *, body=None) -> MotionSequence:
-        """Read a sequence npz; with ``body`` given, refuse one made for another body."""
+        """Read a sequence npz; with ``body`` given, refuse one made for another body.
+
+        Raises:
+            DataError: the file is missing, not an npz, or a field is absent, of the wrong kind or
+                shape, or not finite; the message names the file and the field.
+        """
         path = Path(path)
-        z = load_npz(path)
-        missing = [k for k in ("poses", "transl", "fps", "joint_names", "body_hash") if k not in z]
+        z = load_npz(path, FIELDS)  # only these members are read; sizes bounded by the file
+        missing = [k for k in FIELDS[:-1] if k not in z]
         if missing:
             raise DataError(
                 f"{path}: missing field(s) {', '.join(missing)}; not a fite motion file"
             )
-        try:
-            seq = cls(
-                poses=torch.from_numpy(np.asarray(z["poses"], dtype=np.float64)),
-                transl=torch.from_numpy(np.asarray(z["transl"], dtype=np.float64)),
-                fps=float(z["fps"]),
-                joint_names=tuple(str(s) for s in np.atleast_1d(z["joint_names"])),
-                body_hash=str(z["body_hash"]),
-                name=str(z["name"]) if "name" in z else path.stem,
+        for key, kinds, what in (
+            ("poses", "iuf", "real numbers"),
+            ("transl", "iuf", "real numbers"),
+            ("fps", "iuf", "a real number"),
+            ("joint_names", "U", "strings"),
+            ("body_hash", "U", "a string"),
+            ("name", "U", "a string"),
+        ):
+            if key in z and z[key].dtype.kind not in kinds:
+                raise DataError(f"{path}: field {key!r} has dtype {z[key].dtype}; expected {what}")
+        for key in ("fps", "body_hash", "name"):
+            if key in z and z[key].ndim != 0:
+                raise DataError(
+                    f"{path}: field {key!r} has shape {z[key].shape}; expected a scalar ()"
+                )
+        if z["joint_names"].ndim != 1:
+            raise DataError(
+                f"{path}: field 'joint_names' has shape {z['joint_names'].shape}; expected (J,)"
             )
-        except (ValueError, TypeError) as e:
-            raise DataError(f"{path}: fields cannot be read as numbers ({e})") from e
+        seq = cls(
+            poses=torch.from_numpy(np.asarray(z["poses"], dtype=np.float64)),
+            transl=torch.from_numpy(np.asarray(z["transl"], dtype=np.float64)),
+            fps=float(z["fps"]),
+            joint_names=tuple(str(s) for s in z["joint_names"]),
+            body_hash=str(z["body_hash"]),
+            name=str(z["name"]) if "name" in z else path.stem,
+        )
         try:
             seq.validate(where=str(path))
         except FiteError as e:
