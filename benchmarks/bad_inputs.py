@@ -180,6 +180,15 @@ def _replace_line(prefix: str, new: str) -> Callable[[str], str]:
     return f
 
 
+def _drop_joints(names: tuple[str, ...]) -> Callable[[str], str]:
+    """Rename the joints so no naming variant knows them (the leg then has no source)."""
+    def f(text: str) -> str:
+        for k, n in enumerate(names):
+            text = text.replace(f"JOINT {n}\n", f"JOINT Unknown{k}\n")
+        return text
+    return f
+
+
 def _motion_rows(fn: Callable[[list[str]], list[str]]) -> Callable[[str], str]:
     def f(text: str) -> str:
         head, motion = text.split("MOTION", 1)
@@ -352,6 +361,7 @@ def _cases() -> list[Case]:
     add(C(g, "binary junk", _bvh(lambda t: "\x00\x01\x02\xff" * 100)))
     add(C(g, "unbalanced braces", _bvh(lambda t: t.replace("}", "", 3))))
     add(C(g, "no ROOT", _bvh(lambda t: t.replace("ROOT", "ROOTX", 1))))
+    add(C(g, "left leg joints missing", _bvh(_drop_joints(("LeftUpLeg", "LeftLeg", "LeftFoot", "LeftToeBase")))))
     add(C(g, "file missing", lambda d, fx: ["motion", str(d / "none.bvh"), "--body", str(fx.body_path),
                                             "--out", str(d / "o.npz")]))
     add(C(g, "a folder named .bvh", lambda d, fx: ((d / "x.bvh").mkdir(), ["motion", str(d / "x.bvh"), "--body",
