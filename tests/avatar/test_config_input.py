@@ -68,3 +68,34 @@ def test_config_files(tmp_path, text, match):
 def _written(path, text):
     path.write_text(text)
     return path
+
+
+# Property-based: any mapping or YAML text either gives a valid config or a ConfigError.
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+_KEYS = st.sampled_from(["epochs", "lr", "predeform", "up_mode", "nf", "novelty_low", "posmap_size", "bogus"])
+_VALUES = st.one_of(st.none(), st.booleans(), st.integers(-10**12, 10**12), st.floats(allow_nan=True, allow_subnormal=False),  # fite flushes denormals
+                    st.text(max_size=12), st.lists(st.integers(), max_size=3))
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.dictionaries(_KEYS, _VALUES, max_size=4))
+def test_any_mapping_is_a_config_or_a_config_error(blob):
+    try:
+        cfg = C.from_dict(blob, base=C.tiny())
+    except ConfigError:
+        return
+    assert cfg.validate() is cfg
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.text(max_size=200))
+def test_any_yaml_text_is_a_mapping_or_a_config_error(tmp_path_factory, text):
+    path = tmp_path_factory.mktemp("y") / "c.yaml"
+    path.write_bytes(text.encode("utf-8", "surrogatepass"))
+    try:
+        blob = C.read_yaml_mapping(path, "avatar settings")
+    except ConfigError:
+        return
+    assert isinstance(blob, dict)

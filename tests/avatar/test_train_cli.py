@@ -114,3 +114,31 @@ def test_resume_with_other_networks_is_a_one_line_error(tmp_path, tiny_subjects,
     assert cli.main(["train", str(run), "--resume", "--set", "nf=8", "--no-progress"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "does not fit the configured networks" in err[0], err
+
+
+def test_any_bytes_as_a_checkpoint_are_a_data_error(tmp_path):
+    """Random bytes, truncations and bit flips of a real checkpoint load or raise DataError only."""
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    good = tmp_path / "good.pt"
+    torch.save({"model": {"w": torch.zeros(3)}, "features": torch.zeros(1, 2, 3), "optimiser": {}, "step": 1,
+                "seed": 0, "torch_rng": torch.get_rng_state(), "data_order": torch.arange(3), "subjects": ["a"],
+                "config": "{}", "history": torch.zeros(0, 8)}, good)
+    data = good.read_bytes()
+    assert io.load_checkpoint(good)["step"] == 1
+
+    @settings(max_examples=150, deadline=None)
+    @given(st.one_of(st.binary(max_size=2000),
+                     st.integers(0, len(data)).map(lambda n: data[:n]),
+                     st.tuples(st.integers(0, len(data) - 1), st.integers(1, 255)).map(
+                         lambda t: data[:t[0]] + bytes([data[t[0]] ^ t[1]]) + data[t[0] + 1:])))
+    def check(blob: bytes) -> None:
+        path = tmp_path / "c.pt"
+        path.write_bytes(blob)
+        try:
+            io.load_checkpoint(path)
+        except DataError:
+            pass
+
+    check()
