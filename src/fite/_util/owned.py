@@ -71,6 +71,11 @@ def _write_manifest(root: Path, head: dict, paths: Iterable[str]) -> None:
         f.writelines(p + "\n" for p in sorted(set(paths)))
 
 
+def _own_leftover(name: str) -> bool:
+    """The lock, or the temp file of a manifest or sidecar write that a killed process never renamed."""
+    return name == LOCK or (name.startswith(f".{MANIFEST}.") and name.endswith(".tmp"))
+
+
 def check_writable(root: str | os.PathLike, kind: str, *, legacy_marker: str | None = None) -> str:
     """How fite may use ``root``: ``"new"`` (missing or empty), ``"owned"`` (fite's manifest of this
     ``kind``) or ``"legacy"`` (``legacy_marker`` present, made before manifests: resumable, nothing of it
@@ -78,8 +83,8 @@ def check_writable(root: str | os.PathLike, kind: str, *, legacy_marker: str | N
     root = Path(root)
     if root.exists() and not root.is_dir():
         raise ConfigError(f"{root}: exists and is not a folder; expected an output folder")
-    if not root.exists() or not any(p.name != LOCK for p in root.iterdir()):
-        return "new"
+    if not root.exists() or all(_own_leftover(p.name) for p in root.iterdir()):
+        return "new"  # a command killed before its first manifest was in place leaves only these
     if (root / MANIFEST).is_file():
         head, _ = _read_manifest(root)
         if head["kind"] != kind:
@@ -174,6 +179,9 @@ def owned_folder(root: str | os.PathLike, kind: str, *, legacy_marker: str | Non
     root.mkdir(parents=True, exist_ok=True)
     lock = _acquire(root)
     try:
+        for p in root.iterdir():  # ours, and no other fite process writes here while we hold the lock
+            if p.name != LOCK and _own_leftover(p.name):
+                p.unlink(missing_ok=True)
         head = {"kind": kind, "format": 1}
         paths = _read_manifest(root)[1] if state == "owned" else set()
         if state == "owned":
