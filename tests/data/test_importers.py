@@ -254,6 +254,17 @@ def test_resynth_with_params(tmp_path, smplx_file, rng, capsys):
 
 @pytest.mark.slow
 def test_resynth_fitted(tmp_path, smplx_file, rng, capsys):
+    # One thread: after another test has set torch's thread count to 1 and back, the fit's small
+    # batched solves ran > 4 min instead of 16-22 s (OpenMP threads spinning on 2 cores).
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        _resynth_fitted(tmp_path, smplx_file, rng, capsys)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _resynth_fitted(tmp_path, smplx_file, rng, capsys):
     truth, _ = _write_resynth(tmp_path / "src", smplx_file, rng, B=3)
     out = tmp_path / "rp"
     rc = _import(["resynth", str(tmp_path / "src"), "--smplx-model", str(smplx_file), "--out",
