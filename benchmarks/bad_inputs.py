@@ -86,23 +86,9 @@ class Fixtures:
             raise RuntimeError(f"fixture command fite {' '.join(argv)} failed: {err.getvalue()[-2000:]}")
 
     def _subject(self, root: Path, seed: int) -> Path:
-        from fite.data import ScanFrame, sample_surface, write_frame
-        from fite.testing import random_pose
+        from fite.testing import write_point_subject
 
-        root.mkdir(parents=True, exist_ok=True)
-        self.body.save(root / "body.npz")
-        rng = np.random.default_rng(seed)
-        f = self.body.faces.numpy()
-        for split, count in (("train", 4), ("test", 2)):
-            for i in range(count):
-                pose = self.body.tpose.clone() + random_pose(self.body.num_joints, scale=0.3, rng=rng).reshape(-1, 3)
-                pose[0] = 0.0
-                v = self.body.posed_vertices(pose).numpy()
-                s = sample_surface(v, f, 600, rng=rng)
-                write_frame(root / split / f"{i:04d}.npz",
-                            ScanFrame(pose.numpy(), np.zeros(3), scan_pc=s.points.astype(np.float32),
-                                      scan_n=s.normals.astype(np.float32)))
-        return root
+        return write_point_subject(root, self.body, seed=seed)
 
     def _scans(self, root: Path) -> Path:
         import trimesh
@@ -627,23 +613,9 @@ def _held_run(d: Path, fx: Fixtures) -> list[str]:
 
 
 def _template_fresh(d: Path, fx: Fixtures) -> list[str]:
-    from fite.data import ScanFrame, write_frame
-    from fite.skinning import SkinningConfig, solve_skinning_field
-    from fite.skinning.io import save_skinning_field
-    from fite.testing import random_pose, tiny_body
+    from fite.testing import tiny_body, write_template_subject
 
-    body = tiny_body()
-    s = d / "s"
-    s.mkdir()
-    body.save(s / "body.npz")
-    field = solve_skinning_field(body, SkinningConfig(resolution=32)).field
-    save_skinning_field(s / "fite" / "skinning.npz", field, body.posed_vertices(field.canonical_pose).numpy())
-    for k in range(2):
-        pose = random_pose(body.num_joints, scale=0.3, rng=np.random.default_rng(k)).numpy()
-        pose[0] = 0
-        write_frame(s / "train" / f"{k:05d}.npz", ScanFrame(pose=pose, transl=np.zeros(3),
-                                                           scan_v=body.posed_vertices(torch_from(pose)).numpy(),
-                                                           scan_f=body.faces.numpy()))
+    s = write_template_subject(d / "s", tiny_body(), frames=2)
     argv = ["template", str(s), "--preset", "tiny", "--steps", "2", "--no-progress", "--threads", "1"]
     from fite import cli
 
@@ -652,12 +624,6 @@ def _template_fresh(d: Path, fx: Fixtures) -> list[str]:
     _mine(s / "fite" / "template_run", "mine-notes.txt")
     _mine(s / "fite" / "template_run" / "checkpoints", "mine-best.pt")
     return argv + ["--fresh"]
-
-
-def torch_from(x: np.ndarray):
-    import torch
-
-    return torch.from_numpy(x)
 
 
 # ----------------------------------------------------------------------------------------------- run

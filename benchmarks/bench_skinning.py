@@ -26,7 +26,7 @@ from fite.skinning.surface import vertex_normals  # noqa: E402
 
 
 def off_surface_checks(body, field) -> dict[str, float]:
-    """Issue 5's off-surface checks on a solved field (worst case over the sampled points)."""
+    """The skinning field's off-surface checks on a solved field (worst case over the sampled points)."""
     pose = field.canonical_pose
     v = body.posed_vertices(pose).numpy()
     n = vertex_normals(v, body.faces.numpy())

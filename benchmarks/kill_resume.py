@@ -54,49 +54,16 @@ SYNTH_TINY = ["--poisson-depth", "6", "--points", "2000", "--views", "12", "--pi
 # --------------------------------------------------------------------------------- tiny inputs
 def _tiny_template_subject(root: Path) -> None:
     """``root/tsubj``: the 6-joint test body, its 32³ skinning field and 3 posed closed scans."""
-    import torch
+    from fite.testing import tiny_body, write_template_subject
 
-    from fite.data import ScanFrame, write_frame
-    from fite.skinning import SkinningConfig, solve_skinning_field
-    from fite.skinning.io import save_skinning_field
-    from fite.testing import random_pose, tiny_body
-
-    s = root / "tsubj"
-    s.mkdir(parents=True)
-    body = tiny_body()
-    body.save(s / "body.npz")
-    field = solve_skinning_field(body, SkinningConfig(resolution=32)).field
-    save_skinning_field(s / "fite" / "skinning.npz", field, body.posed_vertices(field.canonical_pose).numpy())
-    for k in range(3):
-        pose = random_pose(body.num_joints, scale=0.3, rng=np.random.default_rng(k)).numpy()
-        pose[0] = 0
-        v = body.posed_vertices(torch.from_numpy(pose)).numpy()
-        write_frame(s / "train" / f"{k:05d}.npz",
-                    ScanFrame(pose=pose, transl=np.array([0.0, 0.1, 0.0]), scan_v=v + [0, 0.1, 0],
-                              scan_f=body.faces.numpy(), name=f"{k:05d}"))
+    write_template_subject(root / "tsubj", tiny_body())
 
 
-def _point_subject(root: Path, body, *, seed: int, offset: float, num_train: int = 4,
-                   num_test: int = 2) -> Path:
-    """A stage-2 subject: ``body.npz`` and frames of 600 points sampled on the posed body (as the
-    avatar tests' ``make_subject``), pushed out by ``offset``."""
-    from fite.data import ScanFrame, sample_surface, write_frame
-    from fite.testing import random_pose
+def _point_subject(root: Path, body, *, seed: int, offset: float) -> Path:
+    """A stage-2 subject of 600-point frames, as the avatar tests make them."""
+    from fite.testing import write_point_subject
 
-    root.mkdir(parents=True)
-    body.save(root / "body.npz")
-    rng = np.random.default_rng(seed)
-    f = body.faces.numpy()
-    for split, count in (("train", num_train), ("test", num_test)):
-        for i in range(count):
-            pose = body.tpose.clone() + random_pose(body.num_joints, scale=0.3, rng=rng).reshape(-1, 3)
-            pose[0] = 0.0
-            s = sample_surface(body.posed_vertices(pose).numpy(), f, 600, rng=rng)
-            transl = rng.uniform(-0.2, 0.2, 3)
-            write_frame(root / split / f"{i:04d}.npz",
-                        ScanFrame(pose.numpy(), transl, scan_pc=(s.points + offset * s.normals + transl)
-                                  .astype(np.float32), scan_n=s.normals.astype(np.float32)))
-    return root
+    return write_point_subject(root, body, seed=seed, offset=offset)
 
 
 def _avatar_subjects(root: Path) -> None:

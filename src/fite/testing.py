@@ -142,3 +142,53 @@ def _tf_at(t) -> np.ndarray:
     m = np.eye(4)
     m[:3, 3] = t
     return m
+
+
+def write_point_subject(root, body: SkinnedBody, *, num_train: int = 4, num_test: int = 2, seed: int = 0,
+                        offset: float = 0.0, points: int = 600):
+    """A stage-2 subject folder: ``body.npz`` and frames of ``points`` surface samples of the body in
+    random poses (root unrotated, random translation), pushed out along the normals by ``offset``."""
+    from pathlib import Path
+
+    from fite.data import ScanFrame, sample_surface, write_frame
+
+    root = Path(root)
+    root.mkdir(parents=True, exist_ok=True)
+    body.save(root / "body.npz")
+    rng = np.random.default_rng(seed)
+    f = body.faces.numpy()
+    for split, count in (("train", num_train), ("test", num_test)):
+        for i in range(count):
+            pose = body.tpose.clone() + random_pose(body.num_joints, scale=0.3, rng=rng).reshape(-1, 3)
+            pose[0] = 0.0
+            s = sample_surface(body.posed_vertices(pose).numpy(), f, points, rng=rng)
+            transl = rng.uniform(-0.2, 0.2, 3)
+            pc = s.points + offset * s.normals + transl
+            write_frame(root / split / f"{i:04d}.npz",
+                        ScanFrame(pose.numpy(), transl, scan_pc=pc.astype(np.float32),
+                                  scan_n=s.normals.astype(np.float32)))
+    return root
+
+
+def write_template_subject(root, body: SkinnedBody, *, frames: int = 3, resolution: int = 32):
+    """A stage-1 subject folder: ``body.npz``, a ``resolution``³ skinning field and ``frames`` closed scans
+    (the body posed at random, lifted 0.1 m)."""
+    from pathlib import Path
+
+    from fite.data import ScanFrame, write_frame
+    from fite.skinning import SkinningConfig, solve_skinning_field
+    from fite.skinning.io import save_skinning_field
+
+    root = Path(root)
+    root.mkdir(parents=True, exist_ok=True)
+    body.save(root / "body.npz")
+    field = solve_skinning_field(body, SkinningConfig(resolution=resolution)).field
+    save_skinning_field(root / "fite" / "skinning.npz", field, body.posed_vertices(field.canonical_pose).numpy())
+    for k in range(frames):
+        pose = random_pose(body.num_joints, scale=0.3, rng=np.random.default_rng(k)).numpy()
+        pose[0] = 0
+        v = body.posed_vertices(torch.from_numpy(pose)).numpy()
+        write_frame(root / "train" / f"{k:05d}.npz",
+                    ScanFrame(pose=pose, transl=np.array([0.0, 0.1, 0.0]), scan_v=v + [0, 0.1, 0],
+                              scan_f=body.faces.numpy(), name=f"{k:05d}"))
+    return root

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import trimesh
+from fuzzing import mutated
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as npst
@@ -42,28 +43,6 @@ J = 6  # joints of the frames here (fite.testing.tiny_body's count)
 def scratch(tmp_path_factory) -> Path:
     """One folder per module: hypothesis reruns a test body many times, rewriting the same files."""
     return tmp_path_factory.mktemp("fuzz")
-
-
-@st.composite
-def mutated(draw, seeds: Callable[[], list[bytes]]) -> bytes:
-    """A seed with 1-4 edits: a byte changed, a slice cut, deleted or inserted, a size rewritten."""
-    b = bytearray(draw(st.sampled_from(seeds())))
-    for _ in range(draw(st.integers(1, 4))):
-        i = draw(st.integers(0, max(len(b) - 1, 0)))
-        kind = draw(st.sampled_from(("flip", "cut", "delete", "insert", "uint32")))
-        if kind == "flip" and b:
-            b[i] = draw(st.integers(0, 255))
-        elif kind == "cut":
-            del b[i:]
-        elif kind == "delete":
-            del b[i : i + draw(st.integers(1, 64))]
-        elif kind == "insert":
-            b[i:i] = draw(st.binary(min_size=1, max_size=16))
-        else:
-            b[i : i + 4] = struct.pack(
-                "<I", draw(st.sampled_from([0, 1, 255, 2**31 - 1, 2**32 - 2]))
-            )
-    return bytes(b)
 
 
 TOKENS = (

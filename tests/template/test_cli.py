@@ -6,30 +6,14 @@ import numpy as np
 import pytest
 import torch
 
-from fite.data import ScanFrame, write_frame
 from fite.errors import DataError
-from fite.skinning import SkinningConfig, solve_skinning_field
-from fite.skinning.io import save_skinning_field
 from fite.template.commands import HELP, add_arguments, run
-from fite.testing import random_pose
+from fite.testing import write_template_subject
 
 
 @pytest.fixture
 def tiny_subject(tmp_path, tiny):
-    root = tmp_path / "subj"
-    root.mkdir()
-    tiny.save(root / "body.npz")
-    field = solve_skinning_field(tiny, SkinningConfig(resolution=32)).field
-    v_c = tiny.posed_vertices(field.canonical_pose).numpy()
-    save_skinning_field(root / "fite" / "skinning.npz", field, v_c)
-    for k in range(3):
-        pose = random_pose(tiny.num_joints, scale=0.3, rng=np.random.default_rng(k)).numpy()
-        pose[0] = 0
-        v = tiny.posed_vertices(torch.from_numpy(pose)).numpy()
-        write_frame(root / "train" / f"{k:05d}.npz",
-                    ScanFrame(pose=pose, transl=np.array([0.0, 0.1, 0.0]), scan_v=v + [0, 0.1, 0],
-                              scan_f=tiny.faces.numpy(), name=f"{k:05d}"))
-    return root
+    return write_template_subject(tmp_path / "subj", tiny)
 
 
 def _main(argv):
