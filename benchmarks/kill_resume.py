@@ -631,11 +631,11 @@ class CaseReport:
 
 
 MANIFEST_TEMP = f".{MANIFEST}."
-"""How the temp files of fite's manifest and its sidecar begin (``..fite-owned.<random>.tmp``)."""
+"""How the temp files of fite's manifest and its sidecar begin (``..fite-owned.fite-<host>-<pid>-<random>.tmp``)."""
 
 
 def temp_file_appeared(case: Case, *, manifest: bool | None = None) -> Callable[[Path], bool]:
-    """A trigger: an atomic write's temp file (``.<name>.<random>.tmp``) exists under the outputs,
+    """A trigger: an atomic write's temp file (``.<name>.fite-<host>-<pid>-<random>.tmp``) exists under the outputs,
     i.e. the process is inside a write; ``manifest`` True/False: only fite's manifest writes / only the
     others (checkpoints, frames, fields...)."""
     def wanted(n: str) -> bool:

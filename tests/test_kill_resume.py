@@ -105,22 +105,18 @@ def test_a_kill_inside_the_first_manifest_write_does_not_shut_the_folder(tmp_pat
 @pytest.mark.parametrize("name", list(kr.CASES))
 def test_every_command_survives_random_kills(tmp_path, name):
     """3 SIGKILLs at random points of the command's reference wall time; every resume is bitwise and
-    leaves no lock or sidecar. A kill that lands inside an atomic write leaves that write's temp file
-    (the xfail test below), so those are left out here."""
+    leaves no lock, sidecar or temp file."""
     report = kr.run_case(kr.CASES[name], tmp_path, kills=3, seed=1)
     for t in report.trials:
         assert t.resumed_ok, t
-        failures = [f for f in t.comparison.failures if not (f.startswith("left behind: ") and f.endswith(".tmp"))]
-        assert failures == [] and t.comparison.max_diff == 0.0, failures
+        assert t.comparison.failures == [] and t.comparison.max_diff == 0.0, t.comparison.failures
         assert t.comparison.compared >= 1
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="a SIGKILL inside atomic_write leaves its .<name>.<random>.tmp file, "
-                                       "and no later run removes it")
 def test_a_kill_inside_a_checkpoint_write_leaves_no_temp_file(tmp_path):
-    """Killed between ``mkstemp`` and the rename of a checkpoint write: the resume is bitwise, but the
-    ``.step-….pt.<random>.tmp`` stays (documents the gap; strict, so a fix makes it fail here)."""
+    """Killed between ``mkstemp`` and the rename of a checkpoint write: the resume is bitwise and the
+    rewrite of that checkpoint removes the dead writer's ``.step-….pt.fite-<host>-<pid>-….tmp``."""
     case = kr.template_case(steps=12)
     kr.prepare_case(case, tmp_path)
     with ThreadPoolExecutor(1) as pool:

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import os
 import stat
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -20,6 +22,56 @@ def test_atomic_write_keeps_old_file_on_error(tmp_path):
         raise RuntimeError("boom")
     assert p.read_text() == "old"
     assert [x.name for x in tmp_path.iterdir()] == ["a.txt"]
+
+
+def _temp_of(tmp_path, name: str, pid: int, host: str | None = None) -> str:
+    """The temp-file name ``atomic_write`` gives a write of ``name`` by process ``pid``."""
+    from fite._util import io as fio
+
+    return f".{name}.fite-{host or fio._HOST_TAG}-{pid}-k2j4x9qa.tmp"
+
+
+def _dead_pid() -> int:
+    p = subprocess.Popen([sys.executable, "-c", "pass"])
+    p.wait()
+    return p.pid
+
+
+def test_a_killed_writers_temp_file_is_removed_by_the_next_write(tmp_path):
+    """A writer SIGKILLed between creating its temp file and the rename leaves ``.<name>.fite-<host>-
+    <pid>-<random>.tmp``; the next write of that file removes it. A live writer's temp (this process),
+    another host's, another file's and a file the user named alike stay."""
+    dead = _dead_pid()
+    names = {"stale": _temp_of(tmp_path, "a.npz", dead), "live": _temp_of(tmp_path, "a.npz", os.getpid()),
+             "other_host": _temp_of(tmp_path, "a.npz", dead, host="0badc0de"),
+             "other_file": _temp_of(tmp_path, "b.npz", dead), "user": ".a.npz.mine.tmp"}
+    for n in names.values():
+        (tmp_path / n).write_text("partial")
+    save_npz(tmp_path / "a.npz", {"x": np.arange(3)})
+    left = {p.name for p in tmp_path.iterdir()}
+    assert left == {"a.npz", *names.values()} - {names["stale"]}
+    with atomic_write(tmp_path / "a.npz") as f:  # this write's own temp names its writer
+        (mine,) = [p.name for p in tmp_path.iterdir() if p.name.startswith(".a.npz.fite-") and
+                   f"-{os.getpid()}-" in p.name and p.name != names["live"]]
+        f.write(b"x")
+    assert not (tmp_path / mine).exists()
+
+
+def test_owned_folder_removes_dead_writers_temps_below_it(tmp_path):
+    from fite._util.owned import owned_folder
+
+    root = tmp_path / "run"
+    with owned_folder(root, "thing"):
+        (root / "sub").mkdir()
+        (root / "sub" / "x.npz").write_text("done")
+    dead = _dead_pid()
+    stale = root / "sub" / _temp_of(tmp_path, "y.npz", dead)
+    live = root / "sub" / _temp_of(tmp_path, "y.npz", os.getpid())
+    stale.write_text("partial")
+    live.write_text("partial")
+    with owned_folder(root, "thing") as state:
+        assert state == "owned"
+    assert not stale.exists() and live.exists() and (root / "sub" / "x.npz").read_text() == "done"
 
 
 def test_atomic_write_permissions_follow_umask(tmp_path):

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch
 
+from fite._util.owned import owned_folder, recorded
 from fite.avatar import animate_command, fit_command, io, train_command
 from fite.avatar.config import tiny
 from fite.avatar.train import load_frames, train_avatar
@@ -73,6 +74,23 @@ def test_cli_train_animate_fit_end_to_end(tmp_path, tiny_subjects, subject_facto
     assert (run / "fits" / "c" / "features.pt").is_file()
     assert _run(animate_command, [str(run), "--subject", "c", "--out", str(tmp_path / "c"),
                                   "--no-progress", "--no-gif"]) == 0
+    assert {"fits/c/features.pt", "fits/c/fit.json"} <= recorded(run)  # fit recorded its files
+
+    from fite.avatar import evaluate_command
+    from fite.avatar.commands import RUN_KIND
+    from fite.errors import ConfigError
+
+    fit_argv = [str(run), "--subject", str(new), "--scan", str(new / "train" / "0000.npz"), "--stand-in",
+                "--no-progress", "--no-animate", "--iterations", "1"]
+    with owned_folder(run, RUN_KIND):  # another fite process holds the run: every writer into it refuses
+        for mod, argv in ((fit_command, fit_argv),
+                          (animate_command, [str(run), "--subject", "a", "--no-progress", "--no-gif"]),
+                          (evaluate_command, [str(run), "--frames", "1", "--no-progress"])):
+            with pytest.raises(ConfigError, match="in use by another fite process"):
+                _run(mod, argv)
+        # an animation written outside the run does not need the run's lock
+        assert _run(animate_command, [str(run), "--subject", "a", "--out", str(tmp_path / "elsewhere"),
+                                      "--no-progress", "--no-gif", "--frames", "1"]) == 0
 
 
 def test_mismatched_template_is_refused(tmp_path, tiny_subjects):
@@ -85,7 +103,7 @@ def test_mismatched_template_is_refused(tmp_path, tiny_subjects):
 
 
 def test_two_trainings_on_one_run_folder(tmp_path, tiny_subjects):
-    from fite._util.owned import LOCK, owned_folder
+    from fite._util.owned import LOCK
     from fite.avatar.commands import RUN_KIND
     from fite.errors import ConfigError
 

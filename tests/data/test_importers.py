@@ -377,11 +377,15 @@ def test_scans_joint_mismatch_and_failed_frame(tmp_path, scan_folder, tiny, caps
     assert [p.stem for p in Subject(out).frame_paths("train")] == ["frame0", "frame1"]
     info = Subject(out).info
     assert info["complete"] is False and "frame2.json" in info["error"]
+    assert set(info["frames"]) == {"frame0", "frame1"} and "frame2" not in info["frames"]
     (src / "frame2.json").unlink()
     (src / "frame2.npz").write_bytes((src / "frame0.npz").read_bytes())
     assert _import(argv + ["--resume"]) == 0
     assert "(2 kept from an earlier run)" in capsys.readouterr().out
-    assert Subject(out).info["complete"] is True
+    resumed = Subject(out).info
+    assert resumed["complete"] is True and "resume" not in resumed["settings"]
+    for name in ("frame0", "frame1"):  # the kept frames keep their facts from the first run
+        assert resumed["frames"][name] == info["frames"][name] and "body_to_scan_mm" in resumed["frames"][name]
 
 
 def test_scans_missing_pose_file(tmp_path, scan_folder, capsys):

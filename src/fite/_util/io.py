@@ -3,9 +3,13 @@
 from __future__ import annotations
 
 import contextlib
+import glob
 import io
+import json
 import math
 import os
+import re
+import socket
 import struct
 import tempfile
 import tokenize
@@ -45,9 +49,64 @@ _READ_ERRORS = (
 )
 
 
+_HOST_TAG = f"{zlib.crc32(socket.gethostname().encode()):08x}"
+"""This host, as it appears in temp-file names (a hash: host names may hold any character)."""
+_TEMP_RE = re.compile(r"\.fite-(?P<host>[0-9a-f]{8})-(?P<pid>[0-9]+)-[A-Za-z0-9_]+\.tmp$")
+
+
+def pid_alive(pid: int) -> bool:
+    """Whether a process with ``pid`` runs on this host (one owned by another user counts)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    except (OverflowError, ValueError):
+        return False
+    return True
+
+
+def _temp_prefix(name: str) -> str:
+    """``.<name>.fite-<host>-<pid>-``: a temp file names its writer, so a dead writer's can be removed."""
+    return f".{name}.fite-{_HOST_TAG}-{os.getpid()}-"
+
+
+def _is_stale_temp(name: str) -> bool:
+    m = _TEMP_RE.search(name)
+    return bool(m and name.startswith(".") and m["host"] == _HOST_TAG and not pid_alive(int(m["pid"])))
+
+
+def remove_stale_temps(folder: str | os.PathLike, *, target: str | None = None, recursive: bool = False) -> list[Path]:
+    """Delete the temp files that :func:`atomic_write` calls of processes that died before renaming
+    them (SIGKILL, power loss); a live writer's, and other hosts', are left alone.
+
+    Args:
+        folder: where to look.
+        target: only temps of this file name (None: of any name).
+        recursive: look in the subfolders too.
+
+    Returns:
+        The removed paths.
+    """
+    folder = Path(folder)
+    pattern = f".{glob.escape(target)}.fite-*.tmp" if target is not None else ".*.fite-*.tmp"
+    removed = []
+    for p in (folder.rglob(pattern) if recursive else folder.glob(pattern)):
+        if _is_stale_temp(p.name):
+            with contextlib.suppress(FileNotFoundError, IsADirectoryError, PermissionError):
+                p.unlink()
+                removed.append(p)
+    return removed
+
+
 @contextlib.contextmanager
 def atomic_write(path: str | os.PathLike, mode: str = "wb") -> Iterator[io.IOBase]:
-    """Open a temporary file beside ``path``; rename it over ``path`` only if the block succeeds."""
+    """Open a temporary file beside ``path``; rename it over ``path`` only if the block succeeds.
+
+    The temp file (``.<name>.fite-<host>-<pid>-<random>.tmp``) is removed when the block raises; one
+    left by a writer that was killed is removed by the next write of the same ``path``.
+    """
     path = Path(path)
     if path.is_dir():
         raise DataError(f"{path}: is a folder; expected a file path to write")
@@ -55,7 +114,8 @@ def atomic_write(path: str | os.PathLike, mode: str = "wb") -> Iterator[io.IOBas
     if blocking is not None:
         raise DataError(f"{blocking}: is a file, not a folder; cannot write {path} inside it")
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    remove_stale_temps(path.parent, target=path.name)
+    fd, tmp = tempfile.mkstemp(prefix=_temp_prefix(path.name), suffix=".tmp", dir=path.parent)
     os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600 files; give the usual permissions
     try:
         with os.fdopen(fd, mode) as f:
@@ -67,6 +127,24 @@ def atomic_write(path: str | os.PathLike, mode: str = "wb") -> Iterator[io.IOBas
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
         raise
+
+
+def truncate_log(path: str | os.PathLike, step: int) -> None:
+    """Keep the lines of a ``log.jsonl`` whose ``step`` is at most ``step``: a run resumed from the
+    checkpoint of that step rewrites the later ones. A line cut short by a killed writer is dropped."""
+    path = Path(path)
+    if not path.is_file():
+        return
+    keep = []
+    for line in path.read_text(encoding="utf-8", errors="replace").splitlines():
+        try:
+            record = json.loads(line)
+        except ValueError:
+            continue
+        if isinstance(record, dict) and isinstance(record.get("step"), int) and record["step"] <= step:
+            keep.append(line + "\n")
+    with atomic_write(path, "w") as f:
+        f.write("".join(keep))
 
 
 def save_npz(

@@ -7,7 +7,8 @@ marker file an older fite left, whose files are then never deleted), takes ``.fi
 pid and host; a lock whose process is gone is taken over), and records in ``.fite-owned`` every path
 that appeared during the block. The set of paths present at the start is kept in a sidecar until the
 block ends, so a command killed half-way has its files recorded by the next command on the folder.
-:func:`remove_owned` deletes exactly the recorded files (and the recorded folders left empty).
+:func:`remove_owned` deletes exactly the recorded files (and the recorded folders left empty). Taking a
+folder also removes the temp files of writers that died before renaming them.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ import socket
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 
-from fite._util.io import atomic_write
+from fite._util.io import atomic_write, pid_alive, remove_stale_temps
 from fite.errors import ConfigError, DataError
 
 __all__ = ["MANIFEST", "LOCK", "INHERIT_ENV", "owned_folder", "remove_owned", "recorded", "check_writable",
@@ -95,16 +96,6 @@ def check_writable(root: str | os.PathLike, kind: str, *, legacy_marker: str | N
     raise ConfigError(f"{root}: holds files fite did not write (no {MANIFEST}); choose another --out or empty it")
 
 
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
 def _acquire(root: Path) -> Path:
     """Create ``root/.fite-lock`` exclusively; a stale lock (dead pid on this host) is replaced."""
     lock = root / LOCK
@@ -118,7 +109,7 @@ def _acquire(root: Path) -> Path:
                 pid, host = int(owner["pid"]), str(owner["host"])
             except (OSError, ValueError, KeyError, TypeError):
                 pid, host = -1, me["host"]  # unreadable: a writer died between create and write
-            if host == me["host"] and (pid < 0 or not _pid_alive(pid)):
+            if host == me["host"] and (pid < 0 or not pid_alive(pid)):
                 with contextlib.suppress(FileNotFoundError):
                     lock.unlink()
                 continue
@@ -182,6 +173,7 @@ def owned_folder(root: str | os.PathLike, kind: str, *, legacy_marker: str | Non
         for p in root.iterdir():  # ours, and no other fite process writes here while we hold the lock
             if p.name != LOCK and _own_leftover(p.name):
                 p.unlink(missing_ok=True)
+        remove_stale_temps(root, recursive=True)  # writes a killed command never renamed
         head = {"kind": kind, "format": 1}
         paths = _read_manifest(root)[1] if state == "owned" else set()
         if state == "owned":

@@ -8,6 +8,7 @@ stand-in templates were used, so ``animate`` and ``fit`` rebuild exactly what wa
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import time
@@ -29,6 +30,20 @@ from fite.data import NEEDS, Subject, read_frame
 from fite.errors import ConfigError, DataError
 
 RUN_KIND = "avatar run"
+
+
+@contextlib.contextmanager
+def holding_run(run_dir: str | Path, out: str | Path | None = None):
+    """Lock a trained run folder (and record what is written) while a command writes into it, so a
+    second process on it refuses; an ``out`` outside the run, or a folder that is not a run (the
+    command's own loading then says why), is used without the lock."""
+    run_dir = Path(run_dir)
+    outside = out is not None and not Path(out).resolve().is_relative_to(run_dir.resolve())
+    if outside or not (run_dir / "config.yaml").is_file():
+        yield
+        return
+    with owned_folder(run_dir, RUN_KIND, legacy_marker="config.yaml"):
+        yield
 
 log = logging.getLogger(__name__)
 
@@ -278,8 +293,9 @@ def animate_run(args) -> int:
     poses, transl, fps = _motion(args.motion, subj, args.frames)
     out = args.out or run_dir / "outputs" / f"animate-{args.subject}"
     t0 = time.perf_counter()
-    paths = animate_sequence(model, g, sd, poses, transl, out, meshes=args.meshes,
-                             gif=not args.no_gif, fps=min(fps, 30.0), progress=not args.no_progress)
+    with holding_run(run_dir, out):
+        paths = animate_sequence(model, g, sd, poses, transl, out, meshes=args.meshes,
+                                 gif=not args.no_gif, fps=min(fps, 30.0), progress=not args.no_progress)
     secs = time.perf_counter() - t0
     print(f"fite animate: {len(paths)} frames of {args.subject} in {secs:.1f} s -> {out}")
     return 0
@@ -302,6 +318,12 @@ def fit_add_arguments(p: argparse.ArgumentParser) -> None:
 def fit_run(args) -> int:
     run_dir = Path(args.run)
     cfg, extra, model, feats, datas = load_run(run_dir)
+    with holding_run(run_dir):
+        return _fit(args, run_dir, cfg, extra, model, feats, datas)
+
+
+def _fit(args, run_dir: Path, cfg: C.AvatarConfig, extra: dict, model: AvatarModel, feats: torch.Tensor,
+         datas: list[SubjectData]) -> int:
     path = Path(args.subject)
     if not path.is_dir():
         path = Path("data") / args.subject

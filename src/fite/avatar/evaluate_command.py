@@ -38,16 +38,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Evaluate, print the markdown table and the written paths; 0 on success."""
+    from fite.avatar.commands import holding_run
     from fite.avatar.evaluate import evaluate_run
 
     if args.threads:
         torch.set_num_threads(args.threads)
     t0 = time.perf_counter()
-    res = evaluate_run(args.run, split=args.split, max_frames=args.frames,
-                       poisson_depth=args.poisson_depth, num_samples=args.samples, out_dir=args.out,
-                       seed=args.seed, views=[v for v in args.views.split(",") if v.strip()],
-                       minimal_body=args.minimal_body, progress=not args.no_progress,
-                       overrides=args.set)
+    with holding_run(args.run, args.out if args.out is not None else Path(args.run) / "report"):
+        res = evaluate_run(args.run, split=args.split, max_frames=args.frames,
+                           poisson_depth=args.poisson_depth, num_samples=args.samples, out_dir=args.out,
+                           seed=args.seed, views=[v for v in args.views.split(",") if v.strip()],
+                           minimal_body=args.minimal_body, progress=not args.no_progress,
+                           overrides=args.set)
     n = sum(len(s.frames) for s in res.subjects)
     skipped = f", {res.skipped} skipped (Poisson mesh failed)" if res.skipped else ""
     ratios = ", ".join(f"{s.name} {s.mean('chamfer') / s.mean('chamfer_base'):.2f}×" for s in res.subjects)

@@ -20,6 +20,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from fite._util.io import truncate_log
 from fite.avatar import io
 from fite.avatar.config import AvatarConfig
 from fite.avatar.losses import avatar_losses
@@ -132,15 +133,6 @@ def restore_state(state: TrainState, blob: dict) -> Tensor:
     return blob["data_order"]
 
 
-def _truncate_log(path: Path, step: int) -> None:
-    """Drop log lines written after the checkpoint a run resumes from."""
-    if not path.is_file():
-        return
-    keep = [ln for ln in path.read_text().splitlines() if ln and json.loads(ln)["step"] <= step]
-    with io.atomic_write(path, "w") as f:
-        f.write("".join(ln + "\n" for ln in keep))
-
-
 def train_avatar(
     subjects: Sequence[SubjectData],
     frames: Sequence[TrainFrame],
@@ -189,7 +181,7 @@ def train_avatar(
             order = restore_state(state, blob)
         except (KeyError, RuntimeError, TypeError, ValueError) as e:
             raise io.checkpoint_mismatch(ckpt, e) from e
-        _truncate_log(log_path, state.step)
+        truncate_log(log_path, state.step)
         log.info("resumed from %s (step %d of %d)", ckpt, state.step, total)
     elif log_path.exists():
         log_path.unlink()

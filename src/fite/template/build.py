@@ -11,6 +11,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from fite._util.io import truncate_log
 from fite.body import SkinnedBody, axis_angle_to_matrix, geodesic_angle
 from fite.data import OccupancyQuery, ScanFrame
 from fite.skinning import SkinningField
@@ -115,6 +116,7 @@ def build_template(
     if ckpt is not None:
         tr.load_checkpoint(ckpt, state)
         log.info("resumed from %s (step %d)", ckpt, state.step)
+    truncate_log(Path(out_dir) / "log.jsonl", state.step if ckpt is not None else -1)  # lines after it
     hs = None
     if hands is not None:
         hs = hand_samples(body, cp, hands, cfg,

@@ -118,10 +118,17 @@ def test_synth_workers_and_extrapolation(tmp_path):
     info = json.loads((tmp_path / "s" / "subject.json").read_text())["settings"]
     assert info["split"]["kind"] == "extrapolation" and info["test_motion"]["name"]
     assert check_subject(tmp_path / "s").ok
+    full = json.loads((tmp_path / "s" / "subject.json").read_text())
+    frames = {f"{q.parent.name}/{q.stem}" for sp in ("train", "test") for q in (tmp_path / "s" / sp).glob("*.npz")}
+    assert len(frames) == 3 and set(full["quality"]) == frames
+    # a run killed after its frames landed but before subject.json was updated: the resume finds each
+    # frame's measurements beside it
+    (tmp_path / "s" / "subject.json").write_text(json.dumps({k: v for k, v in full.items() if k != "quality"}))
     again = generate_subject(tmp_path / "s", outfit_spec="tights", motion="walk", seconds=1, fps=10, frames=2,
                              split="extrapolation", test_motion="squat", test_frames=1, scanner=scanner,
                              workers=2, preview=False)
     assert again.skipped == 3 and sum(again.written.values()) == 0
+    assert json.loads((tmp_path / "s" / "subject.json").read_text())["quality"] == full["quality"]
 
 
 def test_cli_bad_input_is_one_line_error(tmp_path):

@@ -247,6 +247,15 @@ def frame_rng(settings: ImportSettings, name: str) -> np.random.Generator:
 
 
 # --------------------------------------------------------------------------- the writer
+def _previous_records(out: Path) -> dict:
+    """The per-frame records of an earlier (possibly killed) import into ``out``."""
+    try:
+        frames = json.loads((out / INFO_FILE).read_text(encoding="utf-8")).get("frames", {})
+    except (OSError, ValueError, AttributeError):
+        return {}
+    return frames if isinstance(frames, dict) else {}
+
+
 def _check_existing(out: Path, settings: ImportSettings) -> None:
     """An output that already holds frames needs --resume (continue) or --overwrite (start over)."""
     existing = [p for s in SPLITS for p in (out / s).glob("*.npz")] if out.is_dir() else []
@@ -303,10 +312,13 @@ def write_subject(
     _check_existing(out, settings)
     with owned_folder(out, IMPORT_KIND, legacy_marker=INFO_FILE, fresh=settings.overwrite):
         mine = recorded(out)
-        body.save(out / "body.npz")
         subject = Subject(out)
+        previous = _previous_records(out) if settings.resume else {}
+        body.save(out / "body.npz")
+        run_flags = ("resume", "overwrite")  # how this run was started, not what the subject is
         info = {
-            "source": source, "settings": asdict(settings), "split": asdict(split),
+            "source": source, "settings": {k: v for k, v in asdict(settings).items() if k not in run_flags},
+            "split": asdict(split),
             "body_hash": body.hash, "num_points": settings.num_points, "complete": False,
             **(extra or {}),
         }
@@ -326,7 +338,9 @@ def write_subject(
             if settings.resume and dest.is_file():
                 skipped += 1
                 splits[s].append(src.name)
-                records[src.name] = {"source": str(src.path), "split": s, "resumed": True}
+                before = previous.get(src.name)
+                same = isinstance(before, dict) and before.get("source") == str(src.path) and before.get("split") == s
+                records[src.name] = before if same else {"source": str(src.path), "split": s, "resumed": True}
                 continue
             try:
                 frame, record = make_frame(src, frame_rng(settings, src.name))
@@ -335,8 +349,14 @@ def write_subject(
                     pc, n = sample_points(frame.scan_v, frame.scan_f, settings, frame_rng(settings, src.name))
                     frame = ScanFrame(frame.pose, frame.transl, frame.scan_v, frame.scan_f, pc, n)
                 dist = body_to_scan_mm(body, frame)
+                records[src.name] = {"source": str(src.path), "split": s, "body_to_scan_mm": round(dist, 3),
+                                     "scan_vertices": int(len(frame.scan_v)), **record}
+                # the record lands before the frame: a killed import's resume finds every frame's facts
+                info.update(frames=records, splits={**splits, s: [*splits[s], src.name]})
+                subject.write_info(json_ready(info))
                 write_frame(dest, frame)
             except Exception as e:
+                records.pop(src.name, None)
                 info.update(frames=records, splits=splits, error=str(_frame_error(e, src)))
                 subject.write_info(json_ready(info))
                 raise _frame_error(e, src) from e
@@ -344,8 +364,6 @@ def write_subject(
                 log.warning("%s: the posed body lies %.0f mm (mean) from the scan; check pose/transl",
                             src.path, dist)
             closed += bool(record.get("closed_by_poisson"))
-            records[src.name] = {"source": str(src.path), "split": s, "body_to_scan_mm": round(dist, 3),
-                                 "scan_vertices": int(len(frame.scan_v)), **record}
             splits[s].append(src.name)
         left_out = [src.name for src, s in zip(frames, assigned, strict=True) if s is None]
         info.update(frames=records, splits=splits, left_out=left_out, complete=True)

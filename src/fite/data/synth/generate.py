@@ -38,7 +38,7 @@ import numpy as np
 import torch
 
 from fite import __version__
-from fite._util.io import load_npz, save_npz
+from fite._util.io import atomic_write, load_npz, save_npz
 from fite._util.owned import owned_folder
 from fite._util.workers import die_with_parent
 from fite.data.frame import ScanFrame, write_frame
@@ -264,17 +264,40 @@ def _run_job(job: dict) -> dict:
         for i, (v, f) in enumerate(garments):
             arrays[f"garment{i}_v"], arrays[f"garment{i}_f"] = v, f
         save_npz(path, arrays)
+        quality = {}
     else:
+        quality = {}
+        if job["measure"]:  # before the frame, so a frame on disk always has its measurements beside it
+            quality = frame_quality(body, pose, transl, garments, full, result, segments=gap_segments(body, outfit))
+            with atomic_write(_quality_path(path), "w") as f:
+                json.dump(quality, f, sort_keys=True)
+        t2 = time.perf_counter()
         write_frame(path, ScanFrame(pose, transl, result.scan_v, result.scan_f, result.scan_pc, result.scan_n))
     t3 = time.perf_counter()
-    quality = {}
-    if job["measure"] and job["kind"] == "frame":
-        quality = frame_quality(body, pose, transl, garments, full, result, segments=gap_segments(body, outfit))
     timings = {"posing": t1 - t0, **result.timings, "writing": t3 - t2}
     return {"key": job["key"], "timings": timings, "quality": quality, "num_raw_points": result.num_raw_points}
 
 
 # ----------------------------------------------------------------------------------------- driver
+def _quality_path(frame: Path) -> Path:
+    """``<subject>/fite/quality/<split>/<name>.json``: a frame's measurements, written before the frame."""
+    return frame.parent.parent / "fite" / "quality" / frame.parent.name / f"{frame.stem}.json"
+
+
+def _recorded_quality(out: Path, jobs) -> dict[str, dict]:
+    """The measurements of every job's frame that is on disk (this run's and earlier, killed ones')."""
+    quality = {}
+    for sp, name, *_ in jobs:
+        frame = out / sp / f"{name}.npz"
+        q = _quality_path(frame)
+        if frame.is_file() and q.is_file():
+            try:
+                quality[f"{sp}/{name}"] = json.loads(q.read_text(encoding="utf-8"))
+            except (OSError, ValueError):
+                continue  # unreadable: the measurement is missing, the frame is not
+    return quality
+
+
 def _settings_record(phenotype, outfit_spec, seq, test_seq, split, every, scanner, deform, seed, jobs) -> dict:
     def motion_info(s):
         return None if s is None else {"name": s.name, "fps": s.fps, "num_frames": s.num_frames}
@@ -429,7 +452,7 @@ def generate_subject(out_dir: str | os.PathLike, *, phenotype: dict | None = Non
         written = {s: sum(r["key"].startswith(s + "/") for r in frames_done) for s in SPLITS}
         if not any(sp == "extrapolation" for sp, *_ in jobs):  # an optional split: listed only when made
             written.pop("extrapolation")
-        quality = {r["key"]: r["quality"] for r in frames_done if r["quality"]}
+        quality = {**_recorded_quality(out, jobs), **{r["key"]: r["quality"] for r in frames_done if r["quality"]}}
         info = Subject(out).info
         info.setdefault("quality", {}).update(quality)
         info["timings_last_run"] = {"frames": len(frames_done), "seconds": timings}
