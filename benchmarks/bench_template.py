@@ -65,7 +65,7 @@ def main() -> None:
     cp = field.canonical_pose.double()
     hands = hand_regions(body, cp, cfg)
     cond = pose_condition(torch.stack([f.pose for f in tf])).float()
-    model = OccupancyNetwork(body.num_joints, cfg, centre=field.centre.float())
+    model = OccupancyNetwork(body.num_joints, cfg, centre=field.centre.float(), side=field.side)
     precision = resolve_precision(cfg.train_precision)
     model.hidden_bf16 = precision == "bfloat16"
     print(f"training precision {precision}")

@@ -48,6 +48,9 @@ class SynthSettings:
     test_motion: str = "squat"
     """Procedural motion of the extrapolation test frames (never seen in training)."""
     test_frames: int = 4
+    test_keep: int | None = None
+    """Scan only this many frames of each test set (``fite synth --test-keep``): the evenly spaced ones
+    that the evaluation's ``frames`` measures, so no test frame is scanned that nothing reads."""
     calibration: int = 0
     """Training frames held in the a-pose calibration pose (``fite synth --calibration N``): with 4,
     the cpu-small skirt template's IoU with the canonical ground truth went 0.833 → 0.948 (1: 0.905).
@@ -94,6 +97,10 @@ class FiteConfig:
         self.skinning.validate()
         if not self.synth.outfits:
             raise ConfigError(f"preset {self.preset!r}: synth.outfits is empty; expected at least one")
+        keep, ev = self.synth.test_keep, self.evaluation.frames
+        if keep is not None and (ev is None or ev > keep):
+            raise ConfigError(f"preset {self.preset!r}: synth.test_keep {keep} scans fewer test frames than "
+                              f"evaluation.frames {ev} measures")
         if self.synth.frames < self.synth.every:
             raise ConfigError(f"preset {self.preset!r}: synth.frames {self.synth.frames} leaves no test "
                               f"frame with every={self.synth.every}")
@@ -120,7 +127,7 @@ def tiny() -> FiteConfig:
     adds about a minute."""
     return FiteConfig(
         preset="tiny",
-        synth=SynthSettings(seconds=2.0, frames=6, test_frames=2, poisson_depth=6,
+        synth=SynthSettings(seconds=2.0, frames=6, test_frames=2, test_keep=1, poisson_depth=6,
                             points=6000, views=16, pixel_mm=8.0),
         skinning=SkinningConfig(resolution=32),
         **_stage_presets("smoke", "smoke"),
@@ -138,7 +145,7 @@ def demo() -> FiteConfig:
     2 × 1.3 at 3 frames (now 2), report 0.01 minutes."""
     return FiteConfig(
         preset="demo",
-        synth=SynthSettings(frames=20, test_frames=4, poisson_depth=8, points=20_000),
+        synth=SynthSettings(frames=20, test_frames=4, test_keep=2, poisson_depth=8, points=20_000),
         skinning=SkinningConfig(resolution=128),
         **_stage_presets("demo", "demo"),
         evaluation=EvaluationSettings(frames=2, poisson_depth=8, samples=100_000),

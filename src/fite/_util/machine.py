@@ -10,6 +10,7 @@ runs on (a 2-core Intel Xeon @ 2.0 GHz, Skylake, AVX-512 without AMX or AVX512-B
 
 from __future__ import annotations
 
+import functools
 import os
 import platform
 import time
@@ -17,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["MachineSpeed", "REFERENCE", "measure", "cpu_flags", "cpu_model"]
+__all__ = ["MachineSpeed", "REFERENCE", "measure", "machine_line", "cpu_flags", "cpu_model"]
 
 REFERENCE = {"matmul_s": 0.0, "numba_s": 0.0, "poisson_s": 0.0}
 """Seconds of each workload on the reference machine (idle, single-threaded; see the module docstring)."""
@@ -143,3 +144,9 @@ def measure() -> MachineSpeed:
     return MachineSpeed(model=cpu_model(), cores=os.cpu_count() or 1, amx="amx_tile" in flags,
                         avx512_bf16="avx512_bf16" in flags, matmul_s=_matmul_seconds(),
                         numba_s=_numba_seconds(), poisson_s=_poisson_seconds())
+
+
+@functools.lru_cache(maxsize=1)
+def machine_line() -> str:
+    """:meth:`MachineSpeed.line` of this machine, measured once per process."""
+    return measure().line()

@@ -93,7 +93,8 @@ def stage_commands(cfg: FiteConfig, root: Path, *, seed: int = 0, progress: bool
                         "--every", s.every, "--test-motion", s.test_motion, "--test-frames", s.test_frames,
                         "--poisson-depth", s.poisson_depth, "--points", s.points, "--views", s.views,
                         "--pixel-mm", s.pixel_mm, "--workers", s.workers,
-                        "--calibration", s.calibration, *common)
+                        "--calibration", s.calibration,
+                        *(["--test-keep", s.test_keep] if s.test_keep is not None else []), *common)
                   for o in s.outfits],
         "skinning": [_fite("skinning", subjects[0], "--resolution", cfg.skinning.resolution,
                            "--leg-angle", cfg.skinning.leg_angle_deg, *common)],

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from fite._util.io import atomic_write
+from fite._util.machine import machine_line
 from fite.config import FiteConfig
 
 __all__ = ["PictureCheck", "check_picture", "collect_pictures", "write_report"]
@@ -117,8 +118,10 @@ def write_report(cfg: FiteConfig, root: Path, stages) -> Path:
              f"adult (embedded); outfits {', '.join(f'`{o}`' for o in s.outfits)}; motion `{s.motion}` "
              f"({s.frames} frames, every {s.every}nd trains, the others test"
              f"{f'; plus {s.calibration} a-pose calibration frame(s) that train' if s.calibration else ''}) and `{s.test_motion}` "
-             f"({s.test_frames} extrapolation test frames); scans closed by screened Poisson at depth "
-             f"{s.poisson_depth}. Settings: `demo.yaml`.", "", "## Stages", ""]
+             f"({s.test_frames} extrapolation test frames)"
+             f"{f'; of each test set the {s.test_keep} evaluated frame(s) are scanned' if s.test_keep else ''}"
+             f"; scans closed by screened Poisson at depth {s.poisson_depth}. {machine_line()} "
+             "Settings: `demo.yaml`.", "", "## Stages", ""]
     lines += _stage_table(cfg, stages)
     lines += ["", "## Results", "",
               "Paper protocol (method §5): Poisson meshes of predicted and ground-truth points, bbox-normalised "

@@ -20,7 +20,7 @@ from fite.template import train as tr
 from fite.template.config import TemplateConfig
 from fite.template.correspondence import FieldSampler, bone_transforms, init_joint_indices
 from fite.template.hands import HandRegions, hand_regions, hand_samples
-from fite.template.network import OccupancyNetwork, pose_condition, resolve_precision
+from fite.template.network import OccupancyNetwork, make_optimiser, pose_condition, resolve_precision
 from fite.template.pool import TrainFrame, build_pool, draw_batch, per_step_batch
 
 log = logging.getLogger(__name__)
@@ -107,9 +107,9 @@ def build_template(
     hands = hand_regions(body, cp, cfg) if cfg.hand_handling else None
     base_seed = int(torch.randint(2**31 - 1, (1,), generator=generator))
     torch.manual_seed(base_seed)  # network init
-    model = OccupancyNetwork(body.num_joints, cfg, centre=field.centre.float())
+    model = OccupancyNetwork(body.num_joints, cfg, centre=field.centre.float(), side=field.side)
     stats["train_precision"] = resolve_precision(cfg.train_precision)
-    optimiser = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    optimiser = make_optimiser(model, cfg)
     state = tr.TrainState(model, optimiser, torch.Generator().manual_seed(base_seed + 1),
                           base_seed=base_seed, losses=[])
     ckpt = tr.latest_checkpoint(out_dir) if resume else None
@@ -155,7 +155,7 @@ def build_template(
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
         for group in optimiser.param_groups:
-            group["lr"] = tr.learning_rate(cfg, step)
+            group["lr"] = tr.learning_rate(cfg, step) * group.get("lr_scale", 1.0)
         optimiser.step()
         state.step += 1
         state.losses.append([state.step, parts["loss"], parts["occ"], parts.get("hand", 0.0)])

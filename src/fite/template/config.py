@@ -45,6 +45,20 @@ class TemplateConfig:
     """Softplus β of the hidden activations."""
     init_radius: float = 1.0
     """Geometric init: the initial occupied sphere's radius scale (last-layer bias), metres."""
+    encoding: str = "none"
+    """Input of the first layer: ``none`` (xyz, published) or ``grid`` (xyz and the features of a
+    multi-resolution dense grid over the canonical cube, :mod:`fite.template.grid`; an option that
+    fits a body in far fewer CPU steps, compared with the published MLP in docs/templates.md)."""
+    grid_levels: int = 4
+    """Grid levels (``encoding="grid"``)."""
+    grid_features: int = 2
+    """Features per grid point and level."""
+    grid_base_resolution: int = 16
+    """Grid points per axis of the coarsest level."""
+    grid_max_resolution: int = 128
+    """Grid points per axis of the finest level (128 over a ~2 m cube: ~16 mm spacing)."""
+    grid_lr: float = 1e-2
+    """Adam learning rate of the grid features (the MLP keeps ``lr``): each feature sees few points."""
     logit_scale: float = 1.0
     """Fixed factor on the output logit (1 = published). Geometric init gives a logit of about one
     per metre, so telling the ±5 mm near-hand points apart (logit ≈ ±5) needs a ~1000× sharper
@@ -171,6 +185,14 @@ class TemplateConfig:
         if not 0 <= self.hand_box_fraction <= 1:
             raise ConfigError(f"template.hand_box_fraction {self.hand_box_fraction}: expected a "
                               "fraction in [0, 1]")
+        if self.encoding not in ("none", "grid"):
+            raise ConfigError(f"template.encoding {self.encoding!r}: expected 'none' or 'grid'")
+        if self.encoding == "grid" and not (
+                1 <= self.grid_levels <= 16 and 1 <= self.grid_features <= 64
+                and 2 <= self.grid_base_resolution <= self.grid_max_resolution <= 512 and self.grid_lr > 0):
+            raise ConfigError(f"template grid: levels {self.grid_levels}, features {self.grid_features}, "
+                              f"resolutions {self.grid_base_resolution}..{self.grid_max_resolution}, lr "
+                              f"{self.grid_lr}; expected 1..16, 1..64, 2 ≤ base ≤ max ≤ 512 and lr > 0")
         if self.broyden_backend not in ("auto", "numba", "torch"):
             raise ConfigError(f"template.broyden_backend {self.broyden_backend!r}: expected 'auto', "
                               "'numba' or 'torch'")

@@ -4,7 +4,9 @@
 ``skip_layer`` that concatenates the pose embedding and the input point and divides by √2, and one
 output logit (positive inside). The pose condition is the non-root joint angles / π (3(J − 1) values,
 root excluded whatever J is), embedded linearly to ``cond_embed_dim``. Geometric initialisation makes
-the initial field a sphere that is occupied inside.
+the initial field a sphere that is occupied inside. With ``encoding="grid"`` (an option, not the
+published network) the first layer also reads the features of a multi-resolution grid over the
+canonical cube (:class:`fite.template.grid.GridEncoding`).
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from torch.nn.utils.parametrizations import weight_norm
 
 from fite._util.checks import check_shape
 from fite.template.config import TemplateConfig
+from fite.template.grid import GridEncoding
 
 
 def pose_condition(pose: Tensor) -> Tensor:
@@ -31,9 +34,11 @@ class OccupancyNetwork(nn.Module):
         num_joints: J of the body (the condition has 3(J − 1) values).
         cfg: network settings (width, depth, skip_layer, cond_embed_dim, softplus_beta, init_radius).
         centre: (3,) canonical point subtracted from the inputs (the field's cube centre), metres.
+        side: side of the canonical cube the grid encoding covers, metres (``encoding="grid"``).
     """
 
-    def __init__(self, num_joints: int, cfg: TemplateConfig, centre: Tensor | None = None) -> None:
+    def __init__(self, num_joints: int, cfg: TemplateConfig, centre: Tensor | None = None,
+                 side: float = 2.0) -> None:
         super().__init__()
         if num_joints < 2:
             raise ValueError(f"num_joints must be >= 2, got {num_joints}")
@@ -45,7 +50,12 @@ class OccupancyNetwork(nn.Module):
             "centre", torch.zeros(3) if centre is None else centre.detach().float().reshape(3)
         )
         self.embed = nn.Linear(self.cond_dim, e)  # method §3.4: no activation, no weight norm
-        dims_in = [d_in] + [w] * cfg.depth
+        self.grid = None
+        if cfg.encoding == "grid":
+            self.grid = GridEncoding(cfg.grid_levels, cfg.grid_features, cfg.grid_base_resolution,
+                                     cfg.grid_max_resolution, side)
+        d_first = d_in + (self.grid.out_dim if self.grid is not None else 0)
+        dims_in = [d_first] + [w] * cfg.depth
         dims_out = [w] * cfg.depth + [1]
         dims_out[self.skip - 1] = w - d_in  # the skip adds xyz back
         dims_in[self.skip] = w - d_in + e + d_in
@@ -99,6 +109,8 @@ class OccupancyNetwork(nn.Module):
     def _mlp(self, x: Tensor, z: Tensor) -> Tensor:
         """The layers on centred points x (..., 3) with their pose embeddings z (..., E) → logits (...)."""
         h, last = x, len(self.layers) - 1
+        if self.grid is not None:
+            h = torch.cat([x.float(), self.grid(x)], dim=-1)
         for k, lin in enumerate(self.layers):
             if k == self.skip:
                 h = torch.cat([h.float(), z, x], dim=-1) / math.sqrt(2)
@@ -108,6 +120,21 @@ class OccupancyNetwork(nn.Module):
             if k < last:
                 h = self.act(h)
         return h[..., 0].float() * self.logit_scale
+
+
+def make_optimiser(model: OccupancyNetwork, cfg: TemplateConfig) -> torch.optim.Adam:
+    """Adam at ``cfg.lr`` (published); a grid's features get their own group at ``cfg.grid_lr`` (its
+    ``lr_scale`` keeps that ratio under a schedule), and the fused kernel updates their millions of
+    values in one pass."""
+    if model.grid is None:
+        return torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    grid = list(model.grid.parameters())
+    ids = {id(p) for p in grid}
+    rest = [p for p in model.parameters() if id(p) not in ids]
+    device = grid[0].device.type
+    fused = device in ("cpu", "cuda")
+    return torch.optim.Adam([{"params": rest}, {"params": grid, "lr": cfg.grid_lr,
+                                                    "lr_scale": cfg.grid_lr / cfg.lr}], lr=cfg.lr, fused=fused)
 
 
 def bf16_available(device: torch.device | str = "cpu") -> bool:

@@ -50,6 +50,27 @@ def test_jobs_split_interpolation_and_extrapolation():
         _jobs(seq, None, "interpolation", 1, 4, None)
 
 
+def test_test_keep_scans_the_frames_the_evaluation_measures():
+    """``test_keep`` drops test frames but never a training frame, and keeps exactly the frames that
+    ``fite evaluate --frames N`` picks (spaced_frames: evenly spaced, first and last)."""
+    from fite.avatar.animate import spaced_frames
+
+    seq, other = SimpleNamespace(num_frames=120), SimpleNamespace(num_frames=60)
+    full = _jobs(seq, other, "interpolation", 2, 20, 4)
+    kept = _jobs(seq, other, "interpolation", 2, 20, 4, test_keep=2)
+    assert [j for j in kept if j[0] == "train"] == [j for j in full if j[0] == "train"]
+    for split in ("test", "extrapolation"):
+        all_tests = [j for j in full if j[0] == split]
+        assert [j for j in kept if j[0] == split] == spaced_frames(all_tests, 2)
+        assert len(spaced_frames(all_tests, 2)) == 2
+    ext = _jobs(seq, other, "extrapolation", 2, 6, 5, test_keep=3)
+    assert [j[2] for j in ext if j[0] == "test"] == [j[2] for j in spaced_frames(
+        [j for j in _jobs(seq, other, "extrapolation", 2, 6, 5) if j[0] == "test"], 3)]
+    assert _jobs(seq, other, "interpolation", 2, 20, 4, test_keep=50) == full
+    with pytest.raises(ConfigError, match="test-keep"):
+        _jobs(seq, other, "interpolation", 2, 20, 4, test_keep=0)
+
+
 @pytest.mark.slow
 def test_synth_end_to_end_resume_and_check(tmp_path, anny_build, capsys):
     out = tmp_path / "skirt_subject"

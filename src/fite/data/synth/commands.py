@@ -37,6 +37,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--test-motion", metavar="FILE|NAME", help="BVH, motion .npz or procedural name to test on (extrapolation: the test split; "
                    "interpolation: an extra extrapolation/ split)")
     p.add_argument("--test-frames", type=int, metavar="N", help="test frames of --test-motion (default --frames)")
+    p.add_argument("--test-keep", type=int, metavar="N",
+                   help="scan only N frames of each test set, evenly spaced, ends kept (default all)")
     p.add_argument("--calibration", type=int, nargs="?", const=1, default=0, metavar="N",
                    help="add N training frames (default 1) held in the a-pose calibration pose (arms 45° "
                         "down, legs as in the canonical pose), as a scan session opens with")
@@ -75,7 +77,7 @@ def run(args: argparse.Namespace) -> int:
     report = generate_subject(
         args.out, phenotype=phenotype, outfit_spec=outfit, motion=args.motion or args.procedural or "walk",
         split=args.split, every=args.every, test_motion=args.test_motion, frames=args.frames,
-        test_frames=args.test_frames, fps=args.fps, seconds=args.seconds, scanner=scanner,
+        test_frames=args.test_frames, test_keep=args.test_keep, fps=args.fps, seconds=args.seconds, scanner=scanner,
         calibration=args.calibration, seed=args.seed,
         workers=args.workers, body_surface=args.body_surface, fresh=args.fresh, progress=not args.no_progress,
     )

@@ -145,17 +145,31 @@ def pick_frames(num_frames: int, count: int | None) -> np.ndarray:
     return np.unique(np.round(np.linspace(0, num_frames - 1, count)).astype(np.int64))
 
 
-def _jobs(seq, test_seq, split: str, every: int, frames, test_frames) -> list[tuple[str, str, int, bool | str]]:
+def keep_spaced(items: list, keep: int | None) -> list:
+    """At most ``keep`` of ``items``, evenly spaced with the first and last kept (all if None): the
+    frames that ``fite evaluate --frames keep`` measures of a split."""
+    if keep is None or len(items) <= keep:
+        return list(items)
+    return [items[i] for i in np.linspace(0, len(items) - 1, keep).round().astype(int)]
+
+
+def _jobs(seq, test_seq, split: str, every: int, frames, test_frames,
+          test_keep: int | None = None) -> list[tuple[str, str, int, bool | str]]:
     """(split, name, source index, source) per frame; the source is False (the motion), True (the
-    test motion) or, for the frame :func:`generate_subject` adds, ``"calibration"``."""
+    test motion) or, for the frame :func:`generate_subject` adds, ``"calibration"``. ``test_keep``
+    scans only that many of each test set's frames (:func:`keep_spaced`), the training frames stay."""
+    if test_keep is not None and test_keep < 1:
+        raise ConfigError(f"--test-keep {test_keep}: expected a positive count")
     idx = pick_frames(seq.num_frames, frames)
     if split == "interpolation":
         if every < 2:
             raise ConfigError(f"--every {every}: expected an integer ≥ 2 (1 would leave no test frame)")
-        jobs = [("train" if i % every == 0 else "test", f"{s:05d}", int(s), False) for i, s in enumerate(idx)]
+        marked = [("train" if i % every == 0 else "test", f"{s:05d}", int(s), False) for i, s in enumerate(idx)]
+        tests = keep_spaced([j for j in marked if j[0] == "test"], test_keep)
+        jobs = [j for j in marked if j[0] == "train" or j in tests]
         if test_seq is not None:  # a second test set on another motion
-            jobs += [("extrapolation", f"{s:05d}", int(s), True)
-                     for s in pick_frames(test_seq.num_frames, test_frames or frames)]
+            jobs += keep_spaced([("extrapolation", f"{s:05d}", int(s), True)
+                                 for s in pick_frames(test_seq.num_frames, test_frames or frames)], test_keep)
         return jobs
     if split != "extrapolation":
         raise ConfigError(f"--split {split!r}: expected interpolation or extrapolation")
@@ -163,7 +177,7 @@ def _jobs(seq, test_seq, split: str, every: int, frames, test_frames) -> list[tu
         raise ConfigError("--split extrapolation needs --test-motion (a .bvh, .npz or procedural name)")
     test_idx = pick_frames(test_seq.num_frames, test_frames or frames)
     return ([("train", f"{s:05d}", int(s), False) for s in idx]
-            + [("test", f"{s:05d}", int(s), True) for s in test_idx])
+            + keep_spaced([("test", f"{s:05d}", int(s), True) for s in test_idx], test_keep))
 
 
 # ----------------------------------------------------------------------------------------- workers
@@ -344,7 +358,8 @@ def _check_settings(out: Path, fresh: bool, record: dict) -> None:
 
 def generate_subject(out_dir: str | os.PathLike, *, phenotype: dict | None = None, outfit_spec: str = "tights",
                      motion="walk", split: str = "interpolation", every: int = 2, test_motion=None,
-                     frames: int | None = None, test_frames: int | None = None, fps: float = 30.0,
+                     frames: int | None = None, test_frames: int | None = None, test_keep: int | None = None,
+                     fps: float = 30.0,
                      seconds: float = 4.0, scanner: ScannerSettings | None = None,
                      deform: DeformOptions | None = None, calibration: int = 0, seed: int = 0,
                      workers: int = 2,
@@ -360,6 +375,8 @@ def generate_subject(out_dir: str | os.PathLike, *, phenotype: dict | None = Non
             :func:`resolve_motion`.
         split, every, test_motion: the split (see the module docstring).
         frames, test_frames: frames taken evenly from the motion (None: all); test_frames defaults to frames.
+        test_keep: scan only this many frames of each test set, evenly spaced (first and last kept: the
+            frames ``fite evaluate --frames test_keep`` measures); None: all.
         scanner, deform: scanner and garment deformation settings (None: the defaults).
         calibration: training frames ``calibration_00`` … held in the ``a-pose`` calibration pose.
         body_surface: the skin the scanner sees: ``full`` (the whole posed body; skin inside the clothes
@@ -392,7 +409,7 @@ def generate_subject(out_dir: str | os.PathLike, *, phenotype: dict | None = Non
     body = build.body
     seq = resolve_motion(motion, body, fps=fps, seconds=seconds)
     test_seq = None if test_motion is None else resolve_motion(test_motion, body, fps=fps, seconds=seconds)
-    jobs = _jobs(seq, test_seq, split, every, frames, test_frames)
+    jobs = _jobs(seq, test_seq, split, every, frames, test_frames, test_keep)
     sources = {False: seq, True: test_seq}
     if calibration < 0:
         raise ConfigError(f"--calibration {calibration}: expected a frame count ≥ 0")
