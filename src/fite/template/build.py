@@ -20,7 +20,12 @@ from fite.template import train as tr
 from fite.template.config import TemplateConfig
 from fite.template.correspondence import FieldSampler, bone_transforms, init_joint_indices
 from fite.template.hands import HandRegions, hand_regions, hand_samples
-from fite.template.network import OccupancyNetwork, make_optimiser, pose_condition, resolve_precision
+from fite.template.network import (
+    OccupancyNetwork,
+    make_optimiser,
+    pose_condition,
+    resolve_precision,
+)
 from fite.template.pool import TrainFrame, build_pool, draw_batch, per_step_batch
 
 log = logging.getLogger(__name__)
