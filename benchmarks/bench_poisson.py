@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing
 import os
 import sys
 import time
@@ -43,7 +44,7 @@ def raw_points(outfit: str, frames: int, seed: int = 0) -> list[tuple[np.ndarray
     for i in pick_frames(seq.num_frames, frames):
         pose = seq.poses[i].detach().cpu().numpy().astype(np.float64)
         transl = seq.transl[i].detach().cpu().numpy().astype(np.float64)
-        garments = pose_outfit(out, body, pose, transl, None)
+        garments = pose_outfit(out, body, pose, transl)
         visible = pose_body_visible(out, body, pose, transl)
         skin = (visible[0], body.faces.detach().cpu().numpy().astype(np.int64))
         pts.append(scan_visible_surface([skin] + garments, settings, np.random.default_rng([seed, i])))
@@ -70,7 +71,7 @@ def run_config(point_sets, depth: int, workers: int, threads: int) -> tuple[floa
     if workers == 1:
         res = [_close(j) for j in jobs]
     else:
-        with ProcessPoolExecutor(workers) as pool:
+        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
             list(pool.map(_close, jobs[:workers]))  # warm: import pymeshlab in every worker
             t0 = time.perf_counter()
             res = list(pool.map(_close, jobs))

@@ -114,6 +114,10 @@ def test_evaluate_end_to_end(tiny_run, tiny_subjects, monkeypatch, capsys):
     assert (img < 250).any(axis=2).mean() >= 0.05  # not blank
     bar = img[-10:-4, PAD + 2: -PAD - 2].astype(int)  # the colour bar runs from dark to bright
     assert bar[:, :5].sum() < bar[:, -5:].sum()
+    # the frames were measured in 2 worker processes (the default); one process gives the same numbers
+    single = tiny_run / "single"
+    assert _run(evaluate_command, [str(tiny_run), "--minimal-body", "--workers", "1", "--out", str(single), *FAST]) == 0
+    assert (single / "metrics_test.csv").read_text() == paths["csv"].read_text()
 
 
 def test_real_avatar_library_call_and_missing_split(tiny_run, tmp_path, capsys):

@@ -1,11 +1,12 @@
-"""How fast this machine is, in about a second: speed factors against the slower CI machine kind.
+"""How fast this machine is, in a few seconds: speed factors against a reference machine.
 
 Timings from different machines only compare through a common yardstick. :func:`measure` times three
-small workloads that stand for fite's hot paths — a float32 matrix product (the MLPs), a numba loop
-(the rasteriser, Broyden and KD-free kernels) and one screened Poisson of a fixed point set (the
-scanner's closure and the evaluation meshes) — and divides the reference machine's seconds by this
-machine's: a factor of 2 means twice as fast as the reference. The reference is the slower kind CI
-runs on (a 2-core Intel Xeon @ 2.0 GHz, Skylake, AVX-512 without AMX or AVX512-BF16), measured idle.
+small workloads that stand for fite's hot paths — float32 matrix products (the MLPs), a numba loop
+(the rasteriser and Broyden kernels) and one screened Poisson of a fixed point set (the scanner's
+closure and the evaluation meshes) — and divides the reference machine's seconds by this machine's:
+a factor of 2 means twice as fast as the reference. The reference is a 2-core AMD EPYC at 2.45 GHz
+(AVX2, no AVX-512, AMX or AVX512-BF16), measured idle; the demo's stages ran 0.6–1.0× as fast on the
+other CI kind, a 2-core Xeon @ 2.0 GHz without AMX (docs/demo-speed.md).
 """
 
 from __future__ import annotations
@@ -20,9 +21,9 @@ import numpy as np
 
 __all__ = ["MachineSpeed", "REFERENCE", "measure", "machine_line", "cpu_flags", "cpu_model"]
 
-REFERENCE = {"matmul_s": 0.0, "numba_s": 0.0, "poisson_s": 0.0}
+REFERENCE = {"matmul_s": 0.10, "numba_s": 0.0242, "poisson_s": 0.62}
 """Seconds of each workload on the reference machine (idle, single-threaded; see the module docstring)."""
-REFERENCE_NAME = "2-core Xeon @ 2.0 GHz (Skylake, no AMX)"
+REFERENCE_NAME = "2-core AMD EPYC @ 2.45 GHz (AVX2)"
 
 
 def cpu_model() -> str:
@@ -89,7 +90,7 @@ def _best_of(fn, repeats: int) -> float:
 
 
 def _matmul_seconds() -> float:
-    """One thread, 512² float32 products (~2.1 GFLOP in all): the MLP layers' kernel."""
+    """One thread, 24 products of 512² float32 matrices (6.4 GFLOP): the MLP layers' kernel."""
     import torch
 
     threads = torch.get_num_threads()
@@ -100,16 +101,17 @@ def _matmul_seconds() -> float:
         b = torch.randn(512, 512, generator=g)
 
         def work():
-            for _ in range(8):
+            for _ in range(24):
                 a @ b
         work()
-        return _best_of(work, 3)
+        work()
+        return _best_of(work, 7)
     finally:
         torch.set_num_threads(threads)
 
 
 def _numba_seconds() -> float:
-    """A compiled loop with a data-dependent branch over 4M floats (compilation excluded)."""
+    """A compiled loop with a data-dependent branch over 20M floats (compilation excluded)."""
     import numba
 
     @numba.njit(cache=False)
@@ -120,13 +122,13 @@ def _numba_seconds() -> float:
             s += v * v if v > 0.5 else 0.5 * v
         return s
 
-    x = np.random.default_rng(0).random(4_000_000)
+    x = np.random.default_rng(0).random(20_000_000)
     kernel(x[:10])
-    return _best_of(lambda: kernel(x), 3)
+    return _best_of(lambda: kernel(x), 5)
 
 
 def _poisson_seconds() -> float:
-    """One single-threaded depth-7 screened Poisson of 20k oriented points on a bumpy sphere."""
+    """One single-threaded depth-5 screened Poisson of 20k oriented points on a bumpy sphere."""
     from fite.eval.poisson import PoissonSettings, poisson_mesh
 
     rng = np.random.default_rng(0)
@@ -134,12 +136,12 @@ def _poisson_seconds() -> float:
     n /= np.linalg.norm(n, axis=1, keepdims=True)
     r = 0.5 + 0.05 * np.sin(5 * n[:, 0]) * np.cos(3 * n[:, 1])
     p = n * r[:, None]
-    s = PoissonSettings(depth=7, full_depth=4, num_threads=1)
+    s = PoissonSettings(depth=5, full_depth=4, num_threads=1)
     return _best_of(lambda: poisson_mesh(p, n, s), 2)
 
 
 def measure() -> MachineSpeed:
-    """Time the three workloads (about a second on the reference machine)."""
+    """Time the three workloads (about 2.5 s on the reference machine, numba's compilation included)."""
     flags = cpu_flags()
     return MachineSpeed(model=cpu_model(), cores=os.cpu_count() or 1, amx="amx_tile" in flags,
                         avx512_bf16="avx512_bf16" in flags, matmul_s=_matmul_seconds(),

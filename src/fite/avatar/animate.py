@@ -8,7 +8,7 @@ as they are poses of the subject's body (a BVH is retargeted to it first, ``fite
 from __future__ import annotations
 
 import logging
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -23,7 +23,8 @@ from fite.errors import MeshError
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Prediction", "predict", "animate_sequence", "evaluate_frames", "render_pair", "spaced_frames"]
+__all__ = ["Prediction", "predict", "animate_sequence", "evaluate_frames", "frame_jobs", "measure_frame",
+           "measure_frames", "collect_metrics", "render_pair", "spaced_frames"]
 
 
 @dataclass(frozen=True)
@@ -142,9 +143,87 @@ def spaced_frames(frames: Sequence[TrainFrame], max_frames: int | None) -> list[
     return [frames[i] for i in np.linspace(0, len(frames) - 1, max_frames).round().astype(int)]
 
 
+def frame_jobs(model: AvatarModel, g: Tensor, sd: SubjectData, frames: Sequence[TrainFrame], *,
+               minimal_body: bool = False) -> list[dict]:
+    """The arrays :func:`measure_frame` needs per frame: ground-truth, avatar and base points with
+    normals (world frame), and the LBS-posed naked body when ``minimal_body``. The networks run here,
+    so the measuring can go to worker processes that need no model."""
+    frames = list(frames)
+    if not frames:
+        return []
+    poses = torch.stack([f.pose for f in frames])
+    transl = torch.stack([f.transl for f in frames])
+    pred = predict(model, g, sd, poses, transl)
+    base = predict(model, g, sd, poses, transl, base=True)
+    faces = sd.body.faces.cpu().numpy()
+    jobs = []
+    for t, fr in enumerate(frames):
+        job = {"subject": sd.name, "frame": fr.name,
+               "gt": ((fr.points + fr.transl).numpy(), fr.normals.numpy()),
+               "pred": (pred.x[t].numpy(), pred.n[t].numpy()), "base": (base.x[t].numpy(), base.n[t].numpy())}
+        if minimal_body:
+            with torch.no_grad():
+                v = (sd.body.posed_vertices(fr.pose.double()) + fr.transl.double()).cpu().numpy()
+            job["minimal"] = (v, faces)
+        jobs.append(job)
+    return jobs
+
+
+def measure_frame(job: dict, *, num_samples: int = 200_000, seed: int = 0, poisson=None) -> dict | None:
+    """Paper-protocol metrics of one :func:`frame_jobs` entry: Poisson meshes of the ground truth (once,
+    shared), the avatar and the base, then Chamfer and S_cos of each (and of the naked body's mesh).
+    None when a mesh fails (logged): e.g. an untrained avatar whose Poisson mesh is not watertight."""
+    from fite.eval import PoissonSettings, closed_poisson_mesh, paper_metrics
+
+    poisson = poisson or PoissonSettings()
+    kw = {"num_samples": num_samples, "rng": seed}
+    try:
+        gt = closed_poisson_mesh(*job["gt"], poisson)
+        m = paper_metrics(*gt, *closed_poisson_mesh(*job["pred"], poisson), **kw)
+        mb = paper_metrics(*gt, *closed_poisson_mesh(*job["base"], poisson), **kw)
+        mm = paper_metrics(*gt, *job["minimal"], **kw) if "minimal" in job else None
+    except MeshError as e:
+        log.warning("%s: frame %s not evaluated (%s)", job["subject"], job["frame"], e)
+        return None
+    out = {"frame": job["frame"], "chamfer": m.chamfer, "chamfer_base": mb.chamfer, "cos": m.cos_sim,
+           "cos_base": mb.cos_sim}
+    if mm is not None:
+        out.update(chamfer_minimal=mm.chamfer, cos_minimal=mm.cos_sim)
+    return out
+
+
+def measure_frames(jobs: list[dict], *, workers: int = 1, on_result: Callable[[], None] | None = None,
+                   **kw) -> list[dict | None]:
+    """:func:`measure_frame` of every job, in order; ``workers`` > 1 measures in that many processes
+    (the Poisson solves are single-threaded, so frames run side by side; the numbers do not depend
+    on ``workers``). ``on_result`` is called after each frame (progress)."""
+    done = on_result or (lambda: None)
+    if workers <= 1 or len(jobs) <= 1:
+        out = []
+        for job in jobs:
+            out.append(measure_frame(job, **kw))
+            done()
+        return out
+    import multiprocessing
+    import os
+    from concurrent.futures import ProcessPoolExecutor
+
+    from fite._util.workers import die_with_parent
+
+    ctx = multiprocessing.get_context("spawn")  # fork after torch/OpenMP start can deadlock
+    with ProcessPoolExecutor(min(workers, len(jobs)), mp_context=ctx, initializer=die_with_parent,
+                             initargs=(os.getpid(),)) as pool:
+        futures = [pool.submit(measure_frame, job, **kw) for job in jobs]
+        out = []
+        for fut in futures:
+            out.append(fut.result())
+            done()
+    return out
+
+
 def evaluate_frames(model: AvatarModel, g: Tensor, sd: SubjectData, frames: list[TrainFrame], *,
                     num_samples: int = 200_000, max_frames: int | None = None, seed: int = 0,
-                    poisson=None, minimal_body: bool = False) -> dict:
+                    poisson=None, minimal_body: bool = False, workers: int = 1) -> dict:
     """Paper-protocol Chamfer (Poisson meshes, bbox-normalised, method §5) of avatar and base.
 
     The ground truth's Poisson mesh is built once per frame and shared by every method measured.
@@ -154,43 +233,22 @@ def evaluate_frames(model: AvatarModel, g: Tensor, sd: SubjectData, frames: list
         max_frames: evaluate only the first frames (evenly spaced) when set.
         poisson: PoissonSettings of every mesh (None: the default).
         minimal_body: also measure the naked body posed by LBS (``chamfer_minimal``, ``cos_minimal``).
+        workers: processes that measure frames side by side (:func:`measure_frames`).
 
     Returns:
         dict with per-frame lists ``chamfer``, ``chamfer_base``, ``cos``, ``cos_base`` (and the minimal
         body's) and their means.
     """
-    from fite.eval import PoissonSettings, closed_poisson_mesh, paper_metrics
+    jobs = frame_jobs(model, g, sd, spaced_frames(frames, max_frames), minimal_body=minimal_body)
+    measured = measure_frames(jobs, workers=workers, num_samples=num_samples, seed=seed, poisson=poisson)
+    return collect_metrics(measured, minimal_body=minimal_body)
 
-    poisson = poisson or PoissonSettings()
-    frames = spaced_frames(frames, max_frames)
-    poses = torch.stack([f.pose for f in frames])
-    transl = torch.stack([f.transl for f in frames])
-    pred = predict(model, g, sd, poses, transl)
-    base = predict(model, g, sd, poses, transl, base=True)
+
+def collect_metrics(measured: Sequence[dict | None], *, minimal_body: bool = False) -> dict:
+    """Per-frame lists and means of :func:`measure_frame` results (failed frames, None, left out)."""
     keys = ["chamfer", "chamfer_base", "cos", "cos_base"] + (["chamfer_minimal", "cos_minimal"] if minimal_body else [])
-    res: dict[str, list] = {"frames": [], **{k: [] for k in keys}}
-    faces = sd.body.faces.cpu().numpy()
-    for t, fr in enumerate(frames):
-        kw = {"num_samples": num_samples, "rng": seed}
-        try:
-            gt = closed_poisson_mesh((fr.points + fr.transl).numpy(), fr.normals.numpy(), poisson)
-            m = paper_metrics(*gt, *closed_poisson_mesh(pred.x[t].numpy(), pred.n[t].numpy(), poisson), **kw)
-            mb = paper_metrics(*gt, *closed_poisson_mesh(base.x[t].numpy(), base.n[t].numpy(), poisson), **kw)
-            if minimal_body:
-                with torch.no_grad():
-                    v = (sd.body.posed_vertices(fr.pose.double()) + fr.transl.double()).cpu().numpy()
-                mm = paper_metrics(*gt, v, faces, **kw)
-        except MeshError as e:  # e.g. an untrained avatar whose Poisson mesh is not watertight
-            log.warning("%s: frame %s not evaluated (%s)", sd.name, fr.name, e)
-            continue
-        res["frames"].append(fr.name)
-        res["chamfer"].append(m.chamfer)
-        res["chamfer_base"].append(mb.chamfer)
-        res["cos"].append(m.cos_sim)
-        res["cos_base"].append(mb.cos_sim)
-        if minimal_body:
-            res["chamfer_minimal"].append(mm.chamfer)
-            res["cos_minimal"].append(mm.cos_sim)
+    res: dict[str, list] = {"frames": [r["frame"] for r in measured if r is not None],
+                            **{k: [r[k] for r in measured if r is not None] for k in keys}}
     for k in keys:
         res[f"mean_{k}"] = float(np.mean(res[k])) if res[k] else float("nan")
     return res

@@ -1,7 +1,7 @@
 """Paper-protocol evaluation of a trained run (method §5): per-frame metrics, a table and error renders.
 
 For every subject of a run, the frames of one split (``test``, ``extrapolation`` or ``train``) are
-evaluated twice with :func:`fite.avatar.animate.evaluate_frames`: the avatar, and the "base" output
+evaluated twice (:func:`fite.avatar.animate.measure_frames`, in ``workers`` processes): the avatar, and the "base" output
 (the LBS-posed template, no residuals), which is the paper's reference row. Both point sets and the
 ground-truth scan are Poisson-meshed (``poisson_depth``, 9 in the paper protocol) and compared with
 bbox-normalised Chamfer d_cham (reported ×10⁵) and normal consistency S_cos.
@@ -36,7 +36,7 @@ import torch
 
 from fite._util.io import atomic_write
 from fite._util.knn import KDTree
-from fite.avatar.animate import evaluate_frames, predict, spaced_frames
+from fite.avatar.animate import collect_metrics, frame_jobs, measure_frames, predict, spaced_frames
 from fite.avatar.model import AvatarModel, SubjectData
 from fite.avatar.train import TrainFrame, load_frames
 from fite.data import Subject
@@ -313,7 +313,7 @@ def evaluate_run(run_dir: str | Path, *, split: str = "test", max_frames: int | 
                  seed: int = 0, render_frames: int = 1, views: Sequence[str] = ("front",),
                  render_size: int = 256, error_vmax: float = ERROR_VMAX_M, cmap: str = ERROR_CMAP,
                  minimal_body: bool = False, progress: bool = True,
-                 overrides: Sequence[str] | None = None) -> EvaluationResult:
+                 overrides: Sequence[str] | None = None, workers: int = 1) -> EvaluationResult:
     """Evaluate every subject of a trained run on one split (paper protocol) and write the report.
 
     Args:
@@ -333,6 +333,7 @@ def evaluate_run(run_dir: str | Path, *, split: str = "test", max_frames: int | 
         progress: show a tqdm bar over the frames.
         overrides: ``key=value`` settings applied to the run's config before loading (inference
             settings such as ``novelty_gate=false``).
+        workers: processes that mesh and measure frames side by side (the numbers do not depend on it).
 
     Returns:
         EvaluationResult with the metrics, the table and the written paths.
@@ -355,6 +356,8 @@ def evaluate_run(run_dir: str | Path, *, split: str = "test", max_frames: int | 
         raise ConfigError(f"num_samples is {num_samples}; expected at least 1")
     if not 1 <= poisson_depth <= MAX_POISSON_DEPTH:
         raise ConfigError(f"poisson_depth is {poisson_depth}; expected 1..{MAX_POISSON_DEPTH} (paper: 9)")
+    if workers < 1:
+        raise ConfigError(f"workers is {workers}; expected at least 1")
     if render_frames < 1 or render_size < 16:
         raise ConfigError(f"render_frames {render_frames} / render_size {render_size}: expected ≥ 1 / ≥ 16")
     view_list = parse_views(",".join(views))
@@ -371,18 +374,16 @@ def evaluate_run(run_dir: str | Path, *, split: str = "test", max_frames: int | 
                 for i, s in enumerate(subjects)]
     poisson = PoissonSettings(depth=poisson_depth, full_depth=min(PoissonSettings.full_depth, poisson_depth))
     keys = ("chamfer", "cos", "chamfer_base", "cos_base")
-    results, rows = [], []
+    jobs = [frame_jobs(model, feats[i], sd, frames, minimal_body=minimal_body)
+            for i, (sd, frames) in enumerate(zip(datas, selected, strict=True))]
     bar = tqdm(total=sum(map(len, selected)), disable=not progress, desc="fite evaluate", unit="frame")
+    flat = measure_frames([j for js in jobs for j in js], workers=workers, on_result=lambda: bar.update(1),
+                          num_samples=num_samples, seed=seed, poisson=poisson)
+    bar.close()
+    results, rows, at = [], [], 0
     for i, (s, sd, frames) in enumerate(zip(subjects, datas, selected, strict=True)):
-        acc: dict[str, list] = {k: [] for k in ("frames", *keys, "chamfer_minimal", "cos_minimal")}
-        for fr in frames:  # one frame per call: same numbers (fixed seed per frame), live progress
-            r = evaluate_frames(model, feats[i], sd, [fr], num_samples=num_samples, seed=seed,
-                                poisson=poisson, minimal_body=minimal_body)
-            bar.update(1)
-            if not r["frames"]:
-                continue  # MeshError, logged by evaluate_frames
-            for k in ("frames", *keys, *(("chamfer_minimal", "cos_minimal") if minimal_body else ())):
-                acc[k] += r[k]
+        acc = collect_metrics(flat[at:at + len(frames)], minimal_body=minimal_body)  # failed frames: logged
+        at += len(frames)
         arrays = {k: np.asarray(acc[k], dtype=np.float64) for k in keys}
         if minimal_body:
             arrays.update({k: np.asarray(acc[k], dtype=np.float64) for k in ("chamfer_minimal", "cos_minimal")})
@@ -392,7 +393,6 @@ def evaluate_run(run_dir: str | Path, *, split: str = "test", max_frames: int | 
         shown = [fr for fr in frames if fr.name in done] or frames  # prefer frames that were measured
         for fr in spaced_frames(shown, render_frames) if render_frames > 1 else [shown[len(shown) // 2]]:
             rows.append(_error_row(model, feats[i], sd, fr, view_list, render_size, error_vmax, cmap))
-    bar.close()
     skipped = sum(r.skipped for r in results)
     if skipped:
         log.warning("%d frame(s) of split %s not evaluated (Poisson mesh failed)", skipped, split)

@@ -32,6 +32,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="also measure the naked body posed by LBS (a third table row)")
     p.add_argument("--views", default="front", help="views of the error renders, e.g. front,side")
     p.add_argument("--threads", type=int, help="torch threads")
+    p.add_argument("--workers", type=int, default=2,
+                   help="processes that mesh and measure frames side by side (default 2)")
     p.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="override an inference setting of the run, e.g. novelty_gate=false")
 
@@ -49,7 +51,7 @@ def run(args: argparse.Namespace) -> int:
                            poisson_depth=args.poisson_depth, num_samples=args.samples, out_dir=args.out,
                            seed=args.seed, views=[v for v in args.views.split(",") if v.strip()],
                            minimal_body=args.minimal_body, progress=not args.no_progress,
-                           overrides=args.set)
+                           overrides=args.set, workers=args.workers)
     n = sum(len(s.frames) for s in res.subjects)
     skipped = f", {res.skipped} skipped (Poisson mesh failed)" if res.skipped else ""
     ratios = ", ".join(f"{s.name} {s.mean('chamfer') / s.mean('chamfer_base'):.2f}×" for s in res.subjects)
