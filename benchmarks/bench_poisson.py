@@ -25,8 +25,6 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).parent))
 from _common import print_header, row  # noqa: E402
 
-from fite._util.machine import measure  # noqa: E402
-
 OUTFITS = ("tights", "skirt", "long-dress")
 
 
@@ -84,7 +82,6 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=4, help="walk frames per outfit (default 4)")
     ap.add_argument("--depth", type=int, default=8, help="Poisson depth (default 8, the demo's)")
     args = ap.parse_args()
-    print(measure().line())
     print_header()
     t0 = time.perf_counter()
     sets = [ps for o in OUTFITS for ps in raw_points(o, args.frames)]
