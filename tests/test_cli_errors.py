@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import errno
+import subprocess
+import sys
 import types
 
 import pytest
@@ -51,3 +53,16 @@ def test_interrupt_is_130(command, capsys):
     command["error"] = KeyboardInterrupt()
     assert cli.main(["check", "somewhere"]) == 130
     assert capsys.readouterr().err.strip() == "fite: interrupted"
+
+
+def test_the_parser_imports_only_the_chosen_command():
+    """``fite --help`` lists every command without importing one (torch alone takes ~3 s), and a
+    command's parser imports that command's module only."""
+    code = ("import sys; from fite import cli\n"
+            "p = cli.build_parser(only='')\n"
+            "text = p.format_help()\n"
+            "assert all(name in text for name in cli.COMMANDS), text\n"
+            "assert 'torch' not in sys.modules and 'pymeshlab' not in sys.modules\n"
+            "cli.build_parser(only='motion')\n"
+            "assert 'fite.avatar.commands' not in sys.modules and 'fite.data.synth.generate' not in sys.modules\n")
+    subprocess.run([sys.executable, "-c", code], check=True)
