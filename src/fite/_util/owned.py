@@ -23,7 +23,7 @@ from pathlib import Path
 from fite._util.io import atomic_write, pid_alive, remove_stale_temps
 from fite.errors import ConfigError, DataError
 
-__all__ = ["MANIFEST", "LOCK", "INHERIT_ENV", "owned_folder", "remove_owned", "recorded", "check_writable",
+__all__ = ["MANIFEST", "LOCK", "INHERIT_ENV", "owned_folder", "remove_owned", "recorded", "check_writable", "folder_kind",
            "inherit_env"]
 
 MANIFEST = ".fite-owned"
@@ -75,6 +75,12 @@ def _write_manifest(root: Path, head: dict, paths: Iterable[str]) -> None:
 def _own_leftover(name: str) -> bool:
     """The lock, or the temp file of a manifest or sidecar write that a killed process never renamed."""
     return name == LOCK or (name.startswith(f".{MANIFEST}.") and name.endswith(".tmp"))
+
+
+def folder_kind(root: str | os.PathLike) -> str | None:
+    """The kind of fite folder ``root`` is by its manifest (None without one)."""
+    root = Path(root)
+    return _read_manifest(root)[0]["kind"] if (root / MANIFEST).is_file() else None
 
 
 def check_writable(root: str | os.PathLike, kind: str, *, legacy_marker: str | None = None) -> str:

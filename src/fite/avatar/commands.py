@@ -19,7 +19,7 @@ import torch
 
 from fite import __version__
 from fite._util.io import atomic_write
-from fite._util.owned import owned_folder
+from fite._util.owned import folder_kind, owned_folder
 from fite.avatar import config as C
 from fite.avatar import io
 from fite.avatar.animate import animate_sequence, evaluate_frames, render_pair
@@ -36,13 +36,14 @@ RUN_KIND = "avatar run"
 def holding_run(run_dir: str | Path, out: str | Path | None = None):
     """Lock a trained run folder (and record what is written) while a command writes into it, so a
     second process on it refuses; an ``out`` outside the run, or a folder that is not a run (the
-    command's own loading then says why), is used without the lock."""
+    command's own loading then says why), is used without the lock. A run made by ``fite demo`` keeps
+    its own kind of manifest."""
     run_dir = Path(run_dir)
     outside = out is not None and not Path(out).resolve().is_relative_to(run_dir.resolve())
     if outside or not (run_dir / "config.yaml").is_file():
         yield
         return
-    with owned_folder(run_dir, RUN_KIND, legacy_marker="config.yaml"):
+    with owned_folder(run_dir, folder_kind(run_dir) or RUN_KIND, legacy_marker="config.yaml"):
         yield
 
 log = logging.getLogger(__name__)
