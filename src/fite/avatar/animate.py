@@ -16,6 +16,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from fite._util.spacing import evenly_spaced
 from fite.avatar.io import write_points_ply
 from fite.avatar.model import AvatarModel, SubjectData, base_output, prepare_inputs
 from fite.avatar.train import TrainFrame
@@ -138,9 +139,7 @@ def animate_sequence(model: AvatarModel, g: Tensor, sd: SubjectData, poses: Tens
 
 def spaced_frames(frames: Sequence[TrainFrame], max_frames: int | None) -> list[TrainFrame]:
     """At most ``max_frames`` frames evenly spaced over the sequence (first and last kept); all if None."""
-    if not max_frames or len(frames) <= max_frames:
-        return list(frames)
-    return [frames[i] for i in np.linspace(0, len(frames) - 1, max_frames).round().astype(int)]
+    return evenly_spaced(frames, max_frames or None)
 
 
 def frame_jobs(model: AvatarModel, g: Tensor, sd: SubjectData, frames: Sequence[TrainFrame], *,

@@ -40,6 +40,7 @@ import torch
 from fite import __version__
 from fite._util.io import atomic_write, load_npz, save_npz
 from fite._util.owned import owned_folder
+from fite._util.spacing import evenly_spaced
 from fite._util.workers import die_with_parent
 from fite.data.frame import ScanFrame, write_frame
 from fite.data.subject import SPLITS, Subject
@@ -145,19 +146,11 @@ def pick_frames(num_frames: int, count: int | None) -> np.ndarray:
     return np.unique(np.round(np.linspace(0, num_frames - 1, count)).astype(np.int64))
 
 
-def keep_spaced(items: list, keep: int | None) -> list:
-    """At most ``keep`` of ``items``, evenly spaced with the first and last kept (all if None): the
-    frames that ``fite evaluate --frames keep`` measures of a split."""
-    if keep is None or len(items) <= keep:
-        return list(items)
-    return [items[i] for i in np.linspace(0, len(items) - 1, keep).round().astype(int)]
-
-
 def _jobs(seq, test_seq, split: str, every: int, frames, test_frames,
           test_keep: int | None = None) -> list[tuple[str, str, int, bool | str]]:
     """(split, name, source index, source) per frame; the source is False (the motion), True (the
     test motion) or, for the frame :func:`generate_subject` adds, ``"calibration"``. ``test_keep``
-    scans only that many of each test set's frames (:func:`keep_spaced`), the training frames stay."""
+    scans only that many of each test set's frames (:func:`fite._util.spacing.evenly_spaced`), the training frames stay."""
     if test_keep is not None and test_keep < 1:
         raise ConfigError(f"--test-keep {test_keep}: expected a positive count")
     idx = pick_frames(seq.num_frames, frames)
@@ -165,10 +158,10 @@ def _jobs(seq, test_seq, split: str, every: int, frames, test_frames,
         if every < 2:
             raise ConfigError(f"--every {every}: expected an integer ≥ 2 (1 would leave no test frame)")
         marked = [("train" if i % every == 0 else "test", f"{s:05d}", int(s), False) for i, s in enumerate(idx)]
-        tests = keep_spaced([j for j in marked if j[0] == "test"], test_keep)
+        tests = evenly_spaced([j for j in marked if j[0] == "test"], test_keep)
         jobs = [j for j in marked if j[0] == "train" or j in tests]
         if test_seq is not None:  # a second test set on another motion
-            jobs += keep_spaced([("extrapolation", f"{s:05d}", int(s), True)
+            jobs += evenly_spaced([("extrapolation", f"{s:05d}", int(s), True)
                                  for s in pick_frames(test_seq.num_frames, test_frames or frames)], test_keep)
         return jobs
     if split != "extrapolation":
@@ -177,7 +170,7 @@ def _jobs(seq, test_seq, split: str, every: int, frames, test_frames,
         raise ConfigError("--split extrapolation needs --test-motion (a .bvh, .npz or procedural name)")
     test_idx = pick_frames(test_seq.num_frames, test_frames or frames)
     return ([("train", f"{s:05d}", int(s), False) for s in idx]
-            + keep_spaced([("test", f"{s:05d}", int(s), True) for s in test_idx], test_keep))
+            + evenly_spaced([("test", f"{s:05d}", int(s), True) for s in test_idx], test_keep))
 
 
 # ----------------------------------------------------------------------------------------- workers
