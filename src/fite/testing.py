@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -192,3 +193,34 @@ def write_template_subject(root, body: SkinnedBody, *, frames: int = 3, resoluti
                     ScanFrame(pose=pose, transl=np.array([0.0, 0.1, 0.0]), scan_v=v + [0, 0.1, 0],
                               scan_f=body.faces.numpy(), name=f"{k:05d}"))
     return root
+
+
+def template_config(**overrides):
+    """Stage-1 settings for tests: a 4×32 network and 6 steps, seconds end to end on :func:`tiny_body`."""
+    from fite.template.config import TemplateConfig
+
+    cfg = TemplateConfig(width=32, depth=4, skip_layer=2, batch_size=2, points_per_frame=200,
+                         global_points_per_frame=25, pool_points=500, hand_points=50, hand_pool=500, steps=6,
+                         log_every=2, checkpoint_every=3, resolution=32, coarse_resolution=16, num_points=200)
+    return dataclasses.replace(cfg, **overrides).validate()
+
+
+def avatar_config(**overrides):
+    """Stage-2 settings for tests: 32² posmaps, 400 points, 2 epochs; seconds per run on tiny subjects."""
+    from fite.avatar.config import AvatarConfig
+
+    cfg = AvatarConfig(posmap_size=32, num_points=400, scan_points=400, nf=4, c_pose=8, c_geom=8, hidden=32,
+                       corrector_hidden=8, epochs=2, batch_size=2, normal_start_epoch=1, decay_start=1,
+                       checkpoint_every=2, log_every=1, preview_every=0, fit_iterations=4)
+    return dataclasses.replace(cfg, **overrides).validate()
+
+
+def write_config(path, section: str, cfg) -> str:
+    """Write ``cfg`` as a ``--config`` file of ``section``; returns the path as text (for command lines)."""
+    import yaml
+
+    from fite._util.settings import to_plain
+
+    with open(path, "w", encoding="utf-8") as f:
+        yaml.safe_dump({section: to_plain(cfg)}, f, sort_keys=False)
+    return str(path)

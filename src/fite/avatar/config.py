@@ -9,12 +9,11 @@ from ``dataclasses.asdict`` and read back with ``yaml.safe_load`` + :func:`from_
 from __future__ import annotations
 
 import dataclasses
-import difflib
-import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
 
+from fite._util.settings import parse_sets, read_yaml_mapping, replace_from
 from fite.errors import ConfigError
 
 WIRINGS = ("corrected", "published")
@@ -175,19 +174,15 @@ def cpu_small() -> AvatarConfig:
 
 
 def demo() -> AvatarConfig:
-    """``fite demo``: 64² posmaps, 10k points, cpu-small widths; a few minutes for 3 subjects.
-
-    The novelty gate is on: on a real CMU motion never trained on it took the walk-trained demo avatar
-    from 0.54 / 0.73 / 0.72× its base error to 0.31 / 0.92 / 0.62× (tights / skirt / long dress), its
-    worst frames from 1.25 / 1.21 / 2.08× to 0.49 / 1.10 / 1.06× and its S_cos above the base's for
-    every outfit, with the test split unchanged (docs/unseen-motions.md)."""
+    """``fite demo``: 64² posmaps, 10k points, cpu-small widths, a few minutes for 3 subjects; the
+    novelty gate is on (what it does on unseen motions: docs/unseen-motions.md)."""
     return dataclasses.replace(cpu_small(), posmap_size=64, scan_points=5000, epochs=40,
                                normal_start_epoch=24, decay_start=24, checkpoint_every=100,
                                preview_every=0, novelty_gate=True)
 
 
-def smoke() -> AvatarConfig:
-    """``fite demo --preset tiny`` (CI): 32² posmaps, 2000 points, narrow networks."""
+def tiny() -> AvatarConfig:
+    """The CI smoke run (``fite demo --preset tiny``): 32² posmaps, 2000 points, narrow networks."""
     return AvatarConfig(
         posmap_size=32, num_points=2000, scan_points=2000, nf=4, c_pose=16, c_geom=16, hidden=64,
         corrector_hidden=16, epochs=100, batch_size=4, normal_start_epoch=60, decay_start=60,
@@ -195,90 +190,26 @@ def smoke() -> AvatarConfig:
     )
 
 
-def tiny() -> AvatarConfig:
-    """Test-only settings: seconds per run on tiny subjects."""
-    return AvatarConfig(
-        posmap_size=32, num_points=400, scan_points=400, nf=4, c_pose=8, c_geom=8, hidden=32,
-        corrector_hidden=8, epochs=2, batch_size=2, normal_start_epoch=1, decay_start=1,
-        checkpoint_every=2, log_every=1, preview_every=0, fit_iterations=4,
-    )
-
-
-PRESETS = {"paper": paper, "cpu-small": cpu_small, "demo": demo, "smoke": smoke, "tiny": tiny}
+PRESETS = {"tiny": tiny, "demo": demo, "cpu-small": cpu_small, "paper": paper}
+"""The shared preset vocabulary (``fite._util.stage_args.PRESET_NAMES``)."""
 
 
 def preset(name: str) -> AvatarConfig:
     """The named preset's complete config."""
     if name not in PRESETS:
-        raise ConfigError(f"unknown preset {name!r}; expected one of {', '.join(PRESETS)}")
+        raise ConfigError(f"preset {name!r}: expected one of {', '.join(PRESETS)}")
     return PRESETS[name]()
 
 
-def _nearest_key(key: str) -> str:
-    names = [f.name for f in dataclasses.fields(AvatarConfig)]
-    close = difflib.get_close_matches(key, names, n=1)
-    return f"; did you mean {close[0]!r}?" if close else ""
-
-
-_TRUE, _FALSE = ("true", "yes", "1"), ("false", "no", "0")
-
-
-def _coerce(name: str, value, where: str):
-    """``value`` as the field's type, without silent coercion: 2.7 is not an int, 5 is not a bool.
-
-    YAML gives typed values (checked as they are); ``--set`` gives text (parsed as the field's type)."""
-    field_type = {f.name: f.type for f in dataclasses.fields(AvatarConfig)}[name]
-    expected = {"int": "an integer", "float": "a finite number", "bool": "true or false", "str": "text"}[field_type]
-    bad = ConfigError(f"{where}: key {name!r} is {value!r}; expected {expected}")
-    if isinstance(value, str) and field_type != "str":
-        text = value.strip().lower()
-        if field_type == "bool":
-            if text not in _TRUE + _FALSE:
-                raise bad
-            return text in _TRUE
-        try:
-            value = int(text) if field_type == "int" else float(text)
-        except ValueError:
-            raise bad from None
-    if field_type == "bool":
-        if not isinstance(value, bool):
-            raise bad
-        return value
-    if field_type == "int":
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise bad
-        return int(value)
-    if field_type == "float":
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-            raise bad
-        return float(value)
-    if not isinstance(value, str):
-        raise bad
-    return value
-
-
 def from_dict(d: dict, *, base: AvatarConfig | None = None, where: str = "config") -> AvatarConfig:
-    """Rebuild a config from plain data over ``base``; unknown keys raise ConfigError."""
-    base = AvatarConfig() if base is None else base
-    if not isinstance(d, dict):
-        raise ConfigError(f"{where}: expected a mapping of avatar settings (key: value), got {type(d).__name__}")
-    names = {f.name for f in dataclasses.fields(AvatarConfig)}
-    changes = {}
-    for key, value in d.items():
-        if not isinstance(key, str) or key not in names:
-            raise ConfigError(f"{where}: unknown key {key!r}{_nearest_key(str(key))}")
-        changes[key] = _coerce(key, value, where)
-    return dataclasses.replace(base, **changes).validate()
+    """Rebuild a config from plain data over ``base`` (default: the published one), validated."""
+    return replace_from(AvatarConfig() if base is None else base, d, where=where).validate()
 
 
 def apply_sets(cfg: AvatarConfig, sets: list[str] | None) -> AvatarConfig:
     """Apply ``--set key=value`` overrides (the key may carry an ``avatar.`` prefix)."""
-    d = {}
-    for item in sets or []:
-        if "=" not in item:
-            raise ConfigError(f"--set {item!r}: expected key=value")
-        key, value = item.split("=", 1)
-        d[key.strip().removeprefix("avatar.")] = value.strip()
+    d = parse_sets(sets)
+    d = {**{k: v for k, v in d.items() if k != "avatar"}, **d.get("avatar", {})}
     return from_dict(d, base=cfg, where="--set")
 
 
@@ -292,24 +223,6 @@ def save_config(path: str | os.PathLike, cfg: AvatarConfig, extra: dict) -> None
     blob["avatar"] = dataclasses.asdict(cfg)
     with atomic_write(path, "w") as f:
         yaml.safe_dump(blob, f, sort_keys=False)
-
-
-def read_yaml_mapping(path: str | os.PathLike, what: str) -> dict:
-    """The mapping a YAML file holds; a missing file, bad YAML or a non-mapping is a ConfigError."""
-    import yaml
-
-    path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"{path}: file not found; expected a YAML file of {what}")
-    try:
-        blob = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except (yaml.YAMLError, UnicodeDecodeError) as e:
-        raise ConfigError(f"{path}: not valid YAML ({' '.join(str(e).split())})") from e
-    if blob is None:
-        return {}
-    if not isinstance(blob, dict):
-        raise ConfigError(f"{path}: expected a mapping of {what} (key: value), got {type(blob).__name__}")
-    return blob
 
 
 def load_config(path: str | os.PathLike) -> tuple[AvatarConfig, dict]:

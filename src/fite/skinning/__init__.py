@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+from fite.skinning.config import SkinningConfig
 from fite.skinning.field import SkinningField
 from fite.skinning.io import load_skinning_field, read_field_header, save_skinning_field
-from fite.skinning.solver import SkinningConfig, SkinningResult, SolveStats, solve_skinning_field
+from fite.skinning.solver import SkinningResult, SolveStats, solve_skinning_field
 
 __all__ = [
     "SkinningConfig",

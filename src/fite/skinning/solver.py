@@ -38,13 +38,12 @@ import torch
 from tqdm import tqdm
 
 from fite.body import SkinnedBody
-from fite.errors import ConfigError
 from fite.skinning.cg import Level
+from fite.skinning.config import SkinningConfig
 from fite.skinning.field import SkinningField
 from fite.skinning.grid import GridSpec, build_data_term, trilinear_corners
 from fite.skinning.postprocess import clamp_and_fill
 from fite.skinning.surface import (
-    ESTIMATORS,
     build_constraints,
     face_weight_gradients,
     interpolate_on_faces,
@@ -54,70 +53,6 @@ from fite.skinning.surface import (
 log = logging.getLogger(__name__)
 
 BYTES_PER_VOXEL_CHANNEL = 7 * 4  # float32 grids per channel: the whole grid, its upsampling, CG's 5
-
-
-@dataclass(frozen=True)
-class SkinningConfig:
-    """Settings of the diffused-skinning solve (method §2)."""
-
-    resolution: int = 256
-    """Cells per axis R (published: 2^8 = 256)."""
-    leg_angle_deg: float = 15.0
-    """Canonical hip spread, degrees (method §1.2)."""
-    value_weight: float = 1000.0
-    """λ_v, PointInterpolant --valueWeight (default 1000)."""
-    gradient_weight: float = 0.05
-    """λ_g, PointInterpolant --gradientWeight as FITE sets it."""
-    bilaplacian_weight: float = 1.0
-    """λ_b, PointInterpolant --biLapWeight (default 1)."""
-    gradient_estimator: str = "lstsq"
-    """Surface gradients: "lstsq" (least squares, tangential) or "fite" (published, ≈ ½)."""
-    area_samples_per_vertex: float = 8.0
-    """Area-uniform constraint samples, as a multiple of the vertex count (0: vertices only)."""
-    unit_sample_weights: bool = True
-    """Every constraint point weighs 1, as every input point does in PointInterpolant (True), or
-    the weights sum to the vertex count whatever the number of area samples (False)."""
-    coarsest_resolution: int = 16
-    """Lowest resolution of the cascade's first level (R is halved while it stays ≥ this)."""
-    coarse_direct: bool = True
-    """Solve the first level exactly with a sparse LU (else PCG to ``coarse_tolerance``)."""
-    coarse_tolerance: float = 1e-5
-    """Relative PCG residual at the coarsest level."""
-    coarse_max_iterations: int = 3000
-    """Iteration cap at the coarsest level."""
-    fine_tolerance: float = 1e-3
-    """Relative PCG residual at the finer levels."""
-    fine_max_iterations: int = 60
-    """Iteration cap at each finer level."""
-    finest_max_iterations: int = 30
-    """Iteration cap at the finest level (the expensive one)."""
-    box_margin: float = 0.08
-    """Finest level: solve only in the body's bbox grown by this many metres (coarser levels
-    double it per level; the rest of the cube keeps the prolonged coarser solution)."""
-    chunk_channels: int = 0
-    """Channels solved together; 0 picks the largest chunk that fits ``memory_budget_gb``."""
-    memory_budget_gb: float = 6.0
-    """Working memory allowed for the CG grids of one chunk."""
-    empty_eps: float = 1e-6
-    """A voxel whose clamped weights sum below this takes its nearest vertex's weights."""
-    seed: int = 0
-    """Seed of the area samples (held-out check samples use seed + 1)."""
-    backend: str = "auto"
-    """"numba" (CPU), "torch" (any device) or "auto" (numba on CPU, torch on CUDA)."""
-
-    def validate(self) -> SkinningConfig:
-        if self.resolution < 8:
-            raise ConfigError(f"skinning resolution {self.resolution} is too small; expected ≥ 8")
-        if self.gradient_estimator not in ESTIMATORS:
-            raise ConfigError(
-                f"gradient estimator {self.gradient_estimator!r} is unknown; expected one of "
-                f"{', '.join(ESTIMATORS)}"
-            )
-        if self.backend not in ("auto", "numba", "torch"):
-            raise ConfigError(f"backend {self.backend!r} is unknown; expected auto, numba or torch")
-        if self.value_weight <= 0 or self.gradient_weight < 0 or self.bilaplacian_weight <= 0:
-            raise ConfigError("skinning weights must be value > 0, gradient ≥ 0, bi-Laplacian > 0")
-        return self
 
 
 @dataclass(frozen=True)
@@ -209,7 +144,7 @@ def _normal_ratio(grad: np.ndarray, normals: np.ndarray, grad_true: np.ndarray) 
 
 
 def solve_skinning_field(
-    body: SkinnedBody, cfg: SkinningConfig = SkinningConfig(), *, progress: bool = False
+    body: SkinnedBody, cfg: SkinningConfig | None = None, *, progress: bool = False
 ) -> SkinningResult:
     """Diffuse the body's skinning weights into the canonical cube (method §2).
 
@@ -222,7 +157,7 @@ def solve_skinning_field(
     Returns:
         The field (clamped to [0, 1], renormalised, on the body's device) and its statistics.
     """
-    cfg.validate()
+    cfg = (cfg or SkinningConfig()).validate()
     t0, c0 = time.perf_counter(), time.process_time()
     device = body.vertices.device
     backend = cfg.backend if cfg.backend != "auto" else ("torch" if device.type == "cuda" else "numba")

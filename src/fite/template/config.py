@@ -2,8 +2,8 @@
 
 ``TemplateConfig`` holds every setting of the network (§3.4), the correspondence search (§3.5), the
 hand handling (§3.6), training (§3.3, §3.7) and extraction (§3.8). Its defaults are the published
-values; ``PRESETS`` maps a preset name to a complete config. (``fite/config.py`` can gather it into
-``FiteConfig`` as ``template``.)
+values; ``PRESETS`` maps a preset name to a complete config (``fite.config.FiteConfig`` gathers it as
+``template``).
 """
 
 from __future__ import annotations
@@ -234,20 +234,9 @@ def _small_network() -> TemplateConfig:
 
 
 def cpu_small() -> TemplateConfig:
-    """Tuned for ≤ 10 min per outfit on 2 idle CPU cores, pool and extraction included.
-
-    The published 8×256 network (skip at 4), batch 3 × (1000 + 125) points, 200 near-hand points per
-    frame (a quarter of them uniform in the finger boxes), 8000 steps at twice the published learning
-    rate with a cosine decay to 5% (deviation: the published rate is 1e-3, constant; a short run
-    needs the larger start and the decay sharpens its surface), the hidden products in bfloat16 where
-    the CPU has it (``train_precision="auto"``), 256³ extraction with the finger gaps filled
-    (``fill_finger_gaps``): 60–70 ms a step on two threads of an AMX CPU, 8.4–9.7 min per outfit.
-    Measured on the long dress (walk + 4 calibration frames), near-surface IoU: 4800 float32 steps of
-    batch 4 at 1e-3 → 0.861; bfloat16 at 1e-3, 8000 / 9500 / 10000 steps → 0.890 / 0.889 / 0.897;
-    8000 steps at 2e-3 → 0.904, at 3e-3 → 0.903. A larger batch gained little (tights, 4800 steps:
-    batch 8 +0.008 over batch 4).
-    Without AMX / AVX512-BF16 the step runs in float32, about 1.6× slower.
-    """
+    """≤ 10 min per outfit on 2 CPU cores: the published 8×256 network, small batches, 8000 steps at
+    twice the published rate with a cosine decay, bfloat16 where the CPU has it, 256³ extraction with
+    the finger gaps filled (the measurements behind each value: docs/presets.md)."""
     return dataclasses.replace(_small_network(), width=256, depth=8, skip_layer=4, batch_size=3,
                                steps=8000, lr=2e-3, lr_decay="cosine", checkpoint_every=500,
                                train_precision="auto", fill_finger_gaps=True, hand_box_fraction=0.25)
@@ -260,8 +249,8 @@ def demo() -> TemplateConfig:
                                num_points=10_000, checkpoint_every=600)
 
 
-def smoke() -> TemplateConfig:
-    """``fite demo --preset tiny`` (CI): a 4×64 network, 1500 steps (~8 ms each), 64³ extraction."""
+def tiny() -> TemplateConfig:
+    """The CI smoke run (``fite demo --preset tiny``): a 4×64 network, 1500 steps (~8 ms each), 64³ extraction."""
     return TemplateConfig(
         width=64, depth=4, skip_layer=2, batch_size=2, points_per_frame=500, global_points_per_frame=60,
         global_scale=1.2, pool_points=4000, hand_points=100, hand_pool=5000, steps=1500,
@@ -269,28 +258,8 @@ def smoke() -> TemplateConfig:
     )
 
 
-def tiny() -> TemplateConfig:
-    """Test-only: a few seconds end to end on a tiny body."""
-    return TemplateConfig(
-        width=32,
-        depth=4,
-        skip_layer=2,
-        batch_size=2,
-        points_per_frame=200,
-        global_points_per_frame=25,
-        pool_points=500,
-        hand_points=50,
-        hand_pool=500,
-        steps=6,
-        log_every=2,
-        checkpoint_every=3,
-        resolution=32,
-        coarse_resolution=16,
-        num_points=200,
-    )
-
-
-PRESETS = {"paper": paper, "cpu-small": cpu_small, "demo": demo, "smoke": smoke, "tiny": tiny}
+PRESETS = {"tiny": tiny, "demo": demo, "cpu-small": cpu_small, "paper": paper}
+"""The shared preset vocabulary (``fite._util.stage_args.PRESET_NAMES``)."""
 
 
 def preset(name: str, **overrides) -> TemplateConfig:

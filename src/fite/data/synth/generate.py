@@ -46,8 +46,8 @@ from fite.data.frame import ScanFrame, write_frame
 from fite.data.subject import SPLITS, Subject
 from fite.data.synth.deform import DeformOptions, pose_body_visible, pose_outfit
 from fite.data.synth.scanner import ScannerSettings, scan_frame
-from fite.errors import ConfigError, DataError, MeshError
-from fite.motion.sequence import MotionSequence
+from fite.errors import ConfigError, MeshError
+from fite.motion.resolve import resolve_motion
 
 log = logging.getLogger(__name__)
 
@@ -112,31 +112,6 @@ class SynthReport:
 
 
 # ----------------------------------------------------------------------------------------- inputs
-def resolve_motion(motion, body, *, fps: float = 30.0, seconds: float = 4.0) -> MotionSequence:
-    """A MotionSequence for ``body``: as given, a ``.bvh`` (retargeted, resampled to ``fps``), a motion
-    ``.npz`` made for this body, or a procedural motion name."""
-    from fite.motion.procedural import list_procedural, procedural_motion
-
-    if isinstance(motion, MotionSequence):
-        motion.validate()
-        motion.check_body(body)
-        return motion
-    text = str(motion)
-    if text.endswith(".bvh"):
-        from fite.motion.bvh import read_bvh
-        from fite.motion.retarget import retarget_bvh
-
-        if not Path(text).is_file():
-            raise DataError(f"{text}: BVH file not found")
-        return retarget_bvh(read_bvh(text), body, fps=fps)
-    if text.endswith(".npz"):
-        return MotionSequence.load(text, body=body)
-    if text in list_procedural():
-        return procedural_motion(text, body, seconds=seconds, fps=fps)
-    raise ConfigError(f"motion {text!r}: expected a .bvh file, a motion .npz or a procedural name "
-                      f"({', '.join(list_procedural())})")
-
-
 def pick_frames(num_frames: int, count: int | None) -> np.ndarray:
     """(n,) int64 frame indices: ``count`` spread evenly over the sequence (ends included), or all."""
     if count is not None and count < 1:
