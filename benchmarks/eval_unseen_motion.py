@@ -39,8 +39,8 @@ import torch.nn.functional as F
 
 from fite._util.knn import KDTree
 from fite.avatar.animate import spaced_frames
-from fite.avatar.commands import load_run
 from fite.avatar.model import AvatarModel, SubjectData, base_output, local_transforms
+from fite.avatar.run import load_run
 from fite.avatar.train import load_frames
 from fite.data import Subject
 from fite.eval import PoissonSettings

@@ -194,12 +194,12 @@ def test_a_command_writing_into_a_demo_run_keeps_the_demo_folder(tmp_path):
     """``fite evaluate runs/demo`` (or fit/animate) locks the demo's folder as the run it is: the
     manifest stays a demo run's and records what the command wrote."""
     from fite._util.owned import folder_kind
-    from fite.avatar.commands import holding_run
+    from fite.avatar.run import RunFolder
 
     root = tmp_path / "demo"
     with owned_folder(root, "demo run"):
         (root / "config.yaml").write_text("trained")
-    with holding_run(root, root / "report"):
+    with RunFolder(root).holding(root / "report"):
         assert (root / LOCK).is_file()
         (root / "report").mkdir()
         (root / "report" / "metrics_test.md").write_text("table")

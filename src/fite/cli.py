@@ -16,59 +16,35 @@ import sys
 from fite import __version__
 from fite.errors import FiteError
 
-# name -> (module with add_arguments/run, one-line help). Only commands that work fully are listed.
-COMMANDS: dict[str, tuple[str, str]] = {
-    "body": (
-        "fite.body.commands",
-        "build a body.npz (embedded Anny phenotype, or SMPL-family files)",
-    ),
-    "motion": (
-        "fite.motion.commands",
-        "pose sequences: retarget a BVH file or make a procedural motion",
-    ),
-    "check": ("fite.data.commands", "validate a dataset folder: one line per problem, exit 2 if any"),
-    "import": (
-        "fite.data.importers.commands",
-        "bring CAPE, ReSynth or plain scan folders into data/<subject>",
-    ),
-    "synth": (
-        "fite.data.synth.commands",
-        "synthetic clothed scans: Anny body + garments + motion -> a subject folder (train/test scans)",
-    ),
-    "skinning": (
-        "fite.skinning.commands",
-        "stage 0: diffused skinning field of a subject's body (skinning.npz and PNG slices)",
-    ),
-    "template": (
-        "fite.template.commands",
-        "stage 1: implicit canonical template (occupancy through the fixed skinning) -> template.npz",
-    ),
-    "train": (
-        "fite.avatar.train_command",
-        "stage 2: train the shared point avatar on one or more subjects (runs/<name>)",
-    ),
-    "animate": (
-        "fite.avatar.animate_command",
-        "stage 2: posed point clouds (PLY + GIF, optional meshes) of a trained avatar for a motion",
-    ),
-    "fit": (
-        "fite.avatar.fit_command",
-        "stage 2: fit a new outfit's features to one scan with the networks frozen, then animate",
-    ),
-    "evaluate": (
-        "fite.avatar.evaluate_command",
-        "paper-protocol metrics of a trained run: per-frame CSV, markdown table (avatar vs LBS-posed "
-        "template), error renders",
-    ),
-    "render": (
-        "fite.viz.commands",
-        "PNG pictures of bodies, motions, PLY/OBJ meshes and point clouds",
-    ),
-    "demo": (
-        "fite.demo.commands",
-        "the embedded default end to end: Anny body, 3 synthetic outfits, stages 0-2, evaluation, report",
-    ),
+COMMANDS: dict[str, str] = {
+    "body": "fite.body.commands",
+    "motion": "fite.motion.commands",
+    "check": "fite.data.commands",
+    "import": "fite.data.importers.commands",
+    "synth": "fite.data.synth.commands",
+    "skinning": "fite.skinning.commands",
+    "template": "fite.template.commands",
+    "train": "fite.avatar.commands.train",
+    "animate": "fite.avatar.commands.animate",
+    "fit": "fite.avatar.commands.fit",
+    "evaluate": "fite.avatar.commands.evaluate",
+    "render": "fite.viz.commands",
+    "demo": "fite.demo.commands",
 }
+"""Command name -> the module with ``add_arguments(parser)`` and ``run(args)``; the first line of the
+module's docstring is the command's help."""
+
+
+def command_help(module: str) -> str:
+    """The first docstring line of ``module``, read from its source without importing it (importing every
+    command's dependencies would cost seconds on each ``fite --help``)."""
+    import ast
+    from pathlib import Path
+
+    path = Path(__file__).parent.joinpath(*module.split(".")[1:])
+    path = path / "__init__.py" if path.is_dir() else path.with_suffix(".py")
+    doc = ast.get_docstring(ast.parse(path.read_text(encoding="utf-8"))) or ""
+    return doc.splitlines()[0] if doc else ""
 
 
 def _common_parser() -> argparse.ArgumentParser:
@@ -88,7 +64,8 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"fite {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     common = _common_parser()
-    for name, (module, help_text) in COMMANDS.items():
+    for name, module in COMMANDS.items():
+        help_text = command_help(module)
         p = sub.add_parser(name, help=help_text, description=help_text, parents=[common])
         if only is None or only == name:
             importlib.import_module(module).add_arguments(p)

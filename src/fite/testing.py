@@ -224,3 +224,18 @@ def write_config(path, section: str, cfg) -> str:
     with open(path, "w", encoding="utf-8") as f:
         yaml.safe_dump({section: to_plain(cfg)}, f, sort_keys=False)
     return str(path)
+
+
+def config_file(section: str) -> str:
+    """A ``--config`` file of the test settings of ``section`` (``template`` or ``avatar``), written once
+    per process into the temporary folder."""
+    import os
+    import tempfile
+    from pathlib import Path
+
+    path = Path(tempfile.gettempdir()) / f"fite-test-config-{os.getpid()}" / f"{section}.yaml"
+    if not path.is_file():
+        path.parent.mkdir(parents=True, exist_ok=True)
+        cfg = {"template": template_config, "avatar": avatar_config}[section]()
+        write_config(path, section, cfg)
+    return str(path)

@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from fite.avatar.config import tiny
+from fite.testing import avatar_config as tiny
 from fite.testing import smpl_like_body, write_point_subject
 
 

@@ -6,6 +6,7 @@ import pytest
 
 from fite.avatar import config as C
 from fite.errors import ConfigError
+from fite.testing import avatar_config
 
 
 @pytest.mark.parametrize("item, match", [
@@ -21,16 +22,16 @@ from fite.errors import ConfigError
     ("leg_angle_deg=400", "0 to 45 degrees"),
     ("decay_every=0", "decay_every"),
     ("posmap_size=100", "power of two"),
-    ("epochs", "expected key=value"),
+    ("epochs", "expected KEY=VALUE"),
     ("epoch=3", "did you mean 'epochs'"),
 ])
 def test_bad_sets_are_refused(item, match):
     with pytest.raises(ConfigError, match=match):
-        C.apply_sets(C.tiny(), [item])
+        C.apply_sets(avatar_config(), [item])
 
 
 def test_good_sets_keep_their_types():
-    cfg = C.apply_sets(C.tiny(), ["epochs=3", "predeform=false", "lr=1e-3", "avatar.up_mode=upsample"])
+    cfg = C.apply_sets(avatar_config(), ["epochs=3", "predeform=false", "lr=1e-3", "avatar.up_mode=upsample"])
     assert (cfg.epochs, cfg.predeform, cfg.lr, cfg.up_mode) == (3, False, 1e-3, "upsample")
 
 
@@ -45,8 +46,8 @@ def test_good_sets_keep_their_types():
 ])
 def test_yaml_values_are_checked_as_typed(blob, match):
     with pytest.raises(ConfigError, match=match):
-        C.from_dict(blob, base=C.tiny())
-    assert C.from_dict({"epochs": 3, "lr": 1, "predeform": False}, base=C.tiny()).lr == 1.0
+        C.from_dict(blob, base=avatar_config())
+    assert C.from_dict({"epochs": 3, "lr": 1, "predeform": False}, base=avatar_config()).lr == 1.0
 
 
 @pytest.mark.parametrize("text, match", [
@@ -83,7 +84,7 @@ _VALUES = st.one_of(st.none(), st.booleans(), st.integers(-10**12, 10**12), st.f
 @given(st.dictionaries(_KEYS, _VALUES, max_size=4))
 def test_any_mapping_is_a_config_or_a_config_error(blob):
     try:
-        cfg = C.from_dict(blob, base=C.tiny())
+        cfg = C.from_dict(blob, base=avatar_config())
     except ConfigError:
         return
     assert cfg.validate() is cfg

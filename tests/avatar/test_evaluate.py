@@ -9,7 +9,9 @@ import json
 import numpy as np
 import pytest
 
-from fite.avatar import evaluate_command, train_command
+from fite import testing
+from fite.avatar.commands import evaluate as evaluate_command
+from fite.avatar.commands import train as train_command
 from fite.avatar.evaluate import ERROR_VMAX_M, distance_colors, spaced_frames
 from fite.cli import _common_parser, build_parser
 from fite.data import ScanFrame, read_frame, write_frame
@@ -29,7 +31,7 @@ def _run(mod, argv):
 def tiny_run(tmp_path, tiny_subjects):
     run = tmp_path / "runs" / "r"
     a, b = (str(p) for p in tiny_subjects)
-    assert _run(train_command, [str(run), "--subjects", a, b, "--preset", "tiny", "--stand-in",
+    assert _run(train_command, [str(run), "--subjects", a, b, "--config", testing.config_file("avatar"), "--stand-in",
                                 "--no-progress", "--epochs", "1"]) == 0
     return run
 
@@ -148,7 +150,7 @@ def test_real_avatar_library_call_and_missing_split(tiny_run, tmp_path, capsys):
 
 def test_registered_in_cli():
     args = build_parser().parse_args(["evaluate", "runs/x", "--frames", "3", "--split", "train"])
-    assert args._module == "fite.avatar.evaluate_command" and args.frames == 3
+    assert args._module == "fite.avatar.commands.evaluate" and args.frames == 3
     assert (args.poisson_depth, args.samples, args.out, args.minimal_body) == (9, 200_000, None, False)
 
 

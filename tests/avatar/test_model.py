@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import torch
 
-from fite.avatar.config import tiny
 from fite.avatar.io import standin_template, subject_data
 from fite.avatar.losses import avatar_losses, loss_weights, nearest_indices, point_losses
 from fite.avatar.model import AvatarModel, base_output, local_transforms, prepare_inputs
 from fite.body import forward_kinematics
+from fite.testing import avatar_config as tiny
 from fite.testing import random_pose
 
 ATOL_F32 = 2e-5  # float32 through chained 4×4 products

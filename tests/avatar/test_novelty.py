@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch
 
+from fite import testing
 from fite.avatar import io
 from fite.avatar.model import AvatarModel, local_transforms
 from fite.avatar.novelty import (
@@ -115,8 +116,11 @@ def test_forward_is_unchanged_at_training_poses_and_falls_back_far_away(tiny_sub
 def test_cli_gate_switch_and_refused_overrides(tmp_path, tiny_subjects, subject_factory):
     import argparse
 
-    from fite.avatar import animate_command, evaluate_command, fit_command, train_command
-    from fite.avatar.commands import load_run
+    from fite.avatar.commands import animate as animate_command
+    from fite.avatar.commands import evaluate as evaluate_command
+    from fite.avatar.commands import fit as fit_command
+    from fite.avatar.commands import train as train_command
+    from fite.avatar.run import load_run
     from fite.cli import _common_parser
 
     def run(mod, argv):
@@ -125,7 +129,7 @@ def test_cli_gate_switch_and_refused_overrides(tmp_path, tiny_subjects, subject_
         return mod.run(p.parse_args(argv))
 
     r = tmp_path / "runs" / "r"
-    assert run(train_command, [str(r), "--subjects", *map(str, tiny_subjects), "--preset", "tiny", "--stand-in",
+    assert run(train_command, [str(r), "--subjects", *map(str, tiny_subjects), "--config", testing.config_file("avatar"), "--stand-in",
                                "--no-progress", "--set", "novelty_gate=true"]) == 0
     cfg, _, _, _, datas = load_run(r)
     assert cfg.novelty_gate and all(d.novelty is not None and d.novelty.num_frames == 4 for d in datas)

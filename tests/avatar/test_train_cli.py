@@ -8,13 +8,17 @@ import numpy as np
 import pytest
 import torch
 
+from fite import testing
 from fite._util.owned import owned_folder, recorded
-from fite.avatar import animate_command, fit_command, io, train_command
-from fite.avatar.config import tiny
+from fite.avatar import io
+from fite.avatar.commands import animate as animate_command
+from fite.avatar.commands import fit as fit_command
+from fite.avatar.commands import train as train_command
 from fite.avatar.train import load_frames, train_avatar
 from fite.cli import _common_parser
 from fite.data import Subject
 from fite.errors import DataError
+from fite.testing import avatar_config as tiny
 from fite.testing import tiny_body
 
 
@@ -58,7 +62,7 @@ def test_cli_train_animate_fit_end_to_end(tmp_path, tiny_subjects, subject_facto
 
     run = tmp_path / "runs" / "r"
     a, b = (str(p) for p in tiny_subjects)
-    assert _run(train_command, [str(run), "--subjects", a, b, "--preset", "tiny", "--stand-in",
+    assert _run(train_command, [str(run), "--subjects", a, b, "--config", testing.config_file("avatar"), "--stand-in",
                                 "--no-progress", "--epochs", "1"]) == 0
     assert (run / "config.yaml").is_file() and (run / "report" / "loss_curves.png").is_file()
     assert _run(train_command, [str(run), "--resume", "--epochs", "2", "--no-progress"]) == 0
@@ -76,8 +80,8 @@ def test_cli_train_animate_fit_end_to_end(tmp_path, tiny_subjects, subject_facto
                                   "--no-progress", "--no-gif"]) == 0
     assert {"fits/c/features.pt", "fits/c/fit.json"} <= recorded(run)  # fit recorded its files
 
-    from fite.avatar import evaluate_command
-    from fite.avatar.commands import RUN_KIND
+    from fite.avatar.commands import evaluate as evaluate_command
+    from fite.avatar.run import RUN_KIND
     from fite.errors import ConfigError
 
     fit_argv = [str(run), "--subject", str(new), "--scan", str(new / "train" / "0000.npz"), "--stand-in",
@@ -104,12 +108,12 @@ def test_mismatched_template_is_refused(tmp_path, tiny_subjects):
 
 def test_two_trainings_on_one_run_folder(tmp_path, tiny_subjects):
     from fite._util.owned import LOCK
-    from fite.avatar.commands import RUN_KIND
+    from fite.avatar.run import RUN_KIND
     from fite.errors import ConfigError
 
     run = tmp_path / "r"
     a, b = (str(p) for p in tiny_subjects)
-    argv = [str(run), "--subjects", a, b, "--preset", "tiny", "--stand-in", "--epochs", "1", "--no-progress"]
+    argv = [str(run), "--subjects", a, b, "--config", testing.config_file("avatar"), "--stand-in", "--epochs", "1", "--no-progress"]
     with owned_folder(run, RUN_KIND):  # another fite process is training here
         with pytest.raises(ConfigError, match="in use by another fite process"):
             _run(train_command, argv)
@@ -126,7 +130,7 @@ def test_resume_with_other_networks_is_a_one_line_error(tmp_path, tiny_subjects,
 
     run = tmp_path / "r"
     a, b = (str(p) for p in tiny_subjects)
-    assert cli.main(["train", str(run), "--subjects", a, b, "--preset", "tiny", "--stand-in", "--epochs", "1",
+    assert cli.main(["train", str(run), "--subjects", a, b, "--config", testing.config_file("avatar"), "--stand-in", "--epochs", "1",
                      "--no-progress"]) == 0
     capsys.readouterr()
     assert cli.main(["train", str(run), "--resume", "--set", "nf=8", "--no-progress"]) == 2

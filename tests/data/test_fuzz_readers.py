@@ -325,8 +325,8 @@ def test_frame_field_errors_name_file_and_field(tmp_path, change, error, match):
 
 
 def test_wrong_joint_count_is_caught_where_frames_meet_the_body(tmp_path, tiny):
-    from fite.avatar.config import tiny as tiny_cfg
     from fite.avatar.train import load_frames
+    from fite.testing import avatar_config as tiny_cfg
 
     root = tmp_path / "s"
     tiny.save(root / "body.npz")

@@ -6,8 +6,10 @@ import numpy as np
 import pytest
 import torch
 
+from fite import testing
 from fite.errors import DataError
-from fite.template.commands import HELP, add_arguments, run
+from fite.cli import COMMANDS, command_help
+from fite.template.commands import add_arguments, run
 from fite.testing import write_template_subject
 
 
@@ -28,8 +30,8 @@ def _main(argv):
 
 @pytest.mark.slow
 def test_template_command_end_to_end_and_resume(tiny_subject):
-    assert HELP.startswith("stage 1")
-    assert _main([str(tiny_subject), "--preset", "tiny"]) == 0
+    assert command_help(COMMANDS["template"]).startswith("stage 1")
+    assert _main([str(tiny_subject), "--config", testing.config_file("template")]) == 0
     z = np.load(tiny_subject / "fite" / "template.npz")
     for k in ("verts_mesh", "faces_mesh", "weights_mesh", "verts_downsampled",
               "normals_downsampled", "weights_downsampled", "body_hash"):
@@ -42,7 +44,7 @@ def test_template_command_end_to_end_and_resume(tiny_subject):
     full = torch.load(ckpts[-1], weights_only=True)["model"]
     # resume from step 3 reproduces step 6 exactly
     ckpts[-1].unlink()
-    assert _main([str(tiny_subject), "--preset", "tiny", "--resume"]) == 0
+    assert _main([str(tiny_subject), "--config", testing.config_file("template"), "--resume"]) == 0
     again = torch.load(ckpts[-1], weights_only=True)["model"]
     for k in full:
         torch.testing.assert_close(again[k], full[k], rtol=0, atol=0)
@@ -51,20 +53,21 @@ def test_template_command_end_to_end_and_resume(tiny_subject):
 def test_template_refuses_a_field_of_another_body(tiny_subject, smpl_like):
     smpl_like.save(tiny_subject / "body.npz")
     with pytest.raises(DataError, match="body_hash"):
-        _main([str(tiny_subject), "--preset", "tiny"])
+        _main([str(tiny_subject), "--config", testing.config_file("template")])
 
 
 def test_set_overrides_are_typed_and_checked():
+    from fite._util.settings import parse_sets, replace_from
     from fite.errors import ConfigError
-    from fite.template.commands import parse_overrides
 
-    got = parse_overrides(["width=256", "lr=3e-4", "lr_decay=cosine", "prune=false",
-                           "hand_box=0.2,0.1,0.1", "init_joints=pelvis,left_hip"])
-    assert got == {"width": 256, "lr": 3e-4, "lr_decay": "cosine", "prune": False,
-                   "hand_box": (0.2, 0.1, 0.1), "init_joints": ("pelvis", "left_hip")}
-    for bad in ("nosuch=1", "width", "width=wide", "prune=maybe"):
+    base = testing.template_config()
+    got = replace_from(base, parse_sets(["width=256", "lr=3e-4", "lr_decay=cosine", "prune=false",
+                                         "hand_box=0.2,0.1,0.1", "init_joints=pelvis,left_hip"]))
+    assert (got.width, got.lr, got.lr_decay, got.prune, got.hand_box, got.init_joints) == (
+        256, 3e-4, "cosine", False, (0.2, 0.1, 0.1), ("pelvis", "left_hip"))
+    for bad in ("nosuch=1", "width", "width=wide", "prune=maybe", "hand_box=1,2"):
         with pytest.raises(ConfigError, match="--set"):
-            parse_overrides([bad])
+            replace_from(base, parse_sets([bad]), where="--set")
 
 
 def test_default_threads_is_every_core(monkeypatch):

@@ -5,9 +5,9 @@ from __future__ import annotations
 import pytest
 import torch
 
-from fite.template.config import preset
 from fite.template.grid import GridEncoding, level_resolutions
 from fite.template.network import OccupancyNetwork, make_optimiser
+from fite.testing import template_config
 
 
 def test_level_resolutions_are_geometric_and_end_at_the_finest():
@@ -49,7 +49,7 @@ def test_grid_network_starts_as_the_sphere_and_fits_a_box_fast():
     """The geometric init stays a sphere with the grid's near-zero features; and within 100 Adam
     steps the grid network fits a box's occupancy that the plain MLP of the same width has not."""
     torch.manual_seed(0)
-    cfg = preset("tiny", width=32, depth=2, skip_layer=1, encoding="grid", grid_levels=3, grid_features=2,
+    cfg = template_config(width=32, depth=2, skip_layer=1, encoding="grid", grid_levels=3, grid_features=2,
                  grid_base_resolution=8, grid_max_resolution=32)
     net = OccupancyNetwork(24, cfg, side=2.0)
     x = torch.randn(1, 400, 3) * 0.8
@@ -75,7 +75,7 @@ def test_grid_network_starts_as_the_sphere_and_fits_a_box_fast():
         return float(((net(p, cond) > 0) == label).float().mean())
 
     grid_acc = fit(cfg)
-    mlp_acc = fit(preset("tiny", width=32, depth=2, skip_layer=1))
+    mlp_acc = fit(template_config(width=32, depth=2, skip_layer=1))
     assert grid_acc > 0.96 and grid_acc > mlp_acc + 0.02, (grid_acc, mlp_acc)
 
 
@@ -83,6 +83,6 @@ def test_grid_settings_are_validated():
     from fite.errors import ConfigError
 
     with pytest.raises(ConfigError, match="encoding"):
-        preset("tiny", encoding="hash")
+        template_config(encoding="hash")
     with pytest.raises(ConfigError, match="grid"):
-        preset("tiny", encoding="grid", grid_base_resolution=64, grid_max_resolution=32)
+        template_config(encoding="grid", grid_base_resolution=64, grid_max_resolution=32)

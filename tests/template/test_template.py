@@ -11,9 +11,10 @@ import torch
 
 from fite.body import axis_angle_to_matrix
 from fite.skinning import SkinningField
-from fite.template import OccupancyNetwork, find_correspondences, preset
+from fite.template import OccupancyNetwork, find_correspondences
 from fite.template.extract import extract_levelset, farthest_point_sampling, signed_volume
 from fite.template.train import aggregate_logits, max_logits
+from fite.testing import template_config
 
 ATOL_X = 1e-4  # metres: the 1e-5 residual criterion through a well-conditioned 3×3 warp
 
@@ -107,7 +108,7 @@ def test_extraction_of_a_sphere_gives_the_sphere():
 
 def test_network_shapes_and_geometric_init_is_a_sphere():
     torch.manual_seed(0)  # the init and the probe points: independent of the tests that ran before
-    cfg = preset("tiny", width=64, depth=8, skip_layer=4)
+    cfg = template_config(width=64, depth=8, skip_layer=4)
     net = OccupancyNetwork(24, cfg)
     x = torch.randn(2, 500, 3)
     cond = torch.randn(2, 69)
@@ -157,7 +158,7 @@ def test_per_step_batch_solves_all_frames_in_one_batched_call(rng):
     for k, aa in enumerate(([0.3, 0.0, 0.0], [0.0, -0.4, 0.1])):
         B = torch.stack([_rigid(aa, [0.0, 0.0, 0.0]), torch.eye(4, dtype=torch.float64)]).float()
         frames.append(TrainFrame(v, f, torch.zeros(2, 3), B, OccupancyQuery(v, f), str(k)))
-    cfg = preset("tiny", points_per_frame=40, global_points_per_frame=5, hand_handling=False)
+    cfg = template_config(points_per_frame=40, global_points_per_frame=5, hand_handling=False)
     batch = per_step_batch(frames, [1, 0], FieldSampler(field), [0, 1], None, cfg,
                            torch.Generator().manual_seed(0))
     assert batch.num_points == 90 and len(batch.x_c) == 90 * 2  # every start kept, with its mask
@@ -177,8 +178,8 @@ def test_per_step_batch_solves_all_frames_in_one_batched_call(rng):
 
 
 def test_logit_scale_scales_the_output_and_keeps_the_level_set():
-    a = OccupancyNetwork(24, preset("tiny"))
-    b = OccupancyNetwork(24, preset("tiny", logit_scale=10.0))
+    a = OccupancyNetwork(24, template_config())
+    b = OccupancyNetwork(24, template_config(logit_scale=10.0))
     b.load_state_dict(a.state_dict())
     x, cond = torch.randn(1, 100, 3), torch.zeros(1, 69)
     torch.testing.assert_close(b(x, cond), 10.0 * a(x, cond))
@@ -207,7 +208,7 @@ def test_cosine_learning_rate_schedule():
     from fite.errors import ConfigError
     from fite.template.train import learning_rate
 
-    cfg = dataclasses.replace(preset("tiny"), steps=101, lr=1e-3, lr_decay="cosine", lr_final=0.1)
+    cfg = dataclasses.replace(template_config(), steps=101, lr=1e-3, lr_decay="cosine", lr_final=0.1)
     lrs = [learning_rate(cfg, s) for s in range(cfg.steps)]
     assert lrs[0] == pytest.approx(1e-3) and lrs[-1] == pytest.approx(1e-4)
     assert lrs[50] == pytest.approx(1e-4 + 0.5 * (1e-3 - 1e-4))  # half way: the mean
@@ -227,7 +228,7 @@ def test_bfloat16_hidden_layers_stay_close_to_float32():
     from fite.template.network import bf16_available, resolve_precision
 
     torch.manual_seed(0)
-    net = OccupancyNetwork(24, preset("tiny", width=64, depth=6, skip_layer=3))
+    net = OccupancyNetwork(24, template_config(width=64, depth=6, skip_layer=3))
     x, cond = (torch.rand(1, 2000, 3) - 0.5), 0.1 * torch.randn(1, 69)
     ref = net(x, cond)
     g_ref = torch.autograd.grad(ref.sum(), net.layers[2].parametrizations.weight.original1)[0]
@@ -242,7 +243,7 @@ def test_bfloat16_hidden_layers_stay_close_to_float32():
     assert resolve_precision("auto") == ("bfloat16" if bf16_available() else "float32")
     assert resolve_precision("float32") == "float32"
     with pytest.raises(Exception, match="train_precision"):
-        preset("tiny", train_precision="half")
+        template_config(train_precision="half")
 
 
 def _genus(m) -> float:
@@ -306,7 +307,7 @@ def test_hand_box_points_are_uniform_in_the_boxes_and_labelled_by_the_body(smpl_
 
     body = smpl_like
     cp = torch.zeros(body.num_joints, 3, dtype=torch.float64)
-    cfg = preset("tiny", hand_pool=4000, hand_box_fraction=0.25)
+    cfg = template_config(hand_pool=4000, hand_box_fraction=0.25)
     regions = hand_regions(body, cp, cfg)
     if regions is None:
         pytest.skip("body without hand joints")

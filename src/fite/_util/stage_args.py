@@ -34,13 +34,15 @@ SECTIONS = ("synth", "skinning", "template", "avatar", "evaluation")
 """Sections of a whole-run config file (``fite demo``'s ``demo.yaml``)."""
 
 
-def add_config_arguments(p: argparse.ArgumentParser, section: str | None) -> None:
+def add_config_arguments(p: argparse.ArgumentParser, section: str | None, *, default: str = "auto") -> None:
     """``--preset``, ``--config``, ``--set`` and ``--print-config`` for the settings ``section``
-    (None: a whole-run config)."""
+    (None: a whole-run config); ``default`` is the preset when neither ``--preset`` nor the file names one."""
     what = f"{section} settings" if section else "settings (one section per stage)"
+    default_text = ("auto = paper on a CUDA device, cpu-small elsewhere" if default == "auto" else default)
     p.add_argument("--preset", choices=("auto", *PRESET_NAMES), default=None,
                    help="starting settings: tiny (CI smoke), demo, cpu-small, paper (published); default "
-                        "auto = paper on a CUDA device, cpu-small elsewhere (or the --config file's preset)")
+                        f"{default_text} (or the --config file's preset)")
+    p.set_defaults(_default_preset=default)
     p.add_argument("--config", type=Path, metavar="FILE",
                    help=f"YAML file of {what} over the preset (e.g. what --print-config printed)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
@@ -102,7 +104,7 @@ def resolve_config(args: argparse.Namespace, section: str | None,
     blob = read_yaml_mapping(args.config, "settings") if getattr(args, "config", None) else {}
     name, why = getattr(args, "preset", None), ""
     if name is None:
-        name = blob.get("preset") or "auto"
+        name = blob.get("preset") or getattr(args, "_default_preset", "auto")
         if getattr(args, "config", None) and "preset" in blob:
             why = f"from {args.config}"
     if name == "auto":

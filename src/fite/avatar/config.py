@@ -21,7 +21,9 @@ UP_MODES = ("upconv", "upsample")
 FIT_INITS = ("nearest", "zeros", "mean")
 NOVELTY_FALLBACKS = ("nearest", "mean")
 INFERENCE_KEYS = ("novelty_gate", "novelty_low", "novelty_high", "novelty_fallback", "novelty_frames")
-"""Settings a trained run may change at inference (``fite evaluate|animate --set``)."""
+"""Settings a trained run may change at inference (``fite evaluate|animate|fit --set``)."""
+FIT_KEYS = ("fit_iterations", "fit_lr", "fit_init")
+"""Settings ``fite fit`` may change besides the inference ones."""
 
 
 @dataclass(frozen=True)

@@ -344,7 +344,7 @@ def evaluate_run(run_dir: str | Path, *, split: str = "test", max_frames: int | 
     """
     from tqdm import tqdm
 
-    from fite.avatar.commands import load_run
+    from fite.avatar.run import load_run
     from fite.eval.poisson import PoissonSettings
     from fite.viz import parse_views, save_png
 

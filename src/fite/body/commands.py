@@ -1,4 +1,7 @@
-"""``fite body``: write a body.npz from the embedded Anny model (any phenotype) or from SMPL-family files."""
+"""build a body.npz (embedded Anny phenotype, or SMPL-family files)
+
+``fite body``: write a body.npz from the embedded Anny model (any phenotype) or from SMPL-family files.
+"""
 
 from __future__ import annotations
 

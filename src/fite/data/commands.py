@@ -1,4 +1,7 @@
-"""`fite check data/<subject>`: a one-screen summary and every problem; exit 2 when there are any."""
+"""validate a dataset folder: one line per problem, exit 2 if any
+
+`fite check data/<subject>`: a one-screen summary and every problem; exit 2 when there are any.
+"""
 
 from __future__ import annotations
 

@@ -1,29 +1,39 @@
-"""``fite demo [--preset demo] [--out runs/demo] [--fresh]``: argparse entry points."""
+"""the embedded default end to end: Anny body, 3 synthetic outfits, stages 0-2, evaluation, report
+
+``fite demo [--preset demo] [--out runs/demo] [--fresh]``: argparse entry points.
+"""
 
 from __future__ import annotations
 
 import argparse
 from pathlib import Path
 
+from fite._util.stage_args import (
+    add_config_arguments,
+    add_run_arguments,
+    print_config,
+    resolve_config,
+)
 from fite.config import PRESETS, STAGES
-
-HELP = "the embedded default end to end: Anny body, 3 synthetic outfits, stages 0-2, evaluation, report"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--preset", choices=list(PRESETS), default="demo",
-                   help="tiny (CI smoke test, ~3 min), demo (default, ~15 min on 2 cores), cpu-small, paper")
+    add_config_arguments(p, None, default="demo")
     p.add_argument("--out", type=Path, default=None, help="run folder (default runs/<preset>)")
-    p.add_argument("--fresh", action="store_true", help="delete the run folder and redo every stage")
+    add_run_arguments(p, fresh="delete what fite wrote in the run folder and redo every stage",
+                      resume="continue: skip the finished stages (the default)")
     p.add_argument("--stop-after", choices=STAGES, default=None, help="stop after this stage")
 
 
 def run(args: argparse.Namespace) -> int:
-    from fite.config import preset
     from fite.demo.pipeline import run_demo
 
-    cfg = preset(args.preset)
-    root = args.out or Path("runs") / args.preset
+    resolved = resolve_config(args, None, PRESETS, command="demo")
+    if args.print_config:
+        print_config(resolved, None)
+        return 0
+    cfg = resolved.cfg
+    root = args.out or Path("runs") / cfg.preset
     res = run_demo(cfg, root, seed=args.seed, fresh=args.fresh, progress=not args.no_progress,
                    stop_after=args.stop_after, device=args.device, echo=lambda line: print(line, flush=True))
     budget = f" (budget {cfg.budget_total:g} min)" if cfg.budget_minutes else ""

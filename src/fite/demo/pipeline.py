@@ -76,8 +76,10 @@ def _fite(*args) -> list[str]:
 
 def stage_commands(cfg: FiteConfig, root: Path, *, seed: int = 0, progress: bool = True,
                    device: str = "auto") -> dict[str, list[list[str]]]:
-    """The ``fite`` command lines of every stage (the skinning copies and the report are done here)."""
-    s, data = cfg.synth, root / "data"
+    """The ``fite`` command lines of every stage (the skinning copies and the report are done here). The
+    configurable stages read their settings from the run's ``demo.yaml`` (``--config``): what the file
+    says is what runs."""
+    s, data, config = cfg.synth, root / "data", root / CONFIG_FILE
     quiet = [] if progress else ["--no-progress"]
     common = ["--seed", seed, "--device", device, *quiet]
     subjects = [data / o for o in s.outfits]
@@ -96,12 +98,9 @@ def stage_commands(cfg: FiteConfig, root: Path, *, seed: int = 0, progress: bool
                         "--calibration", s.calibration,
                         *(["--test-keep", s.test_keep] if s.test_keep is not None else []), *common)
                   for o in s.outfits],
-        "skinning": [_fite("skinning", subjects[0], "--resolution", cfg.skinning.resolution,
-                           "--leg-angle", cfg.skinning.leg_angle_deg, *common)],
-        "template": [_fite("template", p, "--preset", cfg.template_preset, "--resume", *common)
-                     for p in subjects],
-        "train": [_fite("train", root, "--subjects", *subjects, "--preset", cfg.avatar_preset,
-                        "--resume", *common)],
+        "skinning": [_fite("skinning", subjects[0], "--config", config, "--resume", *common)],
+        "template": [_fite("template", p, "--config", config, "--resume", *common) for p in subjects],
+        "train": [_fite("train", root, "--subjects", *subjects, "--config", config, "--resume", *common)],
         "animate": [_fite("animate", root, "--subject", o, "--motion", data / f"{s.motion}.npz",
                           "--frames", 40, "--out", root / "outputs" / f"animate-{o}", *common)
                     for o in s.outfits],
@@ -144,8 +143,15 @@ def _share_skinning(cfg: FiteConfig, root: Path) -> None:
             shutil.copyfile(src, other.artefact_dir / src.name)
 
 
-def _check_preset(cfg: FiteConfig, root: Path, fresh: bool) -> None:
-    """Continuing a run needs the preset it was started with; ``fresh`` starts over instead."""
+def _differences(old, new, prefix: str = "") -> list[str]:
+    """Dotted keys whose values differ between two plain configs."""
+    if isinstance(old, dict) and isinstance(new, dict):
+        return [d for k in sorted(set(old) | set(new)) for d in _differences(old.get(k), new.get(k), f"{prefix}{k}.")]
+    return [] if old == new else [prefix.rstrip(".")]
+
+
+def _check_settings(cfg: FiteConfig, root: Path, fresh: bool) -> None:
+    """Continuing a run needs the settings it was started with; ``fresh`` starts over instead."""
     import yaml
 
     record = root / CONFIG_FILE
@@ -155,10 +161,16 @@ def _check_preset(cfg: FiteConfig, root: Path, fresh: bool) -> None:
         old = yaml.safe_load(record.read_text())
     except yaml.YAMLError as e:
         raise ConfigError(f"{record}: not YAML ({type(e).__name__}); use --fresh to start over") from e
-    old_preset = old.get("preset") if isinstance(old, dict) else None
-    if old_preset != cfg.preset:
-        raise ConfigError(f"{record}: made with preset {old_preset!r}, not {cfg.preset!r}; "
+    if not isinstance(old, dict):
+        raise ConfigError(f"{record}: not a fite demo record; use --fresh to start over")
+    if old.get("preset") != cfg.preset:
+        raise ConfigError(f"{record}: made with preset {old.get('preset')!r}, not {cfg.preset!r}; "
                           "use --fresh to start over")
+    changed = _differences(old, to_dict(cfg))
+    if changed:
+        shown = ", ".join(changed[:4]) + (f" and {len(changed) - 4} more" if len(changed) > 4 else "")
+        raise ConfigError(f"{record}: made with other settings ({shown}); use --fresh to start over "
+                          f"with these, or --config {record} to continue")
 
 
 def _write_record(cfg: FiteConfig, root: Path) -> None:
@@ -184,7 +196,7 @@ def run_demo(cfg: FiteConfig, root: str | os.PathLike, *, seed: int = 0, fresh: 
     if stop_after is not None and stop_after not in STAGES:
         raise ConfigError(f"--stop-after {stop_after!r}: expected one of {', '.join(STAGES)}")
     check_writable(root, DEMO_KIND, legacy_marker=CONFIG_FILE)
-    _check_preset(cfg, root, fresh)
+    _check_settings(cfg, root, fresh)
     with owned_folder(root, DEMO_KIND, legacy_marker=CONFIG_FILE, fresh=fresh):
         return _run_stages(cfg, root, seed=seed, progress=progress, stop_after=stop_after, device=device,
                            echo=echo)

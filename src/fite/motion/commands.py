@@ -1,4 +1,6 @@
-"""``fite motion``: retarget a BVH file or make a procedural motion for a body, save a MotionSequence npz.
+"""pose sequences: retarget a BVH file or make a procedural motion
+
+``fite motion``: retarget a BVH file or make a procedural motion for a body, save a MotionSequence npz.
 
     fite motion FILE.bvh [--body data/a/body.npz] --out m.npz [--fps 30] [--unit 0.05644] [--frames 0:600:1]
     fite motion --procedural walk [--seconds 4] [--fps 30] [--body ...] --out m.npz

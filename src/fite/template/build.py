@@ -211,3 +211,46 @@ def extract_template_mesh(model: OccupancyNetwork, field: SkinningField, cond: T
                                coarse_resolution=cfg.coarse_resolution,
                                fill_boxes=None if hands is None else
                                hands.boxes(from_wrist=True, margin=cfg.hand_margin))
+
+
+RUN_DIR = "template_run"
+RUN_KIND = "template run"
+
+
+def template_run_dir(subject) -> Path:
+    """Where stage 1 keeps a subject's checkpoints, ``log.jsonl`` and ``loss.png``."""
+    return subject.artefact_dir / RUN_DIR
+
+
+def run_template(subject, cfg: TemplateConfig, *, preset: str = "", seed: int = 0, resume: bool = False,
+                 fresh: bool = False, progress: bool = True) -> TemplateResult:
+    """Stage 1 on a subject folder: train and extract its template from ``fite/skinning.npz`` and the
+    training scans, then write ``fite/template.npz`` (published keys + provenance), ``template.ply`` and
+    ``template.png``; checkpoints and the log go to ``fite/template_run/``."""
+    from fite._util.owned import owned_folder
+    from fite.data import NEEDS
+    from fite.errors import DataError
+    from fite.skinning import load_skinning_field, read_field_header
+    from fite.template import io
+
+    body = subject.body
+    field_path = subject.artefact_dir / "skinning.npz"
+    if not field_path.is_file():
+        raise DataError(f"{field_path}: file not found; run `fite skinning {subject.root}` first")
+    field = load_skinning_field(field_path, body=body)
+    frames = list(subject.iter_frames("train", needs=NEEDS["template"]))
+    if not frames:
+        raise DataError(f"{subject.root / 'train'}: no training frames")
+    run_dir = template_run_dir(subject)
+    with owned_folder(run_dir, RUN_KIND, legacy_marker="log.jsonl", fresh=fresh):
+        res = build_template(body, field, frames, cfg, out_dir=run_dir,
+                             generator=torch.Generator().manual_seed(seed), progress=progress, resume=resume)
+    out = subject.artefact_dir / io.TEMPLATE_FILE
+    io.save_template(out, res, body_hash=body.hash, field_header=read_field_header(field_path),
+                     settings={"preset": preset, **dataclasses.asdict(cfg)})
+    io.save_ply(subject.artefact_dir / "template.ply", res.verts_mesh, res.faces_mesh)
+    posed = []
+    for fr in prepare_frames(body, field, frames[:: max(1, len(frames) // 3)][:3], cfg):
+        posed.append((fr.name, io.posed_template(res.verts_mesh, res.weights_mesh, fr.B), fr.v, fr.f))
+    io.save_picture(subject.artefact_dir / "template.png", res, posed)
+    return res

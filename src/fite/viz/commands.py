@@ -1,4 +1,6 @@
-"""``fite render``: contact sheets (PNG) and animations (GIF) of bodies, motions, meshes and point clouds.
+"""PNG pictures of bodies, motions, PLY/OBJ meshes and point clouds
+
+``fite render``: contact sheets (PNG) and animations (GIF) of bodies, motions, meshes and point clouds.
 
 One body.npz renders its rest, T- and canonical poses, or with ``--motion`` the selected frames of a
 pose sequence (one row per view, one framing for all frames). Other inputs (PLY/OBJ/... meshes,

@@ -1,4 +1,6 @@
-"""``fite import {scans,cape,resynth}``: bring real data into ``data/<subject>/`` (DESIGN layout).
+"""bring CAPE, ReSynth or plain scan folders into data/<subject>
+
+``fite import {scans,cape,resynth}``: bring real data into ``data/<subject>/`` (the subject folder layout).
 
     fite import scans SRC --body body.npz --out data/<subject> [--close]
     fite import cape CAPE_ROOT --subject 00096 --outfit longshort --smpl-model SMPL_MALE.pkl --out data/00096_longshort
@@ -47,12 +49,16 @@ def _common(p: argparse.ArgumentParser) -> None:
                    help="frame i (0-based, after --frames) goes to test when (i+1) %% K == 0")
     p.add_argument("--poisson-depth", type=int, default=9,
                    help="octree depth of the screened Poisson meshes (default 9)")
-    p.add_argument("--resume", action="store_true", help="keep frames an earlier run wrote; import the rest")
-    p.add_argument("--overwrite", action="store_true", help="delete the output's existing frames first")
-    # Also accepted after the importer name (argparse only reads the parent's flags before it).
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--resume", action="store_true", help="keep frames an earlier run wrote; import the rest")
+    g.add_argument("--fresh", "--overwrite", dest="fresh", action="store_true",
+                   help="delete the frames an earlier import wrote first")
+    # The common flags, also accepted after the importer name (argparse reads the parent's only before it).
     p.add_argument("--seed", type=int, default=argparse.SUPPRESS, help="sampling seed (default 0)")
     p.add_argument("--no-progress", action="store_true", default=argparse.SUPPRESS,
                    help="hide progress bars")
+    p.add_argument("--device", default=argparse.SUPPRESS, help="auto|cpu|cuda[:i] (default auto)")
+    p.add_argument("-v", "--verbose", action="store_true", default=argparse.SUPPRESS, help="log debug messages")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -114,11 +120,9 @@ def _settings(args):
         raise ConfigError(f"--num-points {args.num_points}: expected a positive integer")
     if not 1 <= args.poisson_depth <= 14:
         raise ConfigError(f"--poisson-depth {args.poisson_depth}: expected 1..14")
-    if args.resume and args.overwrite:
-        raise ConfigError("give --resume or --overwrite, not both")
     return ImportSettings(num_points=args.num_points, seed=getattr(args, "seed", 0),
                           close=getattr(args, "close", False), poisson_depth=args.poisson_depth,
-                          resume=args.resume, overwrite=args.overwrite)
+                          resume=args.resume, overwrite=args.fresh)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -1,4 +1,6 @@
-"""``fite synth``: generate a synthetic clothed-scan subject.
+"""synthetic clothed scans: Anny body + garments + motion -> a subject folder (train/test scans)
+
+``fite synth``: generate a synthetic clothed-scan subject.
 
     fite synth --out data/<subject> [--outfit tights|skirt|long-dress|FILE.mhclo ...]
                [--motion FILE.bvh|motion.npz | --procedural walk [--seconds S]] [--fps 30] [--frames N]
@@ -15,7 +17,6 @@ from pathlib import Path
 
 from fite.errors import ConfigError, MeshError
 
-HELP = "synthetic clothed scans: Anny body + garments + motion -> a subject folder (train/test scans)"
 PHENOTYPE_KEYS = ("gender", "age", "muscle", "weight", "height", "proportions", "cupsize", "firmness",
                   "african", "asian", "caucasian")
 
@@ -52,7 +53,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="skin the scanner sees: full (skin inside the clothes is dropped, skin pushed out "
                         "through them stays) or visible (rest-pose hidden faces removed)")
     p.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
-    p.add_argument("--fresh", action="store_true", help="delete existing frames instead of resuming")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--fresh", action="store_true", help="delete the frames an earlier run wrote first")
+    g.add_argument("--resume", action="store_true",
+                   help="keep the frames an earlier run wrote with the same settings; scan the rest (the default)")
 
 
 def run(args: argparse.Namespace) -> int:

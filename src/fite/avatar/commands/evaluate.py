@@ -1,4 +1,4 @@
-"""``fite evaluate``: paper-protocol metrics of a trained run (the work is in :mod:`fite.avatar.evaluate`)."""
+"""paper-protocol metrics of a trained run: per-frame CSV, markdown table (avatar vs LBS-posed template), error renders"""
 
 from __future__ import annotations
 
@@ -8,12 +8,10 @@ from pathlib import Path
 
 import torch
 
+from fite.avatar.commands._common import add_run_settings_arguments
 from fite.data.subject import SPLITS
 
-__all__ = ["HELP", "add_arguments", "run"]
-
-HELP = ("paper-protocol metrics of a trained run: per-frame CSV, markdown table "
-        "(avatar vs LBS-posed template), error renders")
+__all__ = ["add_arguments", "run"]
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -34,24 +32,33 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--threads", type=int, help="torch threads")
     p.add_argument("--workers", type=int, default=2,
                    help="processes that mesh and measure frames side by side (default 2)")
-    p.add_argument("--set", action="append", metavar="KEY=VALUE",
-                   help="override an inference setting of the run, e.g. novelty_gate=false")
+    from fite.avatar.config import INFERENCE_KEYS
+
+    add_run_settings_arguments(p, INFERENCE_KEYS)
 
 
 def run(args: argparse.Namespace) -> int:
     """Evaluate, print the markdown table and the written paths; 0 on success."""
-    from fite.avatar.commands import holding_run
+    from fite.avatar.commands._common import print_run_config, run_overrides
     from fite.avatar.evaluate import evaluate_run
+    from fite.avatar.run import RunFolder
 
     if args.threads:
         torch.set_num_threads(args.threads)
+    overrides = run_overrides(args)
+    if args.print_config:
+        from fite.avatar import config as C
+
+        cfg, facts = C.load_config(RunFolder(args.run).config_path)
+        return print_run_config(C.apply_sets(cfg, overrides), facts)
     t0 = time.perf_counter()
-    with holding_run(args.run, args.out if args.out is not None else Path(args.run) / "report"):
+    run_folder = RunFolder(args.run)
+    with run_folder.holding(args.out if args.out is not None else run_folder.report):
         res = evaluate_run(args.run, split=args.split, max_frames=args.frames,
                            poisson_depth=args.poisson_depth, num_samples=args.samples, out_dir=args.out,
                            seed=args.seed, views=[v for v in args.views.split(",") if v.strip()],
                            minimal_body=args.minimal_body, progress=not args.no_progress,
-                           overrides=args.set, workers=args.workers)
+                           overrides=overrides, workers=args.workers)
     n = sum(len(s.frames) for s in res.subjects)
     skipped = f", {res.skipped} skipped (Poisson mesh failed)" if res.skipped else ""
     ratios = ", ".join(f"{s.name} {s.mean('chamfer') / s.mean('chamfer_base'):.2f}×" for s in res.subjects)

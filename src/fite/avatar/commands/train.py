@@ -1,0 +1,71 @@
+"""stage 2: train the shared point avatar on one or more subjects (runs/<name>)"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from fite._util.stage_args import (
+    add_config_arguments,
+    add_run_arguments,
+    print_config,
+    refuse_silent_rerun,
+    resolve_config,
+)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("run", type=Path, help="run folder (runs/<name>)")
+    p.add_argument("--subjects", nargs="+", help="subject folders (data/a data/b ...)")
+    add_config_arguments(p, "avatar")
+    add_run_arguments(p, fresh="delete what an earlier training wrote in the run folder first",
+                      resume="continue from the latest checkpoint with the run's own settings "
+                             "(--set may change them)")
+    p.add_argument("--epochs", type=int, help="training epochs (the same as --set epochs=N)")
+    p.add_argument("--stand-in", action="store_true",
+                   help="use the canonical minimal body as template (no stage-1 template needed)")
+    p.add_argument("--evaluate", type=int, default=0, metavar="N",
+                   help="after training, paper-protocol Chamfer on N test frames per subject")
+    p.add_argument("--threads", type=int, help="torch threads (fixed threads make resume bitwise)")
+
+
+def run(args: argparse.Namespace) -> int:
+    import torch
+
+    from fite.avatar import config as C
+    from fite.avatar.run import RunFolder, run_facts, train_run
+    from fite.errors import ConfigError
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    run_folder = RunFolder(args.run)
+    sets = [*args.set, *([f"epochs={args.epochs}"] if args.epochs is not None else [])]
+    if args.resume and run_folder.is_run:
+        if args.preset or args.config:
+            raise ConfigError(f"{run_folder.config_path}: --resume continues the run's own settings; "
+                              "--preset and --config do not apply (change a setting with --set)")
+        cfg, facts = C.load_config(run_folder.config_path)
+        if args.subjects and [str(Path(s).resolve()) for s in args.subjects] != facts["subjects"]:
+            raise ConfigError(f"{run_folder.config_path}: the run was trained on {facts['subjects']}; "
+                              "--resume needs the same --subjects (or none)")
+        cfg = C.apply_sets(cfg, sets)
+        source = f"{run_folder.config_path}" + (f" + {len(sets)} --set" if sets else "")
+    else:
+        args.set = sets
+        resolved = resolve_config(args, "avatar", C.PRESETS, command="train")
+        if args.print_config:
+            print_config(resolved, "avatar")
+            return 0
+        if not args.subjects:
+            raise ConfigError("--subjects: at least one subject folder is needed")
+        cfg, source = resolved.cfg, resolved.source
+        facts = run_facts(args.subjects, preset=resolved.preset, stand_in=args.stand_in, seed=args.seed)
+    if args.print_config:
+        from fite.avatar.commands._common import print_run_config
+
+        return print_run_config(cfg, facts)
+    refuse_silent_rerun(run_folder.has_checkpoints(), args, run_folder.root)
+    print(f"fite train: settings {source}")
+    train_run(run_folder, cfg, facts, resume=args.resume, fresh=args.fresh, evaluate=args.evaluate,
+              progress=not args.no_progress)
+    return 0

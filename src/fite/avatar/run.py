@@ -1,0 +1,300 @@
+"""A training run of stage 2 as a folder (``RunFolder``), and the library entry points on it.
+
+Layout of ``runs/<name>/``: ``config.yaml`` (the resolved avatar config, the preset, the subjects, the
+seed and whether stand-in templates were used, so ``animate`` and ``fit`` rebuild exactly what was
+trained), ``checkpoints/``, ``log.jsonl``, ``outputs/``, ``report/`` and ``fits/<subject>/``.
+:func:`train_run`, :func:`load_run`, :func:`find_subject` and :func:`fit_outfit` are what the
+``fite train|animate|fit|evaluate`` commands call.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import json
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from fite import __version__
+from fite._util.io import atomic_write
+from fite._util.owned import folder_kind, owned_folder
+from fite.avatar import config as C
+from fite.avatar import io
+from fite.avatar.animate import evaluate_frames, predict, render_pair
+from fite.avatar.fit import fit_features, transfer_features
+from fite.avatar.model import AvatarModel, SubjectData
+from fite.avatar.train import load_frames, save_loss_curves, to_train_frame, train_avatar
+from fite.data import NEEDS, Subject, read_frame
+from fite.errors import ConfigError, DataError
+
+__all__ = ["RUN_KIND", "RunFolder", "train_run", "load_run", "find_subject", "fit_outfit", "attach_novelty",
+           "training_poses", "subject_datas"]
+
+RUN_KIND = "avatar run"
+
+
+@dataclass(frozen=True)
+class RunFolder:
+    """The paths of a training run; ``root`` is ``runs/<name>``."""
+
+    root: Path
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "root", Path(self.root))
+
+    @property
+    def config_path(self) -> Path:
+        return self.root / "config.yaml"
+
+    @property
+    def checkpoints(self) -> Path:
+        return self.root / "checkpoints"
+
+    @property
+    def outputs(self) -> Path:
+        return self.root / "outputs"
+
+    @property
+    def report(self) -> Path:
+        return self.root / "report"
+
+    def fit_dir(self, subject: str) -> Path:
+        """Where ``fite fit`` keeps a fitted outfit's features and record."""
+        return self.root / "fits" / subject
+
+    def animation_dir(self, subject: str) -> Path:
+        """The default output folder of ``fite animate`` for ``subject``."""
+        return self.outputs / f"animate-{subject}"
+
+    @property
+    def is_run(self) -> bool:
+        return self.config_path.is_file()
+
+    def has_checkpoints(self) -> bool:
+        return io.latest_checkpoint(self.root) is not None
+
+    @contextlib.contextmanager
+    def holding(self, out: str | Path | None = None) -> Iterator[None]:
+        """Lock the run (and record what is written) while a command writes into it, so a second process
+        on it refuses; an ``out`` outside the run, or a folder that is not a run (the command's own loading
+        then says why), is used without the lock. A run made by ``fite demo`` keeps its kind of manifest."""
+        outside = out is not None and not Path(out).resolve().is_relative_to(self.root.resolve())
+        if outside or not self.is_run:
+            yield
+            return
+        with owned_folder(self.root, folder_kind(self.root) or RUN_KIND, legacy_marker="config.yaml"):
+            yield
+
+
+# ----------------------------------------------------------------------------------- subjects of a run
+def subject_datas(paths: list[str], cfg: C.AvatarConfig, stand_in: bool, seed: int
+                  ) -> tuple[list[Subject], list[SubjectData]]:
+    """The subjects at ``paths`` and their SubjectData (template points) for ``cfg``."""
+    subjects = [Subject(p) for p in paths]
+    names = [s.name for s in subjects]
+    if len(set(names)) != len(names):
+        raise DataError(f"--subjects: subject names must be unique; got {names}")
+    datas = [io.subject_data(s.name, s.body, io.load_subject_template(s, cfg, stand_in=stand_in, seed=seed),
+                             cfg, where=str(s.artefact_dir / "template.npz")) for s in subjects]
+    return subjects, datas
+
+
+def training_poses(subject: Subject) -> torch.Tensor:
+    """(T, J, 3) float32 poses of a subject's training frames."""
+    poses = [read_frame(p, num_joints=subject.num_joints).pose for p in subject.frame_paths("train")]
+    if not poses:
+        raise DataError(f"{subject.root / 'train'}: no training frames for the novelty gate's reference")
+    return torch.as_tensor(np.stack(poses), dtype=torch.float32).reshape(len(poses), -1, 3)
+
+
+def attach_novelty(model: AvatarModel, feats: torch.Tensor, datas: list[SubjectData],
+                   poses: list[torch.Tensor]) -> list[SubjectData]:
+    """SubjectData with their novelty-gate references (unchanged when the gate is off)."""
+    from fite.avatar.novelty import build_reference
+
+    if not model.cfg.novelty_gate:
+        return datas
+    return [dataclasses.replace(sd, novelty=build_reference(model, feats[i], sd, poses[i],
+                                                            max_frames=model.cfg.novelty_frames))
+            for i, sd in enumerate(datas)]
+
+
+def _with_run_reference(model: AvatarModel, g: torch.Tensor, sd: SubjectData, extra: dict) -> SubjectData:
+    """A fitted outfit's SubjectData with its gate reference: the run's training poses seen through its
+    own template (unchanged when the gate is off)."""
+    if not model.cfg.novelty_gate:
+        return sd
+    poses = torch.cat([training_poses(Subject(p)) for p in extra["subjects"]])
+    (sd,) = attach_novelty(model, g[None], [sd], [poses])
+    return sd
+
+
+# ----------------------------------------------------------------------------------- training
+def _preview(run: RunFolder, subjects: list[SubjectData]):
+    def preview(step: int, out, batch) -> None:
+        from fite.viz import contact_sheet, save_png
+
+        imgs, labels = [], []
+        for b, fr in enumerate(batch[:2]):
+            x = out.x[b].detach().numpy()
+            imgs += render_pair(x, out.n[b].detach().numpy(), fr.points.numpy(), fr.normals.numpy(), size=192)
+            labels += [f"{subjects[fr.subject_id].name} {fr.name} pred", "scan"]
+        save_png(run.outputs / f"preview-step-{step:09d}.png",
+                 contact_sheet(imgs, ncols=4, labels=labels, title=f"fite train step {step}"))
+    return preview
+
+
+def run_facts(subjects: list[str], *, preset: str, stand_in: bool, seed: int) -> dict:
+    """What ``config.yaml`` records beside the avatar settings."""
+    return {"fite_version": __version__, "preset": preset, "subjects": [str(Path(s).resolve()) for s in subjects],
+            "stand_in": bool(stand_in), "seed": int(seed)}
+
+
+def train_run(run: RunFolder, cfg: C.AvatarConfig, facts: dict, *, resume: bool = False, fresh: bool = False,
+              evaluate: int = 0, progress: bool = True, echo=print) -> dict:
+    """Train (or, with ``resume``, continue) the avatar of ``run`` on ``facts["subjects"]``; writes the
+    run's config, checkpoints, log, loss curves and ``report/train.json``; returns that report."""
+    with owned_folder(run.root, RUN_KIND, legacy_marker="config.yaml", fresh=fresh):
+        C.save_config(run.config_path, cfg, facts)
+        subjects, datas = subject_datas(facts["subjects"], cfg, facts["stand_in"], facts["seed"])
+        frames = [f for i, s in enumerate(subjects) for f in load_frames(s, i, cfg, seed=facts["seed"])]
+        echo(f"fite train: {len(subjects)} subject(s), {len(frames)} frames, preset {facts['preset']}, "
+             f"{cfg.posmap_size}² posmaps, {cfg.num_points} points; run {run.root}")
+        t0 = time.perf_counter()
+        state = train_avatar(datas, frames, cfg, run_dir=run.root, seed=facts["seed"], resume=resume,
+                             progress=progress, preview=_preview(run, datas))
+        secs = time.perf_counter() - t0
+        save_loss_curves(run.report / "loss_curves.png", state.history)
+        report = {"steps": state.step, "train_seconds": round(secs, 1),
+                  "final_loss": state.history[-1][2] if state.history else None}
+        if evaluate:
+            g = state.features.g.detach()
+            datas = attach_novelty(state.model, g, datas, [training_poses(s) for s in subjects])
+            report["test"] = _evaluate(state.model, g, subjects, datas, cfg, evaluate, run, echo)
+        with atomic_write(run.report / "train.json", "w") as f:
+            json.dump(report, f, indent=2)
+        echo(f"fite train: {state.step} steps in {secs:.0f} s; report in {run.report}")
+        return report
+
+
+def _evaluate(model, feats, subjects, datas, cfg, n, run: RunFolder, echo) -> dict:
+    from fite.viz import contact_sheet, save_png
+
+    res, imgs, labels = {}, [], []
+    for i, (s, sd) in enumerate(zip(subjects, datas, strict=True)):
+        test = load_frames(s, i, cfg, split="test")
+        r = evaluate_frames(model, feats[i], sd, test, max_frames=n)
+        res[s.name] = r
+        echo(f"  {s.name}: test Chamfer avatar {r['mean_chamfer']:.3e}  base "
+             f"{r['mean_chamfer_base']:.3e}  ratio {r['mean_chamfer'] / r['mean_chamfer_base']:.2f}")
+        fr = test[len(test) // 2]
+        pr = predict(model, feats[i], sd, fr.pose[None], fr.transl[None])
+        imgs += render_pair(pr.x[0].numpy(), pr.n[0].numpy(), (fr.points + fr.transl).numpy(),
+                            fr.normals.numpy(), size=256)
+        labels += [f"{s.name} {fr.name} avatar", "ground truth"]
+    save_png(run.report / "test_predictions.png",
+             contact_sheet(imgs, ncols=4, labels=labels, title="test frames: avatar vs scan"))
+    return res
+
+
+# ----------------------------------------------------------------------------------- a trained run
+def load_run(run_dir: str | Path, *, overrides: list[str] | None = None,
+             allowed: tuple[str, ...] = C.INFERENCE_KEYS) -> tuple[C.AvatarConfig, dict, AvatarModel, torch.Tensor, list]:
+    """(config, run facts, eval-mode model, (S, C, N) features, SubjectData list) of a run.
+
+    ``overrides`` (``key=value``) change the ``allowed`` settings (inference-only ones such as
+    ``novelty_gate``); the others are fixed by training.
+    """
+    run = RunFolder(Path(run_dir))
+    cfg, extra = C.load_config(run.config_path)
+    for item in overrides or ():
+        key = item.split("=", 1)[0].strip().removeprefix("avatar.")
+        if key not in allowed:
+            raise ConfigError(f"--set {item!r}: {key!r} is fixed by training; a trained run takes only "
+                              f"{', '.join(allowed)}")
+    cfg = C.apply_sets(cfg, overrides)
+    ckpt = io.latest_checkpoint(run.root)
+    if ckpt is None:
+        raise DataError(f"{run.checkpoints}: no checkpoint; train the run first")
+    blob = io.load_checkpoint(ckpt)
+    model = AvatarModel(cfg)
+    io.load_model(model, blob, ckpt)
+    model.eval()
+    subjects, datas = subject_datas(extra["subjects"], cfg, extra["stand_in"], extra["seed"])
+    if cfg.novelty_gate:
+        datas = attach_novelty(model, blob["features"], datas, [training_poses(s) for s in subjects])
+    return cfg, extra, model, blob["features"], datas
+
+
+def find_subject(run: RunFolder, name: str, extra: dict, datas: list[SubjectData], feats: torch.Tensor,
+                 cfg: C.AvatarConfig, model: AvatarModel) -> tuple[SubjectData, torch.Tensor, Subject]:
+    """(SubjectData, features, Subject) of a trained subject of the run, or of one ``fite fit`` fitted."""
+    names = [d.name for d in datas]
+    if name in names:
+        i = names.index(name)
+        return datas[i], feats[i], Subject(extra["subjects"][i])
+    fit_dir = run.fit_dir(name)
+    if (fit_dir / "features.pt").is_file():
+        info = json.loads((fit_dir / "fit.json").read_text())
+        subj = Subject(info["subject"])
+        _, (sd,) = subject_datas([info["subject"]], cfg, info["stand_in"], 0)
+        g = torch.load(fit_dir / "features.pt", weights_only=True)
+        return _with_run_reference(model, g, sd, extra), g, subj
+    raise DataError(f"{run.root}: no subject {name!r}; trained: {', '.join(names)}; fitted: "
+                    f"{', '.join(p.name for p in (run.root / 'fits').glob('*')) or 'none'}")
+
+
+def test_motion(subject: Subject) -> tuple[torch.Tensor, torch.Tensor, float]:
+    """(poses, translations, fps) of a subject's test frames, as a motion."""
+    fr = [read_frame(p, num_joints=subject.num_joints) for p in subject.frame_paths("test")]
+    if not fr:
+        raise DataError(f"{subject.root / 'test'}: no test frames; pass --motion")
+    return (torch.as_tensor(np.stack([f.pose for f in fr])).float(),
+            torch.as_tensor(np.stack([f.transl for f in fr])).float(), 10.0)
+
+
+@dataclass(frozen=True)
+class FitResult:
+    """What :func:`fit_outfit` wrote and measured."""
+
+    features: torch.Tensor
+    data: SubjectData
+    info: dict
+    folder: Path
+
+
+def fit_outfit(run: RunFolder, subject_path: Path, scan_path: Path, loaded, *, init: str | None = None,
+               iterations: int | None = None, stand_in: bool = False, evaluate: int = 0,
+               progress: bool = True) -> FitResult:
+    """Fit a new outfit's features to one scan with the run's networks frozen (method §7.2); writes
+    ``fits/<subject>/features.pt`` and ``fit.json``. ``loaded`` is :func:`load_run`'s result."""
+    cfg, extra, model, feats, datas = loaded
+    subj = Subject(subject_path)
+    if subj.name in [d.name for d in datas]:
+        raise DataError(f"--subject {subj.name}: already trained in {run.root}; fit a new outfit")
+    _, (sd,) = subject_datas([str(subject_path.resolve())], cfg, stand_in, 0)
+    scan = to_train_frame(read_frame(scan_path, needs=NEEDS["avatar"], num_joints=subj.num_joints), 0, cfg,
+                          np.random.default_rng(0))
+    mode = init or cfg.fit_init
+    g0 = transfer_features(sd.points, datas, feats, mode=mode)
+    t0 = time.perf_counter()
+    res = fit_features(model, sd, scan, g0, cfg, iterations=iterations, progress=progress)
+    out = run.fit_dir(subj.name)
+    with atomic_write(out / "features.pt") as f:
+        torch.save(res.g, f)
+    sd = _with_run_reference(model, res.g, sd, extra)
+    info = {"subject": str(subject_path.resolve()), "scan": str(Path(scan_path).resolve()), "init": mode,
+            "stand_in": bool(stand_in), "iterations": len(res.losses),
+            "seconds": round(time.perf_counter() - t0, 1), "loss_first": res.losses[0],
+            "loss_last": res.losses[-1], "s2m_last": res.s2m[-1]}
+    if evaluate:
+        test = load_frames(subj, 0, cfg, split="test")
+        info["test"] = evaluate_frames(model, res.g, sd, test, max_frames=evaluate)
+    with atomic_write(out / "fit.json", "w") as f:
+        json.dump(info, f, indent=2)
+    return FitResult(res.g, sd, info, out)

@@ -1,9 +1,0 @@
-"""``fite train``: argparse entry points (the implementation is in :mod:`fite.avatar.commands`)."""
-
-from __future__ import annotations
-
-from fite.avatar.commands import TRAIN_HELP as HELP
-from fite.avatar.commands import train_add_arguments as add_arguments
-from fite.avatar.commands import train_run as run
-
-__all__ = ["HELP", "add_arguments", "run"]
