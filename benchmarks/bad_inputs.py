@@ -32,6 +32,13 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 SHARED_BVH = ROOT.parent / "shared" / "data" / "mocap" / "cmu_01_01.bvh"
 
+def _test_config(section: str) -> str:
+    """The tests' small settings of ``section`` as a ``--config`` file (the presets are minutes long)."""
+    from fite import testing
+
+    return testing.config_file(section)
+
+
 
 @dataclass
 class Case:
@@ -72,7 +79,7 @@ class Fixtures:
         self.body.save(self.body_path)
         self.subjects = [self._subject(root / "data" / name, seed) for name, seed in (("a", 1), ("b", 2))]
         self.run = root / "run"
-        self._cli(["train", str(self.run), "--subjects", *map(str, self.subjects), "--preset", "tiny",
+        self._cli(["train", str(self.run), "--subjects", *map(str, self.subjects), "--config", _test_config("avatar"),
                    "--stand-in", "--epochs", "1", "--no-progress", "--threads", "1"])
         self.bvh_text = _small_bvh()
         self.scans = self._scans(root / "scans")
@@ -204,7 +211,7 @@ def _frame_case(arrays: Callable[[Fixtures], dict] | None = None, *, raw: bytes 
         _mine(s / "train", "mine.txt")
         if command == "check":
             return ["check", str(s), "--needs", "avatar"]
-        return ["train", str(d / "r"), "--subjects", str(s), "--preset", "tiny", "--stand-in", "--epochs", "1",
+        return ["train", str(d / "r"), "--subjects", str(s), "--config", _test_config("avatar"), "--stand-in", "--epochs", "1",
                 "--no-progress"]
     return setup
 
@@ -300,7 +307,7 @@ def _yaml(text: str | None) -> Callable[[Path, Fixtures], list[str]]:
 def _train_set(*items: str) -> Callable[[Path, Fixtures], list[str]]:
     def setup(d: Path, fx: Fixtures) -> list[str]:
         sets = [x for item in items for x in ("--set", item)]
-        return ["train", str(d / "r"), "--subjects", *map(str, fx.subjects), "--preset", "tiny", "--stand-in",
+        return ["train", str(d / "r"), "--subjects", *map(str, fx.subjects), "--config", _test_config("avatar"), "--stand-in",
                 "--epochs", "1", "--no-progress", *sets]
     return setup
 
@@ -464,10 +471,10 @@ def _cases() -> list[Case]:
     for item in ("epochs=2.7", "predeform=5", "batch_size=0", "lr=nan", "num_points=-1", "posmap_size=48",
                  "scan_points=-5", "nf=0", "checkpoint_every=0", "unknown=1", "novelty_low=5"):
         add(C(g, f"train --set {item}", _train_set(item)))
-    add(C(g, "template --set steps=x", lambda d, fx: ["template", str(fx.copy_subject(d / "s")), "--preset", "tiny",
+    add(C(g, "template --set steps=x", lambda d, fx: ["template", str(fx.copy_subject(d / "s")), "--config", _test_config("template"),
                                                       "--set", "steps=x", "--no-progress"]))
-    add(C(g, "template --set unknown=1", lambda d, fx: ["template", str(fx.copy_subject(d / "s")), "--preset",
-                                                        "tiny", "--set", "unknown=1", "--no-progress"]))
+    add(C(g, "template --set unknown=1", lambda d, fx: ["template", str(fx.copy_subject(d / "s")), "--config",
+                                                        _test_config("template"), "--set", "unknown=1", "--no-progress"]))
     add(C(g, "evaluate --set nf=8 (fixed by training)", lambda d, fx: ["evaluate", str(fx.run), "--set", "nf=8",
                                                                         "--no-progress"]))
     add(C(g, "animate --set novelty_high=1", lambda d, fx: ["animate", str(fx.run), "--subject", "a", "--set",
@@ -519,7 +526,7 @@ def _cases() -> list[Case]:
                                                                   "--fresh", "--no-progress"])[2]))
     add(C(g, "train into the user's folder", lambda d, fx: (_mine(d / "o", "mine-log.jsonl"),
                                                             ["train", str(d / "o"), "--subjects", str(fx.subjects[0]),
-                                                             "--preset", "tiny", "--stand-in", "--no-progress"])[1]))
+                                                             "--config", _test_config("avatar"), "--stand-in", "--no-progress"])[1]))
     add(C(g, "import --overwrite keeps the user's files", lambda d, fx: _overwrite_after_import(d, fx), expect="ok"))
     add(C(g, "train while another process holds the run", lambda d, fx: _held_run(d, fx)))
     add(C(g, "template --fresh keeps the user's file", lambda d, fx: _template_fresh(d, fx), expect="ok"))
@@ -616,7 +623,7 @@ def _template_fresh(d: Path, fx: Fixtures) -> list[str]:
     from fite.testing import tiny_body, write_template_subject
 
     s = write_template_subject(d / "s", tiny_body(), frames=2)
-    argv = ["template", str(s), "--preset", "tiny", "--steps", "2", "--no-progress", "--threads", "1"]
+    argv = ["template", str(s), "--config", _test_config("template"), "--steps", "2", "--no-progress", "--threads", "1"]
     from fite import cli
 
     with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):

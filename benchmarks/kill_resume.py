@@ -58,6 +58,13 @@ def _tiny_template_subject(root: Path) -> None:
 
     write_template_subject(root / "tsubj", tiny_body())
 
+def _test_config(section: str) -> str:
+    """The tests' small settings of ``section`` as a ``--config`` file (the presets are minutes long)."""
+    from fite import testing
+
+    return testing.config_file(section)
+
+
 
 def _point_subject(root: Path, body, *, seed: int, offset: float) -> Path:
     """A stage-2 subject of 600-point frames, as the avatar tests make them."""
@@ -81,7 +88,7 @@ def _fit_inputs(root: Path) -> None:
     _avatar_subjects(root)
     _point_subject(root / "c", smpl_like_body(), seed=5, offset=0.02)
     res = run_fite(["train", str(root / "run"), "--subjects", str(root / "a"), str(root / "b"),
-                    "--preset", "tiny", "--stand-in", "--threads", "1", "--epochs", "1", "--no-progress"],
+                    "--config", _test_config("avatar"), "--stand-in", "--threads", "1", "--epochs", "1", "--no-progress"],
                    cwd=root)
     if res.rc != 0:
         raise RuntimeError(f"preparing the fit inputs: fite train exited {res.rc}: {res.stderr[-2000:]}")
@@ -137,12 +144,12 @@ class Case:
 
 
 def _template_argv(d: Path, steps: int = 40) -> list[str]:
-    return ["template", str(d / "tsubj"), "--preset", "tiny", "--threads", "1", "--steps", str(steps),
+    return ["template", str(d / "tsubj"), "--config", _test_config("template"), "--threads", "1", "--steps", str(steps),
             "--set", "lr=1e-4", "--set", "checkpoint_every=4", "--no-progress", "--seed", "0"]
 
 
 def _train_argv(d: Path, epochs: int = 2) -> list[str]:
-    return ["train", str(d / "run"), "--subjects", str(d / "a"), str(d / "b"), "--preset", "tiny",
+    return ["train", str(d / "run"), "--subjects", str(d / "a"), str(d / "b"), "--config", _test_config("avatar"),
             "--stand-in", "--threads", "1", "--epochs", str(epochs), "--no-progress", "--seed", "0"]
 
 

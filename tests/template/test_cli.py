@@ -7,8 +7,8 @@ import pytest
 import torch
 
 from fite import testing
-from fite.errors import DataError
 from fite.cli import COMMANDS, command_help
+from fite.errors import DataError
 from fite.template.commands import add_arguments, run
 from fite.testing import write_template_subject
 
