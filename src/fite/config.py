@@ -151,7 +151,7 @@ def demo() -> FiteConfig:
 
 
 def cpu_small() -> FiteConfig:
-    """The stage issues' CPU settings: 60 frames per outfit, 128³ skinning, cpu-small stages."""
+    """2-core CPU quality: 60 frames per outfit, 128³ skinning, the cpu-small stage presets."""
     return FiteConfig(
         preset="cpu-small",
         synth=SynthSettings(frames=60, test_frames=10, calibration=4, poisson_depth=8),

@@ -83,9 +83,9 @@ def load_subject_template(subject: Subject, cfg: AvatarConfig, *, stand_in: bool
     body = subject.body
     if stand_in:
         return standin_template(body, cfg.num_points, leg_angle_deg=cfg.leg_angle_deg, seed=seed)
-    from fite.template.io import TEMPLATE_FILE, load_template
+    from fite.template.io import load_template
 
-    path = subject.artefact_dir / TEMPLATE_FILE
+    path = subject.template_path
     if not path.is_file():
         raise DataError(f"{path}: file not found; run `fite template {subject.root}` first "
                         "(or pass --stand-in to train on the minimal body)")

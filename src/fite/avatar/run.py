@@ -25,7 +25,7 @@ from fite._util.io import atomic_write
 from fite._util.owned import folder_kind, owned_folder
 from fite.avatar import config as C
 from fite.avatar import io
-from fite.avatar.animate import evaluate_frames, predict, render_pair
+from fite.avatar.animate import evaluate_frames, render_pair
 from fite.avatar.fit import fit_features, transfer_features
 from fite.avatar.model import AvatarModel, SubjectData
 from fite.avatar.train import load_frames, save_loss_curves, to_train_frame, train_avatar
@@ -100,7 +100,7 @@ def subject_datas(paths: list[str], cfg: C.AvatarConfig, stand_in: bool, seed: i
     if len(set(names)) != len(names):
         raise DataError(f"--subjects: subject names must be unique; got {names}")
     datas = [io.subject_data(s.name, s.body, io.load_subject_template(s, cfg, stand_in=stand_in, seed=seed),
-                             cfg, where=str(s.artefact_dir / "template.npz")) for s in subjects]
+                             cfg, where=str(s.template_path)) for s in subjects]
     return subjects, datas
 
 
@@ -173,33 +173,16 @@ def train_run(run: RunFolder, cfg: C.AvatarConfig, facts: dict, *, resume: bool 
         report = {"steps": state.step, "train_seconds": round(secs, 1),
                   "final_loss": state.history[-1][2] if state.history else None}
         if evaluate:
-            g = state.features.g.detach()
-            datas = attach_novelty(state.model, g, datas, [training_poses(s) for s in subjects])
-            report["test"] = _evaluate(state.model, g, subjects, datas, cfg, evaluate, run, echo)
+            from fite.avatar.evaluate import evaluate_run
+
+            res = evaluate_run(run.root, split="test", max_frames=evaluate, progress=progress)
+            report["test"] = {s.name: {"chamfer": s.mean("chamfer"), "chamfer_base": s.mean("chamfer_base")}
+                              for s in res.subjects}
+            echo(res.table)
         with atomic_write(run.report / "train.json", "w") as f:
             json.dump(report, f, indent=2)
         echo(f"fite train: {state.step} steps in {secs:.0f} s; report in {run.report}")
         return report
-
-
-def _evaluate(model, feats, subjects, datas, cfg, n, run: RunFolder, echo) -> dict:
-    from fite.viz import contact_sheet, save_png
-
-    res, imgs, labels = {}, [], []
-    for i, (s, sd) in enumerate(zip(subjects, datas, strict=True)):
-        test = load_frames(s, i, cfg, split="test")
-        r = evaluate_frames(model, feats[i], sd, test, max_frames=n)
-        res[s.name] = r
-        echo(f"  {s.name}: test Chamfer avatar {r['mean_chamfer']:.3e}  base "
-             f"{r['mean_chamfer_base']:.3e}  ratio {r['mean_chamfer'] / r['mean_chamfer_base']:.2f}")
-        fr = test[len(test) // 2]
-        pr = predict(model, feats[i], sd, fr.pose[None], fr.transl[None])
-        imgs += render_pair(pr.x[0].numpy(), pr.n[0].numpy(), (fr.points + fr.transl).numpy(),
-                            fr.normals.numpy(), size=256)
-        labels += [f"{s.name} {fr.name} avatar", "ground truth"]
-    save_png(run.report / "test_predictions.png",
-             contact_sheet(imgs, ncols=4, labels=labels, title="test frames: avatar vs scan"))
-    return res
 
 
 # ----------------------------------------------------------------------------------- a trained run

@@ -48,6 +48,21 @@ class Subject:
         """``data/<subject>/fite/``: skinning field, template and other stage outputs."""
         return self.root / "fite"
 
+    @property
+    def skinning_path(self) -> Path:
+        """Stage 0's output, the diffused skinning field."""
+        return self.artefact_dir / "skinning.npz"
+
+    @property
+    def template_path(self) -> Path:
+        """Stage 1's output, the canonical template (published keys)."""
+        return self.artefact_dir / "template.npz"
+
+    @property
+    def template_run_dir(self) -> Path:
+        """Stage 1's checkpoints, ``log.jsonl`` and ``loss.png``."""
+        return self.artefact_dir / "template_run"
+
     @functools.cached_property
     def body(self) -> SkinnedBody:
         if not self.body_path.is_file():

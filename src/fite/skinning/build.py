@@ -18,9 +18,8 @@ from fite.skinning.io import read_field_header, save_skinning_field
 from fite.skinning.slices import save_slices
 from fite.skinning.solver import SolveStats, solve_skinning_field
 
-__all__ = ["FIELD_FILE", "SkinningOutcome", "run_skinning", "settings_of", "is_up_to_date"]
+__all__ = ["SkinningOutcome", "run_skinning", "settings_of", "is_up_to_date"]
 
-FIELD_FILE = "skinning.npz"
 SURFACE_POINTS = 200_000
 """Dense surface points that define the stored fine region ("within 10 cm of the body")."""
 
@@ -63,7 +62,7 @@ def run_skinning(subject: Subject, cfg: SkinningConfig, *, device: torch.device 
     unless ``fresh``."""
     cfg = cfg.validate()
     body = subject.body
-    out = subject.artefact_dir / FIELD_FILE
+    out = subject.skinning_path
     if not fresh and is_up_to_date(out, body.hash, cfg):
         return SkinningOutcome(out, solved=False)
     t0 = time.perf_counter()

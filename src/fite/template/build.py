@@ -213,13 +213,7 @@ def extract_template_mesh(model: OccupancyNetwork, field: SkinningField, cond: T
                                hands.boxes(from_wrist=True, margin=cfg.hand_margin))
 
 
-RUN_DIR = "template_run"
 RUN_KIND = "template run"
-
-
-def template_run_dir(subject) -> Path:
-    """Where stage 1 keeps a subject's checkpoints, ``log.jsonl`` and ``loss.png``."""
-    return subject.artefact_dir / RUN_DIR
 
 
 def run_template(subject, cfg: TemplateConfig, *, preset: str = "", seed: int = 0, resume: bool = False,
@@ -234,18 +228,18 @@ def run_template(subject, cfg: TemplateConfig, *, preset: str = "", seed: int = 
     from fite.template import io
 
     body = subject.body
-    field_path = subject.artefact_dir / "skinning.npz"
+    field_path = subject.skinning_path
     if not field_path.is_file():
         raise DataError(f"{field_path}: file not found; run `fite skinning {subject.root}` first")
     field = load_skinning_field(field_path, body=body)
     frames = list(subject.iter_frames("train", needs=NEEDS["template"]))
     if not frames:
         raise DataError(f"{subject.root / 'train'}: no training frames")
-    run_dir = template_run_dir(subject)
+    run_dir = subject.template_run_dir
     with owned_folder(run_dir, RUN_KIND, legacy_marker="log.jsonl", fresh=fresh):
         res = build_template(body, field, frames, cfg, out_dir=run_dir,
                              generator=torch.Generator().manual_seed(seed), progress=progress, resume=resume)
-    out = subject.artefact_dir / io.TEMPLATE_FILE
+    out = subject.template_path
     io.save_template(out, res, body_hash=body.hash, field_header=read_field_header(field_path),
                      settings={"preset": preset, **dataclasses.asdict(cfg)})
     io.save_ply(subject.artefact_dir / "template.ply", res.verts_mesh, res.faces_mesh)

@@ -47,7 +47,7 @@ def default_threads() -> int:
 def run(args: argparse.Namespace) -> int:
     from fite import runtime
     from fite.data import Subject
-    from fite.template.build import run_template, template_run_dir
+    from fite.template.build import run_template
     from fite.template.config import PRESETS
     from fite.template.train import latest_checkpoint
 
@@ -59,13 +59,13 @@ def run(args: argparse.Namespace) -> int:
         return 0
     runtime.setup(num_threads=args.threads if args.threads is not None else default_threads())
     subject = Subject(args.subject)
-    run_dir = template_run_dir(subject)
+    run_dir = subject.template_run_dir
     refuse_silent_rerun(latest_checkpoint(run_dir) is not None, args, run_dir)
     print(f"fite template: settings {resolved.source}")
     res = run_template(subject, resolved.cfg, preset=resolved.preset, seed=args.seed, resume=args.resume,
                        fresh=args.fresh, progress=not args.no_progress)
     s = res.stats
-    print(f"fite template: {subject.artefact_dir / 'template.npz'}: {len(res.verts_mesh)} vertices, "
+    print(f"fite template: {subject.template_path}: {len(res.verts_mesh)} vertices, "
           f"{len(res.faces_mesh)} faces, {len(res.verts_downsampled)} points; steps {s['steps']}, pool "
           f"{s['pool_build_s']:.1f} s, train {s['train_s']:.1f} s, extract {s['extract_s']:.1f} s, FPS "
           f"{s['fps_s']:.1f} s, total {s['total_s']:.1f} s; conditioning of frame {res.extraction_frame}")

@@ -18,7 +18,6 @@ import torch
 from fite._util.io import atomic_write, load_npz, save_npz
 from fite.errors import DataError
 
-TEMPLATE_FILE = "template.npz"
 FORMAT_VERSION = 1
 KEYS = ("verts_mesh", "faces_mesh", "weights_mesh", "verts_downsampled", "normals_downsampled",
         "weights_downsampled")

@@ -25,7 +25,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--stand-in", action="store_true",
                    help="use the canonical minimal body as template (no stage-1 template needed)")
     p.add_argument("--evaluate", type=int, default=0, metavar="N",
-                   help="after training, paper-protocol Chamfer on N test frames per subject")
+                   help="after training, `fite evaluate` on N test frames per subject (report/ in the run)")
     p.add_argument("--threads", type=int, help="torch threads (fixed threads make resume bitwise)")
 
 
