@@ -129,6 +129,12 @@ def atomic_write(path: str | os.PathLike, mode: str = "wb") -> Iterator[io.IOBas
         raise
 
 
+def append_log_line(path: str | os.PathLike, record: dict) -> None:
+    """Append ``record`` as one JSON line to a ``log.jsonl``."""
+    with open(path, "a") as f:
+        f.write(json.dumps(record) + "\n")
+
+
 def truncate_log(path: str | os.PathLike, step: int) -> None:
     """Keep the lines of a ``log.jsonl`` whose ``step`` is at most ``step``: a run resumed from the
     checkpoint of that step rewrites the later ones. A line cut short by a killed writer is dropped."""

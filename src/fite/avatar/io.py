@@ -17,6 +17,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from fite._util.checkpoints import checkpoint_mismatch as _mismatch
+from fite._util.checkpoints import (
+    checkpoint_path,
+    latest_checkpoint,
+    read_checkpoint,
+    save_checkpoint,
+)
 from fite._util.io import atomic_write
 from fite.avatar.config import AvatarConfig
 from fite.avatar.model import SubjectData, build_subject_data
@@ -121,36 +128,13 @@ def subject_data(name: str, body: SkinnedBody, tpl: dict, cfg: AvatarConfig, *,
 
 
 # ----------------------------------------------------------------------------------- checkpoints
-def checkpoint_path(run_dir: str | os.PathLike, step: int) -> Path:
-    return Path(run_dir) / "checkpoints" / f"step-{step:09d}.pt"
-
-
-def latest_checkpoint(run_dir: str | os.PathLike) -> Path | None:
-    paths = sorted((Path(run_dir) / "checkpoints").glob("step-*.pt"))
-    return paths[-1] if paths else None
-
-
-def save_checkpoint(run_dir: str | os.PathLike, blob: dict) -> Path:
-    """Write ``blob`` (tensors, ints, strings, dicts of those) to ``step-{step:09d}.pt`` atomically."""
-    path = checkpoint_path(run_dir, int(blob["step"]))
-    with atomic_write(path) as f:
-        torch.save(blob, f)
-    return path
-
-
 CHECKPOINT_KEYS = ("model", "features", "optimiser", "step", "seed", "torch_rng", "data_order", "subjects",
                    "config", "history")
 
 
 def load_checkpoint(path: str | os.PathLike) -> dict:
-    """Read a checkpoint with ``torch.load(weights_only=True)`` (no code is unpickled)."""
-    path = Path(path)
-    if not path.is_file():
-        raise DataError(f"{path}: checkpoint not found")
-    try:
-        blob = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:  # a truncated or foreign file
-        raise DataError(f"{path}: not a readable checkpoint ({type(e).__name__}: {e})") from e
+    """Read an avatar checkpoint with ``torch.load(weights_only=True)`` (no code is unpickled)."""
+    blob = read_checkpoint(path)
     missing = [k for k in CHECKPOINT_KEYS if not isinstance(blob, dict) or k not in blob]
     if missing:
         raise DataError(f"{path}: not a fite avatar checkpoint (missing {', '.join(missing)})")
@@ -163,9 +147,7 @@ def load_checkpoint(path: str | os.PathLike) -> dict:
 
 def checkpoint_mismatch(path: str | os.PathLike, e: Exception) -> DataError:
     """The error for a checkpoint whose tensors do not fit the configured networks."""
-    first = " ".join(str(e).split())[:300]
-    return DataError(f"{path}: the checkpoint does not fit the configured networks ({type(e).__name__}: {first}); "
-                     "use the settings it was trained with, or start a new run")
+    return _mismatch(path, e, fits="the configured networks", otherwise="start a new run")
 
 
 def load_model(model: torch.nn.Module, blob: dict, path: str | os.PathLike) -> None:

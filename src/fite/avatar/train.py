@@ -20,7 +20,9 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from fite._util.io import truncate_log
+from fite._util.checkpoints import restore_train_state, rows_tensor, train_state
+from fite._util.io import append_log_line, truncate_log
+from fite._util.plots import loss_figure
 from fite.avatar import io
 from fite.avatar.config import AvatarConfig
 from fite.avatar.losses import avatar_losses
@@ -112,23 +114,20 @@ def epoch_order(num_frames: int, epoch: int, seed: int) -> Tensor:
 
 
 def state_blob(state: TrainState, order: Tensor, subjects: Sequence[str], cfg_json: str) -> dict:
+    """The checkpoint of ``state``: networks, features, optimiser, step, seed, RNG, data order, history."""
     return {
-        "model": state.model.state_dict(), "features": state.features.g.detach().clone(),
-        "optimiser": state.optimiser.state_dict(), "step": state.step, "seed": state.seed,
-        "torch_rng": torch.get_rng_state(), "data_order": order.clone(),
-        "subjects": list(subjects), "config": cfg_json,
-        "history": torch.tensor(state.history, dtype=torch.float64).reshape(-1, 8),
+        **train_state(state.model, state.optimiser), "features": state.features.g.detach().clone(),
+        "step": state.step, "seed": state.seed, "data_order": order.clone(),
+        "subjects": list(subjects), "config": cfg_json, "history": rows_tensor(state.history, 8),
     }
 
 
 def restore_state(state: TrainState, blob: dict) -> Tensor:
     """Load a checkpoint blob into ``state`` in place; returns the stored data order."""
-    state.model.load_state_dict(blob["model"])
+    restore_train_state(blob, state.model, state.optimiser)
     with torch.no_grad():
         state.features.g.copy_(blob["features"])
-    state.optimiser.load_state_dict(blob["optimiser"])
     state.step, state.seed = int(blob["step"]), int(blob["seed"])
-    torch.set_rng_state(blob["torch_rng"])
     state.history = blob["history"].tolist()
     return blob["data_order"]
 
@@ -211,8 +210,7 @@ def train_avatar(
         if state.step % cfg.log_every == 0 or state.step == total:
             line = {"step": state.step, "epoch": epoch, **vals,
                     "elapsed_s": round(time.perf_counter() - t0, 3)}
-            with open(log_path, "a") as f:
-                f.write(json.dumps(line) + "\n")
+            append_log_line(log_path, line)
         if preview is not None and cfg.preview_every and state.step % cfg.preview_every == 0:
             preview(state.step, out, batch)
         if stop_after is not None and state.step >= stop_after:
@@ -225,29 +223,15 @@ def train_avatar(
 
 def save_loss_curves(path: str | Path, history: list) -> None:
     """PNG of the loss terms per step (log scale)."""
-    from fite._util.deps import require
-
-    require("matplotlib", feature="loss curves")
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     if not history:
         return
     h = np.asarray(history, dtype=np.float64)
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.5), dpi=100)
-    for c, name in ((2, "total"),):
-        axes[0].plot(h[:, 0], h[:, c], lw=0.6, label=name)
-    for c, name in ((3, "s2m"), (4, "m2s (plane)"), (5, "normal L1"), (6, "rgl"), (7, "latent")):
-        axes[1].plot(h[:, 0], np.maximum(h[:, c], 1e-12), lw=0.6, label=name)
-    for ax in axes:
-        ax.set_yscale("log")
-        ax.set_xlabel("step")
-        ax.legend(fontsize=7)
-    axes[0].set_title("total loss")
-    axes[1].set_title("terms (unweighted)")
-    fig.tight_layout()
-    with io.atomic_write(Path(path)) as f:
-        fig.savefig(f, format="png")
-    plt.close(fig)
+    with loss_figure(path, 2, figsize=(10, 3.5)) as axes:
+        for c, name in ((2, "total"),):
+            axes[0].plot(h[:, 0], h[:, c], lw=0.6, label=name)
+        for c, name in ((3, "s2m"), (4, "m2s (plane)"), (5, "normal L1"), (6, "rgl"), (7, "latent")):
+            axes[1].plot(h[:, 0], np.maximum(h[:, c], 1e-12), lw=0.6, label=name)
+        for ax in axes:
+            ax.legend(fontsize=7)
+        axes[0].set_title("total loss")
+        axes[1].set_title("terms (unweighted)")

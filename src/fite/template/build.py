@@ -11,7 +11,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from fite._util.io import truncate_log
+from fite._util.checkpoints import latest_checkpoint
+from fite._util.io import append_log_line, truncate_log
 from fite.body import SkinnedBody, axis_angle_to_matrix, geodesic_angle
 from fite.data import OccupancyQuery, ScanFrame
 from fite.skinning import SkinningField
@@ -117,7 +118,7 @@ def build_template(
     optimiser = make_optimiser(model, cfg)
     state = tr.TrainState(model, optimiser, torch.Generator().manual_seed(base_seed + 1),
                           base_seed=base_seed, losses=[])
-    ckpt = tr.latest_checkpoint(out_dir) if resume else None
+    ckpt = latest_checkpoint(out_dir) if resume else None
     if ckpt is not None:
         tr.load_checkpoint(ckpt, state)
         log.info("resumed from %s (step %d)", ckpt, state.step)
@@ -167,7 +168,7 @@ def build_template(
         bar.update(1)
         if state.step % cfg.log_every == 0 or state.step == cfg.steps:
             bar.set_postfix(loss=f"{parts['loss']:.4f}")
-            tr.log_line(out_dir, {"step": state.step, **parts})
+            append_log_line(out_dir / "log.jsonl", {"step": state.step, **parts})
         if state.step % cfg.checkpoint_every == 0 or state.step == cfg.steps:
             tr.save_checkpoint(out_dir, state, dataclasses.asdict(cfg))
     bar.close()

@@ -20,8 +20,9 @@ import torch
 from torch import Tensor
 from torch.nn import functional as F
 
-from fite._util.io import atomic_write
-from fite.errors import DataError
+from fite._util import checkpoints as ckpt
+from fite._util.checkpoints import restore_train_state, rows_tensor, train_state
+from fite._util.plots import loss_figure
 from fite.template.config import TemplateConfig
 from fite.template.network import OccupancyNetwork
 from fite.template.pool import Batch
@@ -99,51 +100,30 @@ def learning_rate(cfg, step: int) -> float:
     return cfg.lr * (cfg.lr_final + (1 - cfg.lr_final) * 0.5 * (1 + math.cos(math.pi * t)))
 
 
-def checkpoint_path(out_dir: Path, step: int) -> Path:
-    return Path(out_dir) / "checkpoints" / f"step-{step:09d}.pt"
-
-
 def save_checkpoint(out_dir: Path, state: TrainState, cfg_dict: dict) -> Path:
     """Write ``step-NNNNNNNNN.pt`` atomically (model, optimiser, step, RNG states, losses)."""
-    path = checkpoint_path(out_dir, state.step)
     blob = {
-        "model": state.model.state_dict(),
-        "optimiser": state.optimiser.state_dict(),
+        **train_state(state.model, state.optimiser),
         "step": state.step,
         "base_seed": state.base_seed,
         "generator": state.generator.get_state(),
-        "torch_rng": torch.get_rng_state(),
-        "losses": torch.tensor(state.losses or [], dtype=torch.float64),
+        "losses": rows_tensor(state.losses or []),
         "config": json.dumps(cfg_dict, sort_keys=True),
     }
-    with atomic_write(path) as f:
-        torch.save(blob, f)
-    return path
-
-
-def latest_checkpoint(out_dir: Path) -> Path | None:
-    paths = sorted((Path(out_dir) / "checkpoints").glob("step-*.pt"))
-    return paths[-1] if paths else None
+    return ckpt.save_checkpoint(out_dir, blob)
 
 
 def load_checkpoint(path: Path, state: TrainState) -> None:
     """Restore ``state`` in place from a checkpoint (``torch.load(weights_only=True)``)."""
+    blob = ckpt.read_checkpoint(path)
     try:
-        blob = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:  # a truncated or foreign file; weights_only refuses code
-        raise DataError(f"{path}: not a readable checkpoint ({type(e).__name__}: {e})") from e
-    try:
-        state.model.load_state_dict(blob["model"])
-        state.optimiser.load_state_dict(blob["optimiser"])
+        restore_train_state(blob, state.model, state.optimiser)
         state.step = int(blob["step"])
         state.base_seed = int(blob["base_seed"])
         state.generator.set_state(blob["generator"])
-        torch.set_rng_state(blob["torch_rng"])
         state.losses = blob["losses"].tolist()
     except (KeyError, RuntimeError, TypeError, ValueError, AttributeError) as e:
-        first = " ".join(str(e).split())[:300]
-        raise DataError(f"{path}: the checkpoint does not fit this template configuration "
-                        f"({type(e).__name__}: {first}); use the settings it was trained with, or --fresh") from e
+        raise ckpt.checkpoint_mismatch(path, e, fits="this template configuration", otherwise="--fresh") from e
 
 
 def frame_order(num_frames: int, batch_size: int, step: int, seed: int) -> list[int]:
@@ -159,35 +139,17 @@ def frame_order(num_frames: int, batch_size: int, step: int, seed: int) -> list[
 
 def save_loss_curve(path: Path, losses: list) -> None:
     """PNG of the loss per step (columns: step, loss, occ, hand)."""
-    from fite._util.deps import require
-
-    require("matplotlib", feature="loss curves")
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     if not losses:
         return
     t = torch.tensor(losses)
-    fig, ax = plt.subplots(figsize=(6, 3.5), dpi=100)
-    for c, name in ((1, "total"), (2, "occupancy"), (3, "near-hand")):
-        ax.plot(t[:, 0].numpy(), t[:, c].numpy(), label=name, lw=0.8)
-    ax.set_yscale("log")
-    ax.set_xlabel("step")
-    ax.set_ylabel("BCE")
-    ax.legend()
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    with atomic_write(path) as f:
-        fig.savefig(f, format="png")
-    plt.close(fig)
-
-
-def log_line(out_dir: Path, record: dict) -> None:
-    with open(Path(out_dir) / "log.jsonl", "a") as f:
-        f.write(json.dumps(record) + "\n")
+    with loss_figure(path, figsize=(6, 3.5)) as (ax,):
+        for c, name in ((1, "total"), (2, "occupancy"), (3, "near-hand")):
+            ax.plot(t[:, 0].numpy(), t[:, c].numpy(), label=name, lw=0.8)
+        ax.set_ylabel("BCE")
+        ax.legend()
+        ax.grid(alpha=0.3)
 
 
 def timer() -> float:
+    """Seconds of ``time.perf_counter``."""
     return time.perf_counter()
