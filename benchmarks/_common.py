@@ -1,12 +1,19 @@
-"""Timing helpers for the benchmarks: warm-up, median of repeats, one line per case."""
+"""Helpers of the benchmarks: timing (warm-up, median of repeats, one line per case) and the shared data."""
 
 from __future__ import annotations
 
+import argparse
 import statistics
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+"""The checkout."""
+SHARED_DATA = ROOT.parent / "shared" / "data"
+"""The shared data (CMU BVH files, MakeHuman clothes) beside the checkout, where the tests look too."""
 
 HEADER = f"{'stage':<10} {'case':<28} {'size':<18} {'device':<6} {'median_ms':>10} {'items_per_s':>12} {'ratio_vs_naive':>15}"
 
@@ -44,3 +51,9 @@ def print_header() -> None:
     print(f"# {machine_line()}")
     print(f"# torch {torch.__version__}, threads={torch.get_num_threads()}")
     print(HEADER)
+
+
+def add_data_argument(p: argparse.ArgumentParser) -> None:
+    """``--data DIR``: the shared data folder (default: ``shared/data`` beside the checkout)."""
+    p.add_argument("--data", type=Path, default=SHARED_DATA,
+                   help=f"shared data folder with mocap/ and makehuman/ (default {SHARED_DATA})")

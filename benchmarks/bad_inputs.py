@@ -29,8 +29,11 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-SHARED_BVH = ROOT.parent / "shared" / "data" / "mocap" / "cmu_01_01.bvh"
+sys.path.insert(0, str(Path(__file__).parent))
+from _common import SHARED_DATA, add_data_argument  # noqa: E402
+
+SHARED_BVH = Path("mocap") / "cmu_01_01.bvh"
+"""The CMU file whose first frames the BVH cases mutate, inside the shared data folder."""
 
 
 @dataclass
@@ -63,7 +66,7 @@ class Result:
 class Fixtures:
     """Valid inputs the cases mutate: a body, two subjects, a trained tiny run, a BVH, a scan folder."""
 
-    def __init__(self, root: Path) -> None:
+    def __init__(self, root: Path, data: Path = SHARED_DATA) -> None:
         from fite.testing import smpl_like_body
 
         self.root = root
@@ -74,7 +77,7 @@ class Fixtures:
         self.run = root / "run"
         self._cli(["train", str(self.run), "--subjects", *map(str, self.subjects), "--preset", "tiny",
                    "--stand-in", "--epochs", "1", "--no-progress", "--threads", "1"])
-        self.bvh_text = _small_bvh()
+        self.bvh_text = _small_bvh(data / SHARED_BVH)
         self.scans = self._scans(root / "scans")
 
     def _cli(self, argv: list[str]) -> None:
@@ -114,10 +117,10 @@ class Fixtures:
         return dest
 
 
-def _small_bvh() -> str:
-    """The first 20 frames of the shared CMU file, or a small hand-made MotionBuilder-named skeleton."""
-    if SHARED_BVH.is_file():
-        text = SHARED_BVH.read_text()
+def _small_bvh(path: Path) -> str:
+    """The first 20 frames of the CMU file ``path``, or (without it) a small hand-made MotionBuilder-named skeleton."""
+    if path.is_file():
+        text = path.read_text()
         head, motion = text.split("MOTION", 1)
         lines = motion.strip().splitlines()
         return head + "MOTION\nFrames: 20\n" + lines[1] + "\n" + "\n".join(lines[2:22]) + "\n"
@@ -668,12 +671,13 @@ def run_case(case: Case, folder: Path, fx: Fixtures) -> Result:
     return Result(case, code, last, one_line, traceback_seen, lost, seconds)
 
 
-def run_all(work: Path, groups: set[str] | None = None, echo: Callable[[str], None] = print) -> list[Result]:
+def run_all(work: Path, groups: set[str] | None = None, echo: Callable[[str], None] = print,
+            data: Path = SHARED_DATA) -> list[Result]:
     if Path("/tmp/fite-pwned").exists():
         os.unlink("/tmp/fite-pwned")
     logging.basicConfig(level=logging.INFO, format="%(message)s", stream=_CurrentStderr())
     t0 = time.perf_counter()
-    fx = Fixtures(work / "fixtures")
+    fx = Fixtures(work / "fixtures", data)
     echo(f"fixtures ready in {time.perf_counter() - t0:.1f} s")
     results = []
     cases = [c for c in _cases() if groups is None or any(g.lower() in c.group.lower() for g in groups)]
@@ -711,13 +715,14 @@ def main() -> int:
     ap.add_argument("--only", help="comma-separated group name fragments (bvh, frame, body, smpl, ...)")
     ap.add_argument("--md", type=Path, help="write the markdown table here")
     ap.add_argument("--work", type=Path, help="work folder (default: a temporary one)")
+    add_data_argument(ap)
     args = ap.parse_args()
     groups = set(args.only.split(",")) if args.only else None
     with tempfile.TemporaryDirectory() as tmp:
         work = args.work or Path(tmp)
         if args.work and work.exists():
             shutil.rmtree(work)
-        results = run_all(work, groups)
+        results = run_all(work, groups, data=args.data)
     text = markdown(results)
     print(text)
     if args.md:

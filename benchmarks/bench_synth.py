@@ -2,11 +2,12 @@
 
 One generation per outfit (a run takes minutes, so no repeats: each row's median_ms is the mean time
 per frame of that stage over the run's frames, summed over the 2 workers' CPU; ``wall`` is the whole
-run). Prints the issue-4 measurements (penetration, scan points inside the body, leg gap) and copies
-each preview sheet to ``--img-dir`` (docs/img by default).
+run). Prints the scan quality (penetration, scan points inside the body, leg gap) and copies
+each preview sheet to ``--img-dir`` (docs/img by default). ``--bvh`` and ``--mhclo`` default to files
+of the shared data folder (``--data``, by default ``shared/data`` beside the checkout).
 
     python benchmarks/bench_synth.py [--frames 60] [--depth 8] [--outfits tights skirt long-dress]
-        [--bvh /work/shared/data/mocap/cmu_131_01.bvh] [--mhclo .../female_elegantsuit01.mhclo]
+        [--data DIR] [--bvh DIR/mocap/cmu_131_01.bvh] [--mhclo .../female_elegantsuit01.mhclo]
 """
 
 from __future__ import annotations
@@ -20,15 +21,12 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _common import print_header, row  # noqa: E402
+from _common import ROOT, add_data_argument, print_header, row  # noqa: E402
 
 from fite import runtime  # noqa: E402
 from fite.data.check import check_subject  # noqa: E402
 from fite.data.synth.generate import STAGES, generate_subject  # noqa: E402
 from fite.data.synth.scanner import ScannerSettings  # noqa: E402
-
-SHARED = Path("/work/shared/data")
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def _cpu_s() -> float:
@@ -67,13 +65,16 @@ def main() -> None:
     p.add_argument("--depth", type=int, default=8)
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--outfits", nargs="*", default=["tights", "skirt", "long-dress"])
-    p.add_argument("--bvh", type=Path, default=SHARED / "mocap" / "cmu_131_01.bvh")
-    p.add_argument("--mhclo", type=Path,
-                   default=SHARED / "makehuman" / "clothes" / "female_elegantsuit01" / "female_elegantsuit01.mhclo")
+    add_data_argument(p)
+    p.add_argument("--bvh", type=Path, default=None, help="default DATA/mocap/cmu_131_01.bvh")
+    p.add_argument("--mhclo", type=Path, default=None,
+                   help="default DATA/makehuman/clothes/female_elegantsuit01/female_elegantsuit01.mhclo")
     p.add_argument("--mhclo-frames", type=int, default=12)
     p.add_argument("--out", type=Path, default=Path("/tmp/bench_synth"))
     p.add_argument("--img-dir", type=Path, default=ROOT / "docs" / "img")
     a = p.parse_args()
+    a.bvh = a.bvh or a.data / "mocap" / "cmu_131_01.bvh"
+    a.mhclo = a.mhclo or a.data / "makehuman" / "clothes" / "female_elegantsuit01" / "female_elegantsuit01.mhclo"
     runtime.setup(num_threads=1)
     print_header()
     if a.mhclo_frames and a.mhclo.is_file():

@@ -5,8 +5,11 @@ the run's skinning field (same body), builds its template from that one scan, fr
 fits only its geometric features (``fite fit``, nearest-neighbour init), then compares its test Chamfer
 (paper protocol, Poisson depth 9) with the trained outfits' on the same number of test frames.
 
-    python benchmarks/eval_novel_scan.py RUN [--mhclo .../female_casualsuit02.mhclo] [--test-frames 4]
-        [--template-preset demo] [--init nearest]
+    python benchmarks/eval_novel_scan.py RUN [--data DIR] [--mhclo .../female_casualsuit02.mhclo]
+        [--test-frames 4] [--template-preset demo] [--init nearest]
+
+``--mhclo`` defaults to a MakeHuman outfit of the shared data folder (``--data``, by default
+``shared/data`` beside the checkout).
 """
 
 from __future__ import annotations
@@ -18,20 +21,24 @@ import sys
 import time
 from pathlib import Path
 
-from fite.cli import main as fite
+sys.path.insert(0, str(Path(__file__).parent))
+from _common import add_data_argument  # noqa: E402
 
-SHARED = Path("/work/shared/data/makehuman/clothes")
+from fite.cli import main as fite  # noqa: E402
 
 
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("run", type=Path)
-    p.add_argument("--mhclo", type=Path, default=SHARED / "female_casualsuit02" / "female_casualsuit02.mhclo")
+    add_data_argument(p)
+    p.add_argument("--mhclo", type=Path, default=None,
+                   help="default DATA/makehuman/clothes/female_casualsuit02/female_casualsuit02.mhclo")
     p.add_argument("--test-frames", type=int, default=4)
     p.add_argument("--template-preset", default="demo")
     p.add_argument("--init", default="nearest")
     p.add_argument("--out", type=Path, default=None, help="subject folder (default RUN/novel/<outfit>)")
     a = p.parse_args()
+    a.mhclo = a.mhclo or a.data / "makehuman" / "clothes" / "female_casualsuit02" / "female_casualsuit02.mhclo"
     if not a.mhclo.is_file():
         print(f"skipped: {a.mhclo} not found")
         return 0

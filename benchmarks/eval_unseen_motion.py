@@ -22,6 +22,9 @@ what leaves the training distribution and what the error is made of:
     python benchmarks/eval_unseen_motion.py RUN [RUN ...] --scans DIR [--frames 8] [--poisson-depth 8]
         [--diagnose] [--out docs/img/unseen] [--json out.json]
     python benchmarks/eval_unseen_motion.py --make-scans DIR --bvh cmu_01_01.bvh --frames 8  # scans first
+
+A ``--bvh`` name that is not a file is looked up in ``mocap/`` of the shared data folder (``--data``,
+by default ``shared/data`` beside the checkout).
 """
 
 from __future__ import annotations
@@ -37,13 +40,16 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from fite._util.knn import KDTree
-from fite.avatar.animate import spaced_frames
-from fite.avatar.commands import load_run
-from fite.avatar.model import AvatarModel, SubjectData, base_output, local_transforms
-from fite.avatar.train import load_frames
-from fite.data import Subject
-from fite.eval import PoissonSettings
+sys.path.insert(0, str(Path(__file__).parent))
+from _common import add_data_argument  # noqa: E402
+
+from fite._util.knn import KDTree  # noqa: E402
+from fite.avatar.animate import spaced_frames  # noqa: E402
+from fite.avatar.commands import load_run  # noqa: E402
+from fite.avatar.model import AvatarModel, SubjectData, base_output, local_transforms  # noqa: E402
+from fite.avatar.train import load_frames  # noqa: E402
+from fite.data import Subject  # noqa: E402
+from fite.eval import PoissonSettings  # noqa: E402
 
 REGIONS = {
     "head": ("head", "neck"),
@@ -342,8 +348,11 @@ def main() -> int:
                    help="inference settings to evaluate each run with (repeatable; '' = as trained)")
     p.add_argument("--make-scans", type=Path, metavar="DIR")
     p.add_argument("--bvh", type=Path)
+    add_data_argument(p)
     p.add_argument("--outfits", nargs="+", default=["tights", "skirt", "long-dress"])
     a = p.parse_args()
+    if a.bvh is not None and not a.bvh.is_file() and (a.data / "mocap" / a.bvh).is_file():
+        a.bvh = a.data / "mocap" / a.bvh
     torch.set_flush_denormal(True)
     if a.make_scans:
         if a.bvh is None or not a.bvh.is_file():
