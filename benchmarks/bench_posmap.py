@@ -9,8 +9,8 @@ batch size (1, 16) it times
   - ``pose: lbs+gather``: fite's per-pose path,
   - ``pose: lbs+raster+gather``: the naive path that re-rasterises every pose with the same
     (fastest) rasteriser, as the published OpenGL script redraws the template every frame.
-``ratio_vs_naive`` of the fite path is naive time / fite time (goal ≥ 2×); ``items_per_s`` is
-posmaps (4 views of one pose) per second (goal ≥ 100 at 256²). Each case prints its median, then
+``ratio_vs_naive`` of the fite path is naive time / fite time (target ≥ 2×); ``items_per_s`` is
+posmaps (4 views of one pose) per second (target ≥ 100 at 256²). Each case prints its median, then
 the whole table again with the best of the repeats, which is the less disturbed number when other
 jobs load the CPU. ``--quick`` runs 128² only with fewer repeats; ``--threads N`` sets torch's
 thread count (default 1, as in a data-loader worker).

@@ -8,16 +8,16 @@ Reads ``fite/template.npz`` (from ``fite template``), ``fite/skinning.npz``, ``f
 
 - ``chamfer_template`` / ``chamfer_body`` / ``chamfer_ratio``: canonical Chamfer (paper protocol,
   ``fite.eval.paper_metrics``, 100k samples) of the template and of the minimal canonical body to the
-  GT canonical surface (goal: ratio ≤ 0.5);
+  GT canonical surface (target: ratio ≤ 0.5);
 - ``iou_uniform``: IoU with the GT volume on 200k uniform samples in the field's cube;
-  ``iou_near2cm``: on 200k samples uniform in the volume within 2 cm of the GT surface (goal ≥ 0.9,
+  ``iou_near2cm``: on 200k samples uniform in the volume within 2 cm of the GT surface (targets ≥ 0.9,
   0.95);
 - ``euler``, ``closed``, ``components``, ``genus``: topology of the template mesh;
   ``knee_segment_inside``: fraction of 19 points on the canonical knee-to-knee segment inside it;
 - ``posed_chamfer``: per training frame, Chamfer (paper protocol, 50k samples) of the template
   LBS-posed with its own weights (``weights_mesh``) to the training scan, and their mean;
 - ``corr_within_1mm``: per frame, the fraction of 20k points sampled on the posed minimal body
-  (true canonical point known) with a valid candidate within 1 mm of it (goal ≥ 0.97);
+  (true canonical point known) with a valid candidate within 1 mm of it (target ≥ 0.97);
   ``scan_points_with_valid``: the fraction of 20k posed scan points with at least one valid candidate;
 - ``stats``: the timings ``fite template`` stored (wall time per outfit = ``total_s``).
 """

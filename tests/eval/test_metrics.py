@@ -26,7 +26,7 @@ from fite.eval.metrics import (
 
 pytest.importorskip("igl")
 
-RTOL_SPHERE = 0.02  # the brief's bound on the closed-form sphere Chamfer
+RTOL_SPHERE = 0.02  # relative error allowed against the closed-form sphere Chamfer
 RTOL_PATHS = 0.03  # pymeshlab vs libigl: independent Monte-Carlo samples, 50k-100k per mesh
 ATOL_EXACT = 1e-12  # float64 distances between a sample and the face it was drawn on
 RTOL_BRUTE = 1e-10  # KD-tree vs dense float64 distances: only summation order differs

@@ -602,7 +602,7 @@ def test_valid_tiny_bvh_retargets(tmp_path, smpl_like):
 
 
 def test_zero_offsets_are_a_data_error(tmp_path, smpl_like):
-    """All-zero OFFSETs used to end in LinAlgError (SVD did not converge)."""
+    """All-zero OFFSETs are a DataError naming the zero leg length, not a LinAlgError from the SVD."""
     bvh = _bvh(tmp_path, bvh_text(offsets={n: (0, 0, 0) for n, _, _ in SKELETON}))
     with pytest.raises(DataError, match=r"m\.bvh: rest leg length .* is 0 BVH units"):
         retarget_bvh(bvh, smpl_like)

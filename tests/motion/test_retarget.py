@@ -16,7 +16,7 @@ from fite.errors import BodyModelError
 from fite.motion.retarget import build_retarget_map, resample_sequence, retarget_bvh
 from fite.motion.sequence import MotionSequence
 
-ROT_TOL_DEG = 3.0  # 5th–95th percentile of the world-rotation error, per the brief
+ROT_TOL_DEG = 3.0  # bound on the 5th–95th percentile of the world-rotation error
 ROOT_TOL_M = 0.01  # root trajectory
 COS_MIN = 0.999  # posed limb directions, body vs BVH
 

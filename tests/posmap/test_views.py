@@ -1,4 +1,4 @@
-"""Views, framing and projection (method §4.1, §4.3; DESIGN posmap framing)."""
+"""Views, framing and projection (method §4.1, §4.3)."""
 
 from __future__ import annotations
 

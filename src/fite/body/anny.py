@@ -1,5 +1,5 @@
 """The embedded default body: an Anny adult as a SkinnedBody, plus the MakeHuman-topology body on the same
-skeleton for garment binding (DESIGN: body sources; method §1.2 for the T-pose the canonical pose needs).
+skeleton for garment binding (method §1.2 for the T-pose the canonical pose needs).
 
 ``build_anny`` asks the ``anny`` package (Apache-2.0 code, CC0 data) for one phenotype on two topologies:
 ``anny-noeyes-notongue`` (a single watertight surface, the body fite trains on) and the full MakeHuman

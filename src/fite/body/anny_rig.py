@@ -1,5 +1,5 @@
 """Everything that talks to the ``anny`` package: model construction, axis change, skeleton mapping onto
-SMPL's 24 joints, the derived T-pose, and anny's own forward pass for fite poses (DESIGN: body sources).
+SMPL's 24 joints, the derived T-pose, and anny's own forward pass for fite poses.
 
 Anny's frame is Z up, facing −Y, metres (its loader scales MakeHuman's decimetres by 0.1 and turns Y up into
 Z up). fite's canonical frame is Y up, +Z front, +X the body's left, so a point maps as

@@ -1,6 +1,6 @@
 """SkinnedBody: a rigged minimal body (rest mesh, dense weights, skeleton, T-pose), its file format and checks.
 
-Canonical frame: Y up, +Z the body's front, +X the body's left, metres (DESIGN conventions). Pose 0
+Canonical frame: Y up, +Z the body's front, +X the body's left, metres. Pose 0
 always means the body's rest pose; ``tpose`` holds the rotations from the rest pose to a T-pose, and
 ``canonical_pose`` spreads the hips of that T-pose (method §1.2).
 """

@@ -1,4 +1,4 @@
-"""The scan frame format: one npz per frame with FITE's field names (method §1.4, DESIGN layout).
+"""The scan frame format: one npz per frame with FITE's field names (method §1.4).
 
 ``pose`` (J, 3) or (J*3,) axis-angle relative to the body's rest pose, ``transl`` (3,), the closed scan
 mesh ``scan_v`` (Nv, 3) / ``scan_f`` (Nf, 3) and surface samples ``scan_pc`` / ``scan_n`` (Np, 3).

@@ -1,7 +1,7 @@
 """A subject folder: ``body.npz``, ``{train,test}/<frame>.npz``, ``subject.json`` and ``fite/`` artefacts.
 
 Frames are listed lazily (sorted by name) and read on demand, so a large dataset costs nothing until
-it is used (DESIGN: dataset layout).
+it is used.
 """
 
 from __future__ import annotations

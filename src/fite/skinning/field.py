@@ -132,7 +132,7 @@ class SkinningField:
 
 
 def field_metadata(field: SkinningField) -> dict[str, np.ndarray]:
-    """The provenance arrays a saved field carries (method §2; DESIGN: artefacts record inputs)."""
+    """The provenance arrays a saved field carries (method §2), so a load can check what it was made from."""
     return {
         "body_hash": np.array(field.body_hash, dtype=np.str_),
         "leg_angle_deg": np.float64(field.leg_angle_deg),

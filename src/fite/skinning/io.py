@@ -1,5 +1,5 @@
 """Compact storage of a SkinningField: a coarse grid everywhere plus full-resolution bricks where
-the coarse grid is not accurate enough; provenance recorded and checked on load (DESIGN: artefacts).
+the coarse grid is not accurate enough; provenance recorded and checked on load.
 
 Encoding of a (J, R, R, R) field in [0, 1]: the coarse grid is the 4×4×4 block mean (R/4 per axis),
 stored as uint16 fixed point; decoding upsamples it trilinearly (cell-centred, as grid_sample). The

@@ -15,10 +15,9 @@ PointInterpolant, so the published ratio 1000 : 0.05 : 1 holds per point; our po
 vertices plus ``area_samples_per_vertex`` (8) area-uniform samples per vertex, where FITE gives the
 vertices only. What PoissonRecon does beyond that (its octree splatting, B-spline elements) we cannot
 reproduce without the binary; the anchor we can compare is its 256³ surface error on this body,
-0.0009, which this setting matches (0.00087). The earlier setting, one area sample per vertex with
-ω summing to the vertex count (``unit_sample_weights=False``, ``area_samples_per_vertex=1``), gave
-a data term half as strong against the bi-Laplacian: surface error 0.0011 and a mean |∂w/∂n| of
-0.13 × |∇_T w| at 256³ instead of 0.066 (deviation, method §2.4).
+0.0009, which this setting matches (0.00087); with one area sample per vertex and ω summing to the
+vertex count the data term is half as strong against the bi-Laplacian (deviation 2 of method §2.4 in
+docs/paper-mapping.md, with the measurements).
 
 Solver: cascadic block PCG, coarse to fine (32³ → … → R³): the coarsest level is solved to a tight
 tolerance, each finer level starts from the trilinear prolongation of the coarser solution and runs

@@ -1,6 +1,6 @@
 """Orthographic views of the canonical frame and a shared framing for the pictures of a sheet.
 
-Canonical frame (DESIGN conventions): Y up, +Z the body's front, +X the body's left, metres. A
+Canonical frame: Y up, +Z the body's front, +X the body's left, metres. A
 :class:`View` turns the world into view coordinates: x to the right of the picture, y up, z towards
 the camera. Azimuth 0 looks at the body's front (camera on +Z looking towards −Z), 90 from the
 body's left side (camera on +X), 180 from behind. A :class:`Framing` maps view coordinates to

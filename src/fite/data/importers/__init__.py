@@ -1,4 +1,4 @@
-"""Importers: bring CAPE, POP/ReSynth and plain scan folders into fite's subject layout (DESIGN)."""
+"""Importers: bring CAPE, POP/ReSynth and plain scan folders into fite's subject layout (``fite.data.subject``)."""
 
 from __future__ import annotations
 
