@@ -65,6 +65,10 @@ def test_cli_train_animate_fit_end_to_end(tmp_path, tiny_subjects, subject_facto
     assert _run(train_command, [str(run), "--subjects", a, b, "--config", testing.config_file("avatar"), "--stand-in",
                                 "--no-progress", "--epochs", "1"]) == 0
     assert (run / "config.yaml").is_file() and (run / "report" / "loss_curves.png").is_file()
+    from fite.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=r"other settings \(epochs\)"):  # the file says 2 epochs, the run 1
+        _run(train_command, [str(run), "--resume", "--config", testing.config_file("avatar"), "--no-progress"])
     assert _run(train_command, [str(run), "--resume", "--epochs", "2", "--no-progress"]) == 0
     assert io.latest_checkpoint(run).name == "step-000000008.pt"
     out = tmp_path / "anim"

@@ -46,10 +46,10 @@ def default_threads() -> int:
 
 def run(args: argparse.Namespace) -> int:
     from fite import runtime
+    from fite._util.checkpoints import latest_checkpoint
     from fite.data import Subject
     from fite.template.build import run_template
     from fite.template.config import PRESETS
-    from fite.template.train import latest_checkpoint
 
     shortcuts = {"steps": args.steps, "correspondences": args.correspondences}
     args.set = [f"{k}={v}" for k, v in shortcuts.items() if v is not None] + list(args.set)
