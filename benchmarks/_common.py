@@ -39,7 +39,7 @@ def row(stage: str, case: str, size: str, device: str, seconds: float, items: fl
 
 
 def print_header() -> None:
-    from fite._util.machine import machine_line
+    from fite.machine import machine_line
 
     print(f"# {machine_line()}")
     print(f"# torch {torch.__version__}, threads={torch.get_num_threads()}")

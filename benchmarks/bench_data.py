@@ -33,7 +33,7 @@ def _queries(v: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
 def bench_occupancy(body, repeats: int) -> None:
     import trimesh
 
-    from fite.data.occupancy import OccupancyQuery, winding_number_reference
+    from fite.geometry.occupancy import OccupancyQuery, winding_number_reference
 
     mesh = trimesh.Trimesh(body.vertices.numpy(), body.faces.numpy(), process=False).subdivide()
     v, f = np.asarray(mesh.vertices), np.asarray(mesh.faces, dtype=np.int64)
@@ -79,7 +79,7 @@ def bench_occupancy(body, repeats: int) -> None:
 def _two_sided(v_ref, f_ref, hand_vertex, v, f):
     import igl
 
-    from fite.data import sample_surface
+    from fite.geometry.sampling import sample_surface
 
     s = sample_surface(v, f, 200_000, rng=1)
     d1, face1, _ = igl.point_mesh_squared_distance(s.points, v_ref, f_ref)
@@ -93,8 +93,8 @@ def _two_sided(v_ref, f_ref, hand_vertex, v, f):
 def bench_poisson(body, repeats: int) -> None:
     import trimesh
 
-    from fite.data import sample_surface
-    from fite.eval import PoissonSettings, poisson_mesh
+    from fite.geometry.poisson import PoissonSettings, poisson_mesh
+    from fite.geometry.sampling import sample_surface
     from fite.testing import random_pose
 
     pose = random_pose(body.num_joints, scale=0.4).to(body.vertices.dtype)

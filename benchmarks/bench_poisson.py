@@ -30,9 +30,9 @@ OUTFITS = ("tights", "skirt", "long-dress")
 
 def raw_points(outfit: str, frames: int, seed: int = 0) -> list[tuple[np.ndarray, np.ndarray]]:
     """The scanner's oriented points of ``frames`` evenly spaced walk frames of ``outfit`` (demo settings)."""
-    from fite.data.synth.deform import pose_body_visible, pose_outfit
-    from fite.data.synth.generate import _scene, pick_frames, resolve_motion
-    from fite.data.synth.scanner import ScannerSettings, scan_visible_surface
+    from fite.synth.deform import pose_body_visible, pose_outfit
+    from fite.synth.generate import _scene, pick_frames, resolve_motion
+    from fite.synth.scanner import ScannerSettings, scan_visible_surface
 
     build, out = _scene(json.dumps({}), outfit)
     body = build.body
@@ -54,7 +54,7 @@ def _close(args) -> tuple[float, float]:
     p, n, depth, threads = args
     import dataclasses
 
-    from fite.data.synth.scanner import ScannerSettings, _closed_poisson
+    from fite.synth.scanner import ScannerSettings, _closed_poisson
 
     s = dataclasses.replace(ScannerSettings().poisson, depth=depth, num_threads=threads)
     t0, c0 = time.perf_counter(), time.process_time()

@@ -24,8 +24,8 @@ from _common import print_header, row  # noqa: E402
 
 from fite import runtime  # noqa: E402
 from fite.data.check import check_subject  # noqa: E402
-from fite.data.synth.generate import STAGES, generate_subject  # noqa: E402
-from fite.data.synth.scanner import ScannerSettings  # noqa: E402
+from fite.synth.generate import STAGES, generate_subject  # noqa: E402
+from fite.synth.scanner import ScannerSettings  # noqa: E402
 
 SHARED = Path("/work/shared/data")
 ROOT = Path(__file__).resolve().parents[1]

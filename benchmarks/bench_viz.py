@@ -9,8 +9,8 @@ sys.path.insert(0, str(Path(__file__).parent))
 from _common import print_header, row, time_median  # noqa: E402
 
 from fite import runtime  # noqa: E402
+from fite.geometry.raster import rasterize_triangles, rasterize_triangles_reference  # noqa: E402
 from fite.viz import View, frame_views, project, render_mesh  # noqa: E402
-from fite.viz.raster import rasterize_triangles, rasterize_triangles_reference  # noqa: E402
 
 
 def main() -> None:

@@ -18,7 +18,7 @@ import torch
 
 from fite import runtime
 from fite.body.anny import default_body
-from fite.data.sampling import sample_surface
+from fite.geometry.sampling import sample_surface
 from fite.skinning.solver import SkinningConfig, solve_skinning_field
 from fite.skinning.surface import face_weight_gradients
 

@@ -79,8 +79,10 @@ def main() -> None:
     args = ap.parse_args()
     runtime.setup()
 
-    from fite.data import NEEDS, OccupancyQuery, Subject, sample_surface
+    from fite.data import NEEDS, Subject
     from fite.eval import paper_metrics
+    from fite.geometry.occupancy import OccupancyQuery
+    from fite.geometry.sampling import sample_surface
     from fite.skinning import load_skinning_field
     from fite.template.config import INIT_JOINTS
     from fite.template.correspondence import (

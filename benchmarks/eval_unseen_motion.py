@@ -37,13 +37,13 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from fite._util.knn import KDTree
 from fite.avatar.animate import spaced_frames
 from fite.avatar.commands import load_run
 from fite.avatar.model import AvatarModel, SubjectData, base_output, local_transforms
 from fite.avatar.train import load_frames
 from fite.data import Subject
-from fite.eval import PoissonSettings
+from fite.geometry.knn import KDTree
+from fite.geometry.poisson import PoissonSettings
 
 REGIONS = {
     "head": ("head", "neck"),
@@ -105,7 +105,8 @@ def paper_rows(variants: dict, subjects, split_frames, poisson, samples) -> dict
     """
     from fite.avatar.animate import predict
     from fite.errors import MeshError
-    from fite.eval import closed_poisson_mesh, paper_metrics
+    from fite.eval import paper_metrics
+    from fite.geometry.poisson import closed_poisson_mesh
 
     out = {label: {} for label in variants}
     first = next(iter(variants.values()))

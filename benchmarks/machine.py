@@ -1,4 +1,4 @@
-"""This machine's speed factors against the reference machine (``fite._util.machine``), and its CPU flags.
+"""This machine's speed factors against the reference machine (``fite.machine``), and its CPU flags.
 
 Every benchmark table and the demo report print the same line, so numbers from different machines can
 be compared. ``--json`` prints the seconds and factors as JSON.
@@ -12,7 +12,7 @@ import argparse
 import json
 
 from fite import runtime
-from fite._util.machine import measure
+from fite.machine import measure
 
 
 def main() -> None:

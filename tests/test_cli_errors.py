@@ -64,5 +64,5 @@ def test_the_parser_imports_only_the_chosen_command():
             "assert all(name in text for name in cli.COMMANDS), text\n"
             "assert 'torch' not in sys.modules and 'pymeshlab' not in sys.modules\n"
             "cli.build_parser(only='motion')\n"
-            "assert 'fite.avatar.commands' not in sys.modules and 'fite.data.synth.generate' not in sys.modules\n")
+            "assert 'fite.avatar.commands' not in sys.modules and 'fite.synth.generate' not in sys.modules\n")
     subprocess.run([sys.executable, "-c", code], check=True)

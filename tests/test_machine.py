@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from fite._util import machine
+from fite import machine
 
 
 def test_factors_and_line(monkeypatch):

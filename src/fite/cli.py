@@ -32,7 +32,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "bring CAPE, ReSynth or plain scan folders into data/<subject>",
     ),
     "synth": (
-        "fite.data.synth.commands",
+        "fite.synth.commands",
         "synthetic clothed scans: Anny body + garments + motion -> a subject folder (train/test scans)",
     ),
     "skinning": (

@@ -150,7 +150,8 @@ def write_point_subject(root, body: SkinnedBody, *, num_train: int = 4, num_test
     random poses (root unrotated, random translation), pushed out along the normals by ``offset``."""
     from pathlib import Path
 
-    from fite.data import ScanFrame, sample_surface, write_frame
+    from fite.data import ScanFrame, write_frame
+    from fite.geometry.sampling import sample_surface
 
     root = Path(root)
     root.mkdir(parents=True, exist_ok=True)

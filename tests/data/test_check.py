@@ -7,8 +7,9 @@ import pytest
 import trimesh
 
 from fite.cli import main
-from fite.data import ScanFrame, sample_surface, write_frame
+from fite.data import ScanFrame, write_frame
 from fite.data.check import check_subject
+from fite.geometry.sampling import sample_surface
 
 
 def _scan(body, pose, num_points=500, seed=0):

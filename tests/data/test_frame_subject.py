@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 import trimesh
 
-from fite.data import ScanFrame, Subject, read_frame, sample_surface, write_frame
+from fite.data import ScanFrame, Subject, read_frame, write_frame
 from fite.errors import DataError, MeshError
+from fite.geometry.sampling import sample_surface
 
 
 def test_frame_round_trip_and_flat_pose(tmp_path):

@@ -29,8 +29,8 @@ from fite._util.io import load_npz, save_npz
 from fite.data import NEEDS, ScanFrame, Subject, frame_from_arrays, read_frame, write_frame
 from fite.data.frame import ALL_FIELDS
 from fite.data.importers.scans import read_mesh, read_pose_file
-from fite.data.synth.mhclo import read_mhclo, read_obj_polygons
 from fite.errors import DataError, FiteError, NonFiniteError, ShapeError
+from fite.synth.mhclo import read_mhclo, read_obj_polygons
 
 MAKEHUMAN = Path(__file__).resolve().parents[3] / "shared" / "data" / "makehuman" / "clothes"
 PEAK_BOUND = 8 << 20  # bytes: parsing overhead of a small file, far below the sizes it claims

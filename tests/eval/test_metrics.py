@@ -12,8 +12,6 @@ import trimesh
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from fite._util.knn import nearest
-from fite.data import sample_surface
 from fite.errors import ConfigError, MeshError, NonFiniteError, ShapeError
 from fite.eval.metrics import (
     PaperMetrics,
@@ -23,6 +21,8 @@ from fite.eval.metrics import (
     paper_metrics_points,
     point_metrics,
 )
+from fite.geometry.knn import nearest
+from fite.geometry.sampling import sample_surface
 
 pytest.importorskip("igl")
 
@@ -202,10 +202,10 @@ def test_paper_metrics_points_meshes_both_clouds(monkeypatch):
         calls.append((points.shape, normals.shape, settings))
         return sphere[0] * (1.0 + 0.01 * len(calls)), sphere[1]
 
-    fake = types.ModuleType("fite.eval.poisson")
+    fake = types.ModuleType("fite.geometry.poisson")
     fake.closed_poisson_mesh = fake_poisson_mesh  # the retrying entry point paper_metrics_points uses
     fake.PoissonSettings = lambda: "default"
-    monkeypatch.setitem(sys.modules, "fite.eval.poisson", fake)
+    monkeypatch.setitem(sys.modules, "fite.geometry.poisson", fake)
     pts = np.random.default_rng(0).normal(size=(50, 3))
     m = paper_metrics_points(pts, pts, pts[:40], pts[:40], num_samples=2000, poisson="S")
     assert calls == [((50, 3), (50, 3), "S"), ((40, 3), (40, 3), "S")]
@@ -216,7 +216,7 @@ def test_paper_metrics_points_meshes_both_clouds(monkeypatch):
 
 @pytest.mark.slow
 def test_paper_metrics_points_with_real_poisson():
-    poisson = pytest.importorskip("fite.eval.poisson")
+    poisson = pytest.importorskip("fite.geometry.poisson")
     n = sample_surface(*_sphere(4), 5000, rng=0).points
     n = n / np.linalg.norm(n, axis=1, keepdims=True)
     coarse = poisson.PoissonSettings(depth=6, num_threads=1)  # depth 9 takes minutes here

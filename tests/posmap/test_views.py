@@ -94,8 +94,8 @@ def test_framing_of_anny_at_the_canonical_pose(anny_body):
 @pytest.mark.parametrize("outfit", OUTFITS)
 def test_framing_of_every_synthetic_outfit(outfit, anny_build):
     """The synthetic subjects (fite synth) are Anny plus one of these outfits, canonical pose."""
-    from fite.data.synth.deform import pose_body_visible, pose_outfit
-    from fite.data.synth.garments import make_outfit
+    from fite.synth.deform import pose_body_visible, pose_outfit
+    from fite.synth.garments import make_outfit
 
     body = anny_build.body
     pose = body.canonical_pose(15.0)

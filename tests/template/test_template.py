@@ -146,7 +146,7 @@ def test_per_step_batch_solves_all_frames_in_one_batched_call(rng):
     frame by frame, the same candidates as solving each frame alone."""
     import trimesh
 
-    from fite.data import OccupancyQuery
+    from fite.geometry.occupancy import OccupancyQuery
     from fite.template.correspondence import FieldSampler
     from fite.template.pool import TrainFrame, per_step_batch
 
@@ -301,7 +301,7 @@ def test_finger_boxes_as_corners_match_the_containment_test():
 def test_hand_box_points_are_uniform_in_the_boxes_and_labelled_by_the_body(smpl_like):
     """A ``hand_box_fraction`` share of the near-hand pool lies in the finger boxes, labelled inside
     exactly where the minimal body is; the rest stays near the hand's surface."""
-    from fite.data import OccupancyQuery
+    from fite.geometry.occupancy import OccupancyQuery
     from fite.template.hands import hand_regions, hand_samples
 
     body = smpl_like

@@ -123,7 +123,7 @@ def animate_sequence(model: AvatarModel, g: Tensor, sd: SubjectData, poses: Tens
         write_points_ply(path, x_all[t], n_all[t])
         paths.append(path)
         if meshes:
-            from fite.eval import poisson_mesh
+            from fite.geometry.poisson import poisson_mesh
             from fite.template.io import save_ply
 
             v, f = poisson_mesh(x_all[t], n_all[t])
@@ -172,7 +172,8 @@ def measure_frame(job: dict, *, num_samples: int = 200_000, seed: int = 0, poiss
     """Paper-protocol metrics of one :func:`frame_jobs` entry: Poisson meshes of the ground truth (once,
     shared), the avatar and the base, then Chamfer and S_cos of each (and of the naked body's mesh).
     None when a mesh fails (logged): e.g. an untrained avatar whose Poisson mesh is not watertight."""
-    from fite.eval import PoissonSettings, closed_poisson_mesh, paper_metrics
+    from fite.eval import paper_metrics
+    from fite.geometry.poisson import PoissonSettings, closed_poisson_mesh
 
     poisson = poisson or PoissonSettings()
     kw = {"num_samples": num_samples, "rng": seed}

@@ -35,13 +35,13 @@ import numpy as np
 import torch
 
 from fite._util.io import atomic_write
-from fite._util.knn import KDTree
 from fite.avatar.animate import collect_metrics, frame_jobs, measure_frames, predict, spaced_frames
 from fite.avatar.model import AvatarModel, SubjectData
 from fite.avatar.train import TrainFrame, load_frames
 from fite.data import Subject
 from fite.data.subject import SPLITS
 from fite.errors import ConfigError, DataError, ShapeError
+from fite.geometry.knn import KDTree
 
 log = logging.getLogger(__name__)
 
@@ -345,7 +345,7 @@ def evaluate_run(run_dir: str | Path, *, split: str = "test", max_frames: int | 
     from tqdm import tqdm
 
     from fite.avatar.commands import load_run
-    from fite.eval.poisson import PoissonSettings
+    from fite.geometry.poisson import PoissonSettings
     from fite.viz import parse_views, save_png
 
     if split not in SPLITS:

@@ -17,12 +17,12 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from fite._util.knn import KDTree
 from fite.avatar.config import AvatarConfig
 from fite.avatar.losses import avatar_losses
 from fite.avatar.model import AvatarModel, SubjectData, prepare_inputs
 from fite.avatar.train import TrainFrame
 from fite.errors import ConfigError
+from fite.geometry.knn import KDTree
 
 log = logging.getLogger(__name__)
 

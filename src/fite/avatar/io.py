@@ -21,8 +21,9 @@ from fite._util.io import atomic_write
 from fite.avatar.config import AvatarConfig
 from fite.avatar.model import SubjectData, build_subject_data
 from fite.body import SkinnedBody
-from fite.data import Subject, sample_surface
+from fite.data import Subject
 from fite.errors import DataError
+from fite.geometry.sampling import sample_surface
 
 log = logging.getLogger(__name__)
 

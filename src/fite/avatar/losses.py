@@ -19,9 +19,9 @@ import torch
 from torch import Tensor
 
 from fite._util.checks import check_shape
-from fite._util.knn import KDTree
 from fite.avatar.config import AvatarConfig
 from fite.avatar.model import AvatarOutput
+from fite.geometry.knn import KDTree
 
 __all__ = ["nearest_indices", "nearest_indices_cdist", "PointLosses", "point_losses", "LossTerms",
            "loss_weights", "avatar_losses"]

@@ -15,9 +15,9 @@ import numpy as np
 
 from fite._util.io import load_npz
 from fite.data.frame import POSE_FIELDS, SCAN_MESH_FIELDS, SCAN_POINT_FIELDS
-from fite.data.mesh_checks import boundary_edge_count
 from fite.data.subject import SPLITS
 from fite.errors import FiteError
+from fite.geometry.mesh import boundary_edge_count
 
 NORMAL_TOL = 1e-3  # |‖n‖ − 1| above this is not a unit normal (float32 storage gives ~1e-7)
 # What each split must hold for a given use; test frames carry the scan optionally (for evaluation).

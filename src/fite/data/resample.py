@@ -9,9 +9,9 @@ import numpy as np
 from tqdm import tqdm
 
 from fite._util.io import load_npz, save_npz
-from fite.data.sampling import sample_surface
 from fite.data.subject import SPLITS
 from fite.errors import DataError
+from fite.geometry.sampling import sample_surface
 
 
 def resample_points(

@@ -16,8 +16,8 @@ from pathlib import Path
 import numpy as np
 
 from fite._util.io import atomic_write
-from fite._util.machine import machine_line
 from fite.config import FiteConfig
+from fite.machine import machine_line
 
 __all__ = ["PictureCheck", "check_picture", "collect_pictures", "write_report"]
 

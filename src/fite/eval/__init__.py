@@ -1,7 +1,7 @@
-"""Evaluation: Poisson meshes of point sets and the paper-protocol metrics (method §5).
+"""Evaluation: the paper-protocol metrics (method §5); Poisson meshing lives in ``fite.geometry``.
 
-``poisson`` and ``metrics`` are leaves (they import only ``fite._util``, ``fite.errors`` and
-``fite.data.sampling``), so every stage may measure itself with them, as ``viz`` may draw for any stage.
+``metrics`` is a leaf (it imports only ``fite._util``, ``fite.errors`` and ``fite.geometry``), so every
+stage may measure itself with it, as ``viz`` may draw for any stage.
 """
 
 from __future__ import annotations
@@ -15,12 +15,8 @@ from fite.eval.metrics import (
     paper_metrics_points,
     point_metrics,
 )
-from fite.eval.poisson import PoissonSettings, closed_poisson_mesh, poisson_mesh
 
 __all__ = [
-    "PoissonSettings",
-    "poisson_mesh",
-    "closed_poisson_mesh",
     "PaperMetrics",
     "PointMetrics",
     "paper_metrics",

@@ -19,9 +19,9 @@ import numpy as np
 
 from fite._util.checks import check_finite, check_shape
 from fite._util.deps import require
-from fite._util.knn import nearest
-from fite.data.sampling import sample_surface
 from fite.errors import ConfigError, MeshError, ShapeError
+from fite.geometry.knn import nearest
+from fite.geometry.sampling import sample_surface
 
 log = logging.getLogger(__name__)
 
@@ -302,7 +302,7 @@ def paper_metrics_points(
     """Poisson-mesh a GT and a predicted oriented point cloud, then ``paper_metrics`` (method §5).
 
     The published script compares ``*_poisson.ply`` meshes whose settings are not published; ``poisson``
-    (a ``fite.eval.poisson.PoissonSettings``) defaults to that module's default. A mesh that does not
+    (a ``fite.geometry.poisson.PoissonSettings``) defaults to that module's default. A mesh that does not
     close is retried with a larger reconstruction cube (``closed_poisson_mesh``).
 
     Args:
@@ -316,7 +316,7 @@ def paper_metrics_points(
     Returns:
         PaperMetrics of the two Poisson meshes.
     """
-    from fite.eval.poisson import (  # written alongside this module
+    from fite.geometry.poisson import (  # written alongside this module
         PoissonSettings,
         closed_poisson_mesh,
     )

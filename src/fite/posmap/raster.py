@@ -22,6 +22,7 @@ from torch import Tensor
 from fite._util.checks import check_finite, check_shape
 from fite._util.tensors import dataclass_to
 from fite.errors import ShapeError
+from fite.geometry.raster import rasterize_views
 from fite.posmap.views import (
     PosmapFraming,
     PosmapView,
@@ -30,7 +31,6 @@ from fite.posmap.views import (
     ndc_to_pixels,
     view_matrices,
 )
-from fite.viz.raster import rasterize_views
 
 __all__ = ["PosmapRaster", "rasterize_template", "rasterize_template_reference"]
 

@@ -16,9 +16,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from fite.data.sampling import sample_surface
 from fite.data.subject import Subject
 from fite.errors import DataError
+from fite.geometry.sampling import sample_surface
 from fite.skinning.io import read_field_header, save_skinning_field
 from fite.skinning.slices import save_slices
 from fite.skinning.solver import SkinningConfig, solve_skinning_field

@@ -13,8 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fite.data.sampling import sample_surface
 from fite.errors import ConfigError
+from fite.geometry.sampling import sample_surface
 
 ESTIMATORS = ("lstsq", "fite")
 FRAME_EPS = 1e-8  # method §2.2: below this |n × z| the frame falls back to t_x = (1, 0, 0)

@@ -13,7 +13,8 @@ from torch import Tensor
 
 from fite._util.io import truncate_log
 from fite.body import SkinnedBody, axis_angle_to_matrix, geodesic_angle
-from fite.data import OccupancyQuery, ScanFrame
+from fite.data import ScanFrame
+from fite.geometry.occupancy import OccupancyQuery
 from fite.skinning import SkinningField
 from fite.template import extract as ex
 from fite.template import train as tr

@@ -17,7 +17,7 @@ import torch
 from torch import Tensor
 
 from fite.body import SkinnedBody
-from fite.data import OccupancyQuery
+from fite.geometry.occupancy import OccupancyQuery
 from fite.template.config import TemplateConfig
 
 HAND_JOINTS = {"left": ("left_wrist", "left_hand"), "right": ("right_wrist", "right_hand")}

@@ -17,7 +17,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from fite.data import OccupancyQuery
+from fite.geometry.occupancy import OccupancyQuery
 from fite.template.config import TemplateConfig
 from fite.template.correspondence import (
     FieldSampler,

@@ -6,15 +6,7 @@ from __future__ import annotations
 
 from fite.viz.camera import NAMED_VIEWS, Framing, View, frame_views, parse_views, project
 from fite.viz.image import contact_sheet, save_gif, save_png
-from fite.viz.raster import (
-    Fragments,
-    interpolate_vertex_attributes,
-    rasterize,
-    rasterize_triangles,
-    rasterize_triangles_reference,
-    splat_points,
-)
-from fite.viz.render import error_colors, render_mesh, render_points, vertex_normals
+from fite.viz.render import error_colors, rasterize, render_mesh, render_points, vertex_normals
 
 __all__ = [
     "NAMED_VIEWS",
@@ -23,12 +15,7 @@ __all__ = [
     "frame_views",
     "parse_views",
     "project",
-    "Fragments",
     "rasterize",
-    "interpolate_vertex_attributes",
-    "rasterize_triangles",
-    "rasterize_triangles_reference",
-    "splat_points",
     "render_mesh",
     "render_points",
     "error_colors",

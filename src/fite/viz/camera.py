@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from fite.errors import ConfigError, ShapeError
+from fite.geometry.raster import as_size
 
 DEFAULT_MARGIN = 0.05  # fraction of the picture left empty on every side
 MIN_EXTENT = 1e-6  # metres; a framing of a single point still gets a finite scale
@@ -107,14 +108,6 @@ class Framing:
     def scaled(self, factor: float) -> Framing:
         """The same framing for a picture ``factor`` times larger (supersampling)."""
         return Framing(self.center, self.pixels_per_metre * factor)
-
-
-def as_size(size: int | Sequence[int]) -> tuple[int, int]:
-    """``256`` or ``(H, W)`` → ``(H, W)`` positive ints."""
-    hw = (int(size), int(size)) if np.isscalar(size) else tuple(int(s) for s in size)
-    if len(hw) != 2 or min(hw) < 1:
-        raise ConfigError(f"picture size {size!r}: expected a positive int or (H, W)")
-    return hw  # type: ignore[return-value]
 
 
 def _check_points(name: str, p) -> np.ndarray:

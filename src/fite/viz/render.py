@@ -1,6 +1,6 @@
 """Shaded pictures of meshes and point clouds, and an error colour map, without OpenGL.
 
-A mesh is rasterised once (:mod:`fite.viz.raster`) and shaded per pixel with a Lambert term from
+A mesh is rasterised once (:mod:`fite.geometry.raster`) and shaded per pixel with a Lambert term from
 a light attached to the camera plus some ambient light. Faces are lit from both sides (|n·l|), so
 open meshes and flipped windings look the same as closed ones. Pictures are (H, W, 3) uint8 RGB.
 Rendering can be supersampled (drawn ``k`` times larger and averaged down) for smoother edges.
@@ -14,8 +14,14 @@ import numpy as np
 
 from fite._util.checks import check_finite
 from fite.errors import ShapeError
-from fite.viz.camera import Framing, View, as_size, frame_views, project
-from fite.viz.raster import interpolate_vertex_attributes, rasterize_triangles, splat_points
+from fite.geometry.raster import (
+    Fragments,
+    as_size,
+    interpolate_vertex_attributes,
+    rasterize_triangles,
+    splat_points,
+)
+from fite.viz.camera import Framing, View, frame_views, project
 
 WHITE = (255, 255, 255)
 MESH_COLOR = (0.78, 0.78, 0.80)  # light grey
@@ -103,6 +109,13 @@ def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     V = len(vertices)
     vn = np.stack([np.bincount(idx, np.repeat(fn[:, k], 3), minlength=V) for k in range(3)], 1)
     return _unit(vn)
+
+
+def rasterize(
+    vertices: np.ndarray, faces: np.ndarray, view: View, framing: Framing, size: int | Sequence[int]
+) -> Fragments:
+    """Project world-space vertices with ``view`` and ``framing``, then :func:`rasterize_triangles`."""
+    return rasterize_triangles(project(vertices, view, framing, size), faces, size)
 
 
 def render_mesh(

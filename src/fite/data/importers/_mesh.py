@@ -1,6 +1,6 @@
 """Mesh steps of the importers: welding seams, closing open meshes by Poisson, sampling, sanity checks.
 
-Stage 1 needs closed scans (method §1.4); screened Poisson (``fite.eval.poisson``) closes point sets
+Stage 1 needs closed scans (method §1.4); screened Poisson (``fite.geometry.poisson``) closes point sets
 and open meshes. Importers call these through :func:`fite.data.importers._layout.write_subject`'s
 per-frame callbacks.
 """
@@ -14,9 +14,9 @@ import torch
 
 from fite.body import SkinnedBody
 from fite.data.frame import ScanFrame
-from fite.data.mesh_checks import boundary_edge_count
-from fite.data.sampling import sample_surface
 from fite.errors import MeshError
+from fite.geometry.mesh import boundary_edge_count
+from fite.geometry.sampling import sample_surface
 
 if TYPE_CHECKING:
     from fite.data.importers._layout import ImportSettings
@@ -63,8 +63,8 @@ def closed_mesh(
 def poisson_points(
     points: np.ndarray, normals: np.ndarray, *, depth: int, where: str
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Screened Poisson (fite.eval.poisson) of oriented points -> a closed mesh, or MeshError."""
-    from fite.eval.poisson import PoissonSettings, poisson_mesh
+    """Screened Poisson (fite.geometry.poisson) of oriented points -> a closed mesh, or MeshError."""
+    from fite.geometry.poisson import PoissonSettings, poisson_mesh
 
     v, f = poisson_mesh(np.asarray(points, np.float64), np.asarray(normals, np.float64),
                         PoissonSettings(depth=depth))

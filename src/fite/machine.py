@@ -127,7 +127,7 @@ def _numba_seconds() -> float:
 
 def _poisson_seconds() -> float:
     """One single-threaded depth-5 screened Poisson of 20k oriented points on a bumpy sphere."""
-    from fite.eval.poisson import PoissonSettings, poisson_mesh
+    from fite.geometry.poisson import PoissonSettings, poisson_mesh
 
     rng = np.random.default_rng(0)
     n = rng.normal(size=(20_000, 3))

@@ -4,14 +4,14 @@ and the `fite synth` driver."""
 
 from __future__ import annotations
 
-from fite.data.synth.deform import (
+from fite.synth.deform import (
     Deformer,
     DeformOptions,
     FrameContext,
     pose_body_visible,
     pose_outfit,
 )
-from fite.data.synth.garments import (
+from fite.synth.garments import (
     EMBEDDED_OUTFITS,
     Garment,
     MhcloBinding,
@@ -23,14 +23,14 @@ from fite.data.synth.garments import (
     outfit_from_files,
     read_mhclo,
 )
-from fite.data.synth.generate import (
+from fite.synth.generate import (
     SynthReport,
     frame_quality,
     generate_subject,
     pick_frames,
     resolve_motion,
 )
-from fite.data.synth.scanner import (
+from fite.synth.scanner import (
     ScannerSettings,
     ScanResult,
     scan_frame,

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from fite.errors import ShapeError
-from fite.viz.raster import (
+from fite.geometry.raster import (
     interpolate_vertex_attributes,
     rasterize_triangles,
     rasterize_triangles_reference,

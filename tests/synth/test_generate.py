@@ -12,11 +12,11 @@ import pytest
 from fite import cli
 from fite._util.io import load_npz
 from fite.data.check import check_subject
-from fite.data.mesh_checks import boundary_edge_count, face_component_count
-from fite.data.synth import commands
-from fite.data.synth.generate import _jobs, pick_frames
 from fite.errors import ConfigError
+from fite.geometry.mesh import boundary_edge_count, face_component_count
 from fite.motion.procedural import procedural_motion
+from fite.synth import commands
+from fite.synth.generate import _jobs, pick_frames
 
 TINY = ["--poisson-depth", "6", "--points", "2000", "--views", "12", "--pixel-mm", "9", "--no-progress",
         "--procedural", "walk", "--seconds", "1", "--fps", "10"]
@@ -125,9 +125,9 @@ def test_synth_refuses_a_folder_it_did_not_make(tmp_path, capsys):
 
 @pytest.mark.slow
 def test_synth_workers_and_extrapolation(tmp_path):
-    from fite.data.synth import generate_subject
-    from fite.data.synth.scanner import ScannerSettings
-    from fite.eval.poisson import PoissonSettings
+    from fite.geometry.poisson import PoissonSettings
+    from fite.synth import generate_subject
+    from fite.synth.scanner import ScannerSettings
 
     scanner = ScannerSettings(num_views=12, pixel_m=0.009, num_points=1000,
                               poisson=PoissonSettings(depth=6, num_threads=1))
@@ -158,7 +158,7 @@ def test_cli_bad_input_is_one_line_error(tmp_path):
     with pytest.raises(ConfigError, match="poisson-depth"):
         _run("--out", str(tmp_path / "x"), "--poisson-depth", "20")
     with pytest.raises(ConfigError, match="body_surface"):
-        from fite.data.synth import generate_subject
+        from fite.synth import generate_subject
 
         generate_subject(tmp_path / "y", body_surface="skin")
     with pytest.raises(ConfigError, match="not found"):

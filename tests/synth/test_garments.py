@@ -8,15 +8,15 @@ import igl
 import numpy as np
 import pytest
 
-from fite.data.synth import (
+from fite.errors import ConfigError, DataError
+from fite.synth import (
     EMBEDDED_OUTFITS,
     embedded_outfit,
     make_outfit,
     mhclo_garment,
     read_mhclo,
 )
-from fite.data.synth.garments import KNEE_COVER_M, body_levels
-from fite.errors import ConfigError, DataError
+from fite.synth.garments import KNEE_COVER_M, body_levels
 
 SUM_TOL = 1e-9  # float64 weight rows
 GARMENTS = ("female_casualsuit02", "female_elegantsuit01", "female_sportsuit01", "male_casualsuit05")
@@ -119,7 +119,7 @@ def test_malformed_lines(tmp_path, bad, match):
 
 
 def test_gap_segments_follow_the_hem(outfits, anny_build):
-    from fite.data.synth.generate import gap_segments
+    from fite.synth.generate import gap_segments
 
     body = anny_build.body
     assert gap_segments(body, outfits["tights"]) == ()  # nothing hangs

@@ -1,6 +1,6 @@
 """A simulated multi-view scanner: the outer visible surface of posed body + garments.
 
-Ray casting from many directions is an orthographic z-buffer rasterisation (:mod:`fite.viz.raster`)
+Ray casting from many directions is an orthographic z-buffer rasterisation (:mod:`fite.geometry.raster`)
 of all meshes together, from ``num_views`` directions spread evenly (a Fibonacci spiral) over the
 spherical zone ``min_elevation_deg..max_elevation_deg`` (a booth sees neither straight up from the
 floor nor far under the subject). Every covered pixel whose nearest surface is seen from its outer
@@ -11,8 +11,8 @@ sheets never carry opposite normals. Points of the uncovered meshes (the skin) t
 clothes (generalized winding number of the union of garments above ``enclosed_winding``: thighs seen
 from below through a skirt's hem) are dropped too, so the scan is the clothed volume and a skirt
 never opens between the legs. The views' points are merged on a voxel grid (mean position and
-normal per cell), closed by screened Poisson (:func:`fite.eval.poisson.poisson_mesh`) into one
-watertight component and sampled (:func:`fite.data.sampling.sample_surface`).
+normal per cell), closed by screened Poisson (:func:`fite.geometry.poisson.poisson_mesh`) into one
+watertight component and sampled (:func:`fite.geometry.sampling.sample_surface`).
 """
 
 from __future__ import annotations
@@ -28,11 +28,11 @@ import igl
 import numpy as np
 
 from fite._util.checks import check_finite, check_shape
-from fite.data.sampling import face_areas_normals, sample_surface
 from fite.errors import ConfigError, MeshError
-from fite.eval.poisson import PoissonSettings, first_closed_mesh, grown_settings
+from fite.geometry.poisson import PoissonSettings, first_closed_mesh, grown_settings
+from fite.geometry.raster import rasterize_triangles
+from fite.geometry.sampling import face_areas_normals, sample_surface
 from fite.viz.camera import Framing, View, project
-from fite.viz.raster import rasterize_triangles
 
 __all__ = ["ScannerSettings", "ScanResult", "scanner_views", "scan_visible_surface", "scan_frame"]
 
@@ -249,7 +249,7 @@ def scan_visible_surface(
 
 
 def _closed_poisson(p: np.ndarray, n: np.ndarray, poisson: PoissonSettings) -> tuple[np.ndarray, np.ndarray]:
-    """Poisson, retried when the surface does not close (``fite.eval.poisson.first_closed_mesh``,
+    """Poisson, retried when the surface does not close (``fite.geometry.poisson.first_closed_mesh``,
     which also guarantees one watertight component). The usual cause is an open hem: Poisson closes
     it with a dome that can bulge out of the reconstruction cube (1.1 × the points' extent), where
     marching cubes leaves boundary edges (measured on CMU frames of the long dress). So the retries

@@ -56,8 +56,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from fite.data.synth.generate import generate_subject
-    from fite.data.synth.scanner import ScannerSettings
+    from fite.synth.generate import generate_subject
+    from fite.synth.scanner import ScannerSettings
 
     if not 4 <= args.poisson_depth <= 12:
         raise ConfigError(f"--poisson-depth {args.poisson_depth}: expected an integer in 4..12")

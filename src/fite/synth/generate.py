@@ -44,10 +44,10 @@ from fite._util.spacing import evenly_spaced
 from fite._util.workers import die_with_parent
 from fite.data.frame import ScanFrame, write_frame
 from fite.data.subject import SPLITS, Subject
-from fite.data.synth.deform import DeformOptions, pose_body_visible, pose_outfit
-from fite.data.synth.scanner import ScannerSettings, scan_frame
 from fite.errors import ConfigError, DataError, MeshError
 from fite.motion.sequence import MotionSequence
+from fite.synth.deform import DeformOptions, pose_body_visible, pose_outfit
+from fite.synth.scanner import ScannerSettings, scan_frame
 
 log = logging.getLogger(__name__)
 
@@ -177,7 +177,7 @@ def _jobs(seq, test_seq, split: str, every: int, frames, test_frames,
 @functools.lru_cache(maxsize=2)  # per worker process: build the body and the outfit once
 def _scene(phenotype_json: str, outfit_spec: str):
     from fite.body.anny import build_anny
-    from fite.data.synth.garments import make_outfit
+    from fite.synth.garments import make_outfit
 
     build = build_anny(**json.loads(phenotype_json))
     return build, make_outfit(outfit_spec, build)
@@ -411,7 +411,7 @@ def generate_subject(out_dir: str | os.PathLike, *, phenotype: dict | None = Non
 
         sources["calibration"] = procedural_motion("a-pose", body, seconds=calibration / fps, fps=fps)
         jobs += [("train", f"calibration_{k:02d}", k, "calibration") for k in range(calibration)]
-    from fite.data.synth.garments import make_outfit
+    from fite.synth.garments import make_outfit
 
     make_outfit(outfit_spec, build)  # fail early, here, on a bad outfit
     out = Path(out_dir)

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 import trimesh
 
-from fite.data import sample_surface
 from fite.errors import MeshError, NonFiniteError, ShapeError
-from fite.eval import PoissonSettings, poisson_mesh
-from fite.eval import poisson as poisson_module
+from fite.geometry import poisson as poisson_module
+from fite.geometry.poisson import PoissonSettings, poisson_mesh
+from fite.geometry.sampling import sample_surface
 from fite.testing import random_pose
 
 HAND_JOINTS = ("left_wrist", "right_wrist", "left_hand", "right_hand")
@@ -129,8 +129,8 @@ def test_touching_surfaces_stay_closed():
     vertices; the repair keeps the largest component watertight."""
     import trimesh
 
-    from fite.data import sample_surface
-    from fite.eval.poisson import PoissonSettings, poisson_mesh
+    from fite.geometry.poisson import PoissonSettings, poisson_mesh
+    from fite.geometry.sampling import sample_surface
 
     a = trimesh.creation.icosphere(subdivisions=4, radius=0.3)
     b = trimesh.creation.icosphere(subdivisions=4, radius=0.3).apply_translation([0.601, 0, 0])

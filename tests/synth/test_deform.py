@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 import torch
 
-from fite.data.synth import DeformOptions, embedded_outfit, pose_body_visible, pose_outfit
-from fite.data.synth.deform import bend_angles
 from fite.motion.procedural import procedural_motion
+from fite.synth import DeformOptions, embedded_outfit, pose_body_visible, pose_outfit
+from fite.synth.deform import bend_angles
 
 PENETRATION_M = -1e-3  # ≥ 99% of garment vertices at signed distance ≥ −1 mm
 
@@ -143,7 +143,7 @@ def test_collision_in_a_self_intersecting_squat(anny_build, outfit):
 
 def test_hull_exit_on_a_square():
     """Ray exits of the 2-D hull against the analytic square [-1, 1]²."""
-    from fite.data.synth.deform import _hull_equations, _hull_exit
+    from fite.synth.deform import _hull_equations, _hull_exit
 
     square = np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0], [0.2, 0.3]])
     eq = _hull_equations(square, np.zeros((1, 2)))
@@ -156,7 +156,7 @@ def test_hull_exit_on_a_square():
 
 def test_slice_edges_of_a_cube():
     """The slice of a cube's 3-D hull edges at mid-height gives the 4 vertical edges' midpoints."""
-    from fite.data.synth.deform import _hull_edges, _slice_edges
+    from fite.synth.deform import _hull_edges, _slice_edges
 
     cube = np.array([[x, y, z] for x in (0.0, 1.0) for y in (0.0, 2.0) for z in (0.0, 1.0)])
     pts = _slice_edges(_hull_edges(cube), 0.5)

@@ -53,7 +53,7 @@ import torch
 from fite._util.checks import check_finite, check_shape
 from fite.body.rotations import axis_angle_to_matrix
 from fite.body.skinned_body import SkinnedBody
-from fite.data.synth.garments import Outfit
+from fite.synth.garments import Outfit
 
 __all__ = ["DeformOptions", "FrameContext", "Deformer", "default_steps", "pose_outfit", "pose_body_visible",
            "lbs_step", "hang_step", "drape_step", "fold_step", "collision_step", "FOLD_JOINTS", "bend_angles"]

@@ -14,7 +14,7 @@ vectorised numpy evaluation (Van Oosterom–Strackee solid angles) that the test
 Behaviour on open meshes: the winding number is fractional near a hole (about 0.5 in the hole's
 plane) and tends to the closed-mesh value away from it, so ``inside`` with threshold 0.5 behaves
 like a "soft closing" of small holes; large holes give unreliable labels. Importers should close
-scans (e.g. :func:`fite.eval.poisson_mesh`) before stage 1.
+scans (e.g. :func:`fite.geometry.poisson_mesh`) before stage 1.
 """
 
 from __future__ import annotations

@@ -14,10 +14,17 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from fite.errors import ShapeError
-from fite.viz.camera import Framing, View, as_size, project
+from fite.errors import ConfigError, ShapeError
 
 DEGENERATE_AREA = 1e-12  # squared pixels; triangles thinner than this cover no pixel centre
+
+
+def as_size(size: int | Sequence[int]) -> tuple[int, int]:
+    """``256`` or ``(H, W)`` → ``(H, W)`` positive ints."""
+    hw = (int(size), int(size)) if np.isscalar(size) else tuple(int(s) for s in size)
+    if len(hw) != 2 or min(hw) < 1:
+        raise ConfigError(f"picture size {size!r}: expected a positive int or (H, W)")
+    return hw  # type: ignore[return-value]
 
 
 @dataclass(frozen=True)
@@ -248,9 +255,3 @@ def splat_points(
     _splat_kernel(uvz, r, pix_to_point, depth)
     return Fragments(pix_to_point, np.zeros((H, W, 3)), depth)
 
-
-def rasterize(
-    vertices: np.ndarray, faces: np.ndarray, view: View, framing: Framing, size: int | Sequence[int]
-) -> Fragments:
-    """Project world-space vertices with ``view`` and ``framing``, then :func:`rasterize_triangles`."""
-    return rasterize_triangles(project(vertices, view, framing, size), faces, size)

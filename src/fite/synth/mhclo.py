@@ -6,7 +6,7 @@ vertex, either ``i1 i2 i3 w1 w2 w3 ox oy oz`` (three hm08 vertices, barycentric 
 scaled per axis by ``|v[j] − v[i]|_axis / s`` of the matching ``*_scale`` line) or a single index
 ``i`` (the vertex sits on base vertex i), then optionally ``delete_verts`` listing hm08 vertices
 hidden under the garment as indices and inclusive ranges ``a - b``. Everything is in MakeHuman units
-(decimetres); this module only parses, :mod:`fite.data.synth.garments` fits.
+(decimetres); this module only parses, :mod:`fite.synth.garments` fits.
 """
 
 from __future__ import annotations

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 import trimesh
 
-from fite.data.mesh_checks import boundary_edge_count, face_component_count
-from fite.data.synth.scanner import ScannerSettings, scan_frame, scan_visible_surface, scanner_views
 from fite.errors import ConfigError
-from fite.eval.poisson import PoissonSettings
+from fite.geometry.mesh import boundary_edge_count, face_component_count
+from fite.geometry.poisson import PoissonSettings
+from fite.synth.scanner import ScannerSettings, scan_frame, scan_visible_surface, scanner_views
 
 FAST = ScannerSettings(num_views=20, pixel_m=0.01, num_points=3000,
                        poisson=PoissonSettings(depth=6, num_threads=1))

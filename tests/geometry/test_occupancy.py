@@ -12,13 +12,13 @@ import trimesh
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from fite.data.occupancy import (
+from fite.errors import MeshError, NonFiniteError, ShapeError
+from fite.geometry.occupancy import (
     OccupancyQuery,
     inside_mask,
     winding_number,
     winding_number_reference,
 )
-from fite.errors import MeshError, NonFiniteError, ShapeError
 
 FAR_M = 1e-3  # compare only points farther than 1 mm from the surface (brief; the BVH is approximate near it)
 ATOL_FAST = 0.02  # Barnes-Hut at accuracy 2: measured max error 0.006 on a 107k-face body

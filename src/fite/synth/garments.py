@@ -35,8 +35,8 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
 from fite.body.anny import AnnyBuild
-from fite.data.synth.mhclo import MhcloBinding, fit_binding, read_mhclo, read_obj_polygons
 from fite.errors import ConfigError, DataError
+from fite.synth.mhclo import MhcloBinding, fit_binding, read_mhclo, read_obj_polygons
 
 log = logging.getLogger(__name__)
 
