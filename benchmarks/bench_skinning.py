@@ -19,10 +19,10 @@ sys.path.insert(0, str(Path(__file__).parent))
 from _common import print_header, row, time_median  # noqa: E402
 
 from fite import runtime  # noqa: E402
+from fite.geometry.mesh import vertex_normals  # noqa: E402
 from fite.geometry.sampling import sample_surface  # noqa: E402
 from fite.skinning import SkinningConfig, solve_skinning_field  # noqa: E402
 from fite.skinning.io import load_skinning_field, save_skinning_field  # noqa: E402
-from fite.skinning.surface import vertex_normals  # noqa: E402
 
 
 def off_surface_checks(body, field) -> dict[str, float]:

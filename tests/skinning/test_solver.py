@@ -10,9 +10,10 @@ import torch
 import trimesh
 
 from fite.body import SkinnedBody
+from fite.geometry.mesh import vertex_normals
 from fite.skinning import SkinningConfig, solve_skinning_field
 from fite.skinning.solver import _normal_ratio, cascade_levels
-from fite.skinning.surface import face_weight_gradients, surface_gradients, vertex_normals
+from fite.skinning.surface import face_weight_gradients, surface_gradients
 
 SMALL = SkinningConfig(resolution=32, coarsest_resolution=16)
 

@@ -318,7 +318,7 @@ def test_hand_box_points_are_uniform_in_the_boxes_and_labelled_by_the_body(smpl_
     truth = OccupancyQuery(v, body.faces.numpy()).inside(box_pts.numpy())
     np.testing.assert_array_equal(hs.label[3000:].numpy() > 0.5, truth)
     near = hs.x_c[:3000].double().numpy()
-    from scipy.spatial import cKDTree
+    from fite.geometry.knn import nearest
 
-    d, _ = cKDTree(v).query(near)
+    d, _ = nearest(near, v)
     assert np.percentile(d, 95) < 4 * cfg.hand_sigma + 0.01  # near the hand, not spread in the box

@@ -7,8 +7,9 @@ import pytest
 import trimesh
 
 from fite.errors import NonFiniteError, ShapeError
+from fite.geometry.mesh import vertex_normals
 from fite.viz.camera import Framing, View
-from fite.viz.render import error_colors, render_mesh, render_points, vertex_normals
+from fite.viz.render import error_colors, render_mesh, render_points
 
 WHITE = np.array([255, 255, 255], np.uint8)
 MIN_IOU = 0.98
@@ -138,7 +139,7 @@ def test_points_hidden_and_normal_shaded(rng):
 
 def test_vertex_normals_of_sphere_point_outwards():
     s = trimesh.creation.icosphere(subdivisions=2)
-    n = vertex_normals(s.vertices, s.faces)
+    n = vertex_normals(np.asarray(s.vertices, np.float64), np.asarray(s.faces, np.int64), method="faces")
     np.testing.assert_allclose((n * s.vertices).sum(1), 1.0, atol=0.02)
 
 

@@ -216,7 +216,7 @@ def paper_metrics(
 
     ``method="pymeshlab"`` runs MeshLab's Hausdorff filter as the published script does (its own random
     samples, float32 distances). ``"kdtree"`` (default; faster, seeded, agrees within Monte-Carlo noise)
-    samples with ``fite.data.sample_surface`` and measures with libigl's AABB tree; its samples also
+    samples with ``fite.geometry.sampling.sample_surface`` and measures with libigl's AABB tree; its samples also
     serve for the normals. Either way the normal samples are drawn from ``rng``.
 
     Args:

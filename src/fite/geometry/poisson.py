@@ -23,6 +23,7 @@ import trimesh
 from fite._util.checks import check_finite, check_shape
 from fite._util.deps import require
 from fite.errors import MeshError
+from fite.geometry.mesh import largest_component
 
 log = logging.getLogger(__name__)
 
@@ -122,7 +123,7 @@ def poisson_mesh(
             f"Poisson reconstruction of {len(p)} points at depth {settings.depth} produced no faces"
         )
     if settings.keep_largest_component:
-        v, f = _largest_component(v, f)
+        v, f = largest_component(v, f, adjacency="edge", size="faces")
     return _check_closed(v, f, settings.depth)
 
 
@@ -210,25 +211,6 @@ def _run_pymeshlab(
         "Poisson depth %d: %d points -> %d vertices, %d faces", s.depth, len(p), len(v), len(f)
     )
     return v, f
-
-
-def _largest_component(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Keep the faces of the edge-connected component with the most faces; drop unused vertices."""
-    mesh = trimesh.Trimesh(v, f, process=False)
-    labels = trimesh.graph.connected_component_labels(mesh.face_adjacency, node_count=len(f))
-    counts = np.bincount(labels)
-    if len(counts) > 1:
-        log.debug(
-            "Poisson: keeping 1 of %d components (%d of %d faces)",
-            len(counts),
-            counts.max(),
-            len(f),
-        )
-    f = f[labels == counts.argmax()]
-    used = np.zeros(len(v), dtype=bool)
-    used[f.ravel()] = True
-    remap = np.cumsum(used) - 1
-    return v[used], remap[f]
 
 
 def _check_closed(v: np.ndarray, f: np.ndarray, depth: int) -> tuple[np.ndarray, np.ndarray]:

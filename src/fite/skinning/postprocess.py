@@ -10,6 +10,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+from fite.geometry.knn import KDTree
 from fite.skinning.grid import GridSpec
 
 
@@ -27,17 +28,6 @@ def _normalise(grid: np.ndarray, total: np.ndarray) -> None:  # pragma: no cover
                     inv = 1.0 / s
                     for c in range(J):
                         grid[c, k, j, i] *= inv
-
-
-def _kdtree(points: np.ndarray):
-    try:
-        from pykdtree.kdtree import KDTree
-
-        return KDTree(points)
-    except ImportError:  # pykdtree is optional: scipy's tree is the fallback
-        from scipy.spatial import cKDTree
-
-        return cKDTree(points)
 
 
 def clamp_and_fill(
@@ -62,8 +52,8 @@ def clamp_and_fill(
         centres = spec.lower + np.stack(
             [spec.cell_centres(ix), spec.cell_centres(iy), spec.cell_centres(iz)], axis=1
         )
-        _, nearest = _kdtree(v_c).query(centres, k=1)
-        w = w_body[np.asarray(nearest, dtype=np.int64)].astype(np.float32)
+        _, nearest = KDTree(v_c).query(centres, k=1)
+        w = w_body[nearest].astype(np.float32)
         flat = grid.reshape(grid.shape[0], -1)
         flat[:, empty] = (w / np.maximum(w.sum(1, keepdims=True), eps)).T
     return int(len(empty))

@@ -14,32 +14,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from fite.errors import ConfigError
+from fite.geometry.mesh import mesh_edges, vertex_normals
 from fite.geometry.sampling import sample_surface
 
 ESTIMATORS = ("lstsq", "fite")
 FRAME_EPS = 1e-8  # method §2.2: below this |n × z| the frame falls back to t_x = (1, 0, 0)
 LSTSQ_RIDGE = 1e-12  # relative ridge on the 2×2 normal matrix; only matters for degenerate rings
-
-
-def vertex_normals(v: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(V, 3) unit normals: sum of the unnormalised face cross products (area-weighted), normalised.
-
-    A vertex with no area gets (0, 0, 0) rather than NaN (deviation from method §2.2's latent bug).
-    """
-    tri = v[faces]
-    cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    n = np.zeros_like(v)
-    for k in range(3):
-        np.add.at(n, faces[:, k], cross)
-    norm = np.linalg.norm(n, axis=1, keepdims=True)
-    return np.divide(n, norm, out=np.zeros_like(n), where=norm > 0)
-
-
-def mesh_edges(faces: np.ndarray) -> np.ndarray:
-    """(E, 2) int64 unique undirected edges of a triangle mesh."""
-    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    e = np.sort(e, axis=1)
-    return np.unique(e, axis=0)
 
 
 def tangent_frames(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

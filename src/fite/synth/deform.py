@@ -53,6 +53,8 @@ import torch
 from fite._util.checks import check_finite, check_shape
 from fite.body.rotations import axis_angle_to_matrix
 from fite.body.skinned_body import SkinnedBody
+from fite.geometry.knn import KDTree
+from fite.geometry.mesh import mesh_edges, vertex_normals
 from fite.synth.garments import Outfit
 
 __all__ = ["DeformOptions", "FrameContext", "Deformer", "default_steps", "pose_outfit", "pose_body_visible",
@@ -132,10 +134,6 @@ def _skin(x: np.ndarray, w: np.ndarray, A: np.ndarray) -> np.ndarray:
     return np.einsum("nij,nj->ni", T[:, :3, :3], x) + T[:, :3, 3]
 
 
-def _normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
-    return np.nan_to_num(igl.per_vertex_normals(v, f))
-
-
 def _adjacency(f: np.ndarray, n: int) -> sp.csr_matrix:
     """Row-normalised vertex adjacency (uniform Laplacian averaging)."""
     e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
@@ -187,8 +185,6 @@ def _hips_axis(ctx: FrameContext) -> np.ndarray:
 def _hull_edges(points: np.ndarray) -> np.ndarray:
     """(E, 2, 3) edges of the 3-D convex hull of ``points`` (empty if degenerate)."""
     from scipy.spatial import ConvexHull, QhullError
-
-    from fite.skinning.surface import mesh_edges
 
     try:
         tri = ConvexHull(points).simplices
@@ -330,7 +326,7 @@ def fold_step(outfit: Outfit, xs: list, ctx: FrameContext) -> list:
             inner = 0.3 + 0.7 * np.clip(rn @ u, 0, None)
             ridge = 0.5 + 0.5 * np.cos(2 * np.pi * s / opt.fold_wavelength_m)
             delta += min(theta / (np.pi / 2), 1.5) * near * mask * inner * ridge
-        out.append(x + (opt.fold_amplitude_m * delta)[:, None] * _normals(x, g.faces))
+        out.append(x + (opt.fold_amplitude_m * delta)[:, None] * vertex_normals(x, g.faces, method="igl"))
     return out
 
 
@@ -360,11 +356,9 @@ def _push(X: np.ndarray, ctx: FrameContext, ext: tuple, clearance) -> tuple[np.n
 def _outside_anchors(ctx: FrameContext, ext_faces: np.ndarray, clearance: float, X: np.ndarray) -> np.ndarray:
     """For each point of X, the nearest of the outer-surface body vertices offset by ``clearance``
     along their normals that lie outside the body (winding number < 1/2)."""
-    from pykdtree.kdtree import KDTree
-
     bv, bf = ctx.body_v, ctx.body_f
     ids = np.unique(bf[ext_faces])
-    P = bv[ids] + clearance * _normals(bv, bf)[ids]
+    P = bv[ids] + clearance * vertex_normals(bv, bf, method="igl")[ids]
     P = P[igl.fast_winding_number(bv, bf, P) < 0.5]
     _, j = KDTree(P).query(X, k=1)
     return P[j]
@@ -374,10 +368,8 @@ def _radial_push(X: np.ndarray, ctx: FrameContext, clearance: float) -> np.ndarr
     """March hanging vertices horizontally away from the posed hips' vertical line until outside the
     body (signed distance from the nearest body vertex's tangent plane): a leg pushes a skirt outwards
     instead of sliding between its vertices."""
-    from pykdtree.kdtree import KDTree
-
     bv = ctx.body_v
-    bn = _normals(bv, ctx.body_f)
+    bn = vertex_normals(bv, ctx.body_f, method="igl")
     tree = KDTree(bv)
     radial = np.zeros_like(X)
     radial[:, [0, 2]] = X[:, [0, 2]] - _hips_axis(ctx)

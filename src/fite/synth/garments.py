@@ -31,11 +31,10 @@ from pathlib import Path
 
 import igl
 import numpy as np
-import scipy.sparse as sp
-from scipy.sparse.csgraph import connected_components
 
 from fite.body.anny import AnnyBuild
 from fite.errors import ConfigError, DataError
+from fite.geometry.mesh import connected_components, submesh, vertex_normals
 from fite.synth.mhclo import MhcloBinding, fit_binding, read_mhclo, read_obj_polygons
 
 log = logging.getLogger(__name__)
@@ -164,25 +163,11 @@ def _numpy(t) -> np.ndarray:
     return t.detach().cpu().numpy().astype(np.float64) if hasattr(t, "detach") else np.asarray(t, np.float64)
 
 
-def _submesh(v: np.ndarray, f: np.ndarray, keep_face: np.ndarray, *extra: np.ndarray):
-    """Faces ``keep_face`` and the vertices they use (plus per-vertex arrays ``extra``), reindexed."""
-    f = f[keep_face]
-    used = np.unique(f)
-    remap = np.full(len(v), -1, dtype=np.int64)
-    remap[used] = np.arange(len(used))
-    return (v[used], remap[f], *[e[used] for e in extra])
-
-
-def _vertex_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
-    n = igl.per_vertex_normals(v, f)
-    return np.nan_to_num(n)
-
-
 def _orient_outward(v: np.ndarray, f: np.ndarray, body_v: np.ndarray, body_f: np.ndarray) -> np.ndarray:
     """Flip ``f`` if its normals point into the body on average."""
     _, _, c = igl.point_mesh_squared_distance(v, body_v, body_f)
     d = v - c
-    score = np.sum(_vertex_normals(v, f) * d, 1) / np.maximum(np.linalg.norm(d, axis=1), 1e-9)
+    score = np.sum(vertex_normals(v, f, method="igl") * d, 1) / np.maximum(np.linalg.norm(d, axis=1), 1e-9)
     return f if score.mean() >= 0 else f[:, ::-1].copy()
 
 
@@ -194,13 +179,13 @@ def _signed_distance(q: np.ndarray, body_v: np.ndarray, body_f: np.ndarray):
 def _push_out(v: np.ndarray, f: np.ndarray, body_v, body_f, offset_m: float, *, uniform: bool) -> np.ndarray:
     """Move vertices along their normals so that each is at least ``offset_m`` outside the body
     (``uniform``: first by ``offset_m`` everywhere, as a layer thickness; then top up)."""
-    v = v + offset_m * _vertex_normals(v, f) if uniform else v.copy()
+    v = v + offset_m * vertex_normals(v, f, method="igl") if uniform else v.copy()
     for _ in range(3):
         s, _, _ = _signed_distance(v, body_v, body_f)
         short = offset_m + 1e-4 - s
         if short.max() <= 0:
             break
-        n = _vertex_normals(v, f)
+        n = vertex_normals(v, f, method="igl")
         v = v + np.clip(short, 0, None)[:, None] * n
     return v
 
@@ -255,7 +240,7 @@ def skirt_fields(v: np.ndarray, w: np.ndarray, region: np.ndarray, build: AnnyBu
 def hidden_by_cloth(build: AnnyBuild, garments) -> np.ndarray:
     """Body vertices with cloth within HIDDEN_GAP_M straight outside them (along the skin normal)."""
     bv, bf = _numpy(build.body.vertices), build.body.faces.detach().cpu().numpy()
-    n = _vertex_normals(bv, bf)
+    n = vertex_normals(bv, bf, method="igl")
     hidden = np.zeros(len(bv), dtype=bool)
     for g in garments:
         d2, _, c = igl.point_mesh_squared_distance(bv, g.vertices, g.faces)
@@ -271,7 +256,7 @@ def _layer(build: AnnyBuild, group: str):
     tri = np.concatenate([quads[:, [0, 1, 2]], quads[:, [0, 2, 3]]])
     mv, mw = _numpy(build.makehuman.vertices), _numpy(build.makehuman.weights)
     lo, hi = HELPER_RANGES[group]
-    v, f, w = _submesh(mv[lo:hi], tri - lo, np.ones(len(tri), bool), mw[lo:hi])
+    v, f, w = submesh(mv[lo:hi], tri - lo, np.ones(len(tri), bool), mw[lo:hi])
     return v, f, w / w.sum(1, keepdims=True)
 
 
@@ -318,7 +303,7 @@ def embedded_outfit(name: str, build: AnnyBuild, *, offset_m: float = TIGHTS_OFF
     sv, sw = up[:, :3], up[:, 3:]
     if cut == "knee":  # keep the faces reaching above the hem line, then flatten the hem onto it
         hem_y = levels.knee_y - KNEE_COVER_M
-        sv, sf, sw = _submesh(sv, sf, sv[sf, 1].max(1) > hem_y + 1e-6, sw)
+        sv, sf, sw = submesh(sv, sf, sv[sf, 1].max(1) > hem_y + 1e-6, sw)
         sv[:, 1] = np.maximum(sv[:, 1], hem_y)
     if flare > 0:
         t = np.clip((levels.hip_y - sv[:, 1]) / max(levels.hip_y - sv[:, 1].min(), 1e-3), 0, 1)
@@ -329,7 +314,7 @@ def embedded_outfit(name: str, build: AnnyBuild, *, offset_m: float = TIGHTS_OFF
     sw, hang = skirt_fields(sv, sw, np.ones(len(sv), bool), build, levels)
     top = sv[:, 1].max()
     keep = tv[tf, 1].min(1) >= top - TORSO_OVERLAP_M
-    torso = _submesh(tv, tf, keep, tw)
+    torso = submesh(tv, tf, keep, tw)
     garments = (_garment("tights-torso", *torso, np.zeros(len(torso[0])), build),
                 _garment("skirt" if cut == "knee" else "long-skirt", sv, sf, sw, hang, build))
     return Outfit(name, garments, hidden_by_cloth(build, garments))
@@ -350,8 +335,7 @@ def _slice_loops(v: np.ndarray, f: np.ndarray, h: float) -> list[tuple[np.ndarra
     order = np.argsort(key, kind="stable")
     key, owner, e = key[order], owner[order], e[order]
     same = np.flatnonzero(key[1:] == key[:-1])
-    A = sp.coo_matrix((np.ones(len(same)), (owner[same], owner[same + 1])), shape=(len(fi), len(fi)))
-    n, lab = connected_components(A, directed=False)
+    n, lab = connected_components(len(fi), np.stack([owner[same], owner[same + 1]], 1))
     t = (h - v[e[:, 0], 1]) / (v[e[:, 1], 1] - v[e[:, 0], 1])
     x = v[e[:, 0], 0] + t * (v[e[:, 1], 0] - v[e[:, 0], 0])  # (E,) crossing points' x
     return [(fi[lab == c], float(x[lab[owner] == c].min()), float(x[lab[owner] == c].max()))
@@ -368,8 +352,7 @@ def detect_skirt(v: np.ndarray, f: np.ndarray, levels: BodyLevels) -> np.ndarray
     under_hips = v[:, 1] < levels.hip_y
     e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
     ok = under_hips[e[:, 0]] & under_hips[e[:, 1]]
-    A = sp.coo_matrix((np.ones(ok.sum()), (e[ok, 0], e[ok, 1])), shape=(len(v), len(v)))
-    lab = connected_components(A, directed=False)[1]
+    lab = connected_components(len(v), e[ok])[1]
     seed_v = np.unique(f[np.concatenate(seeds)])
     seed_v = seed_v[under_hips[seed_v]]
     return under_hips & np.isin(lab, np.unique(lab[seed_v]))

@@ -14,6 +14,7 @@ from torch import Tensor
 from fite._util.io import truncate_log
 from fite.body import SkinnedBody, axis_angle_to_matrix, geodesic_angle
 from fite.data import ScanFrame
+from fite.geometry.mesh import vertex_normals
 from fite.geometry.occupancy import OccupancyQuery
 from fite.skinning import SkinningField
 from fite.template import extract as ex
@@ -183,7 +184,7 @@ def build_template(
     t_fps = tr.timer()
     idx = ex.farthest_point_sampling(mesh.v, cfg.num_points, start=0)
     stats["fps_s"] = tr.timer() - t_fps
-    normals = ex.vertex_normals(mesh.v, mesh.f)
+    normals = vertex_normals(mesh.v, mesh.f, method="trimesh")
     w = ex.field_weights(sampler.query, mesh.v)
     stats.update(total_s=tr.timer() - t0, num_evaluated=mesh.num_evaluated,
                  num_vertices=len(mesh.v), steps=state.step)

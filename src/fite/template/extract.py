@@ -20,6 +20,7 @@ from torch import Tensor
 from torch.nn import functional as F
 
 from fite.errors import MeshError
+from fite.geometry.mesh import largest_component
 
 log = logging.getLogger(__name__)
 
@@ -170,26 +171,6 @@ def signed_volume(v: np.ndarray, f: np.ndarray) -> float:
     return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
 
 
-def largest_component(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Keep the connected component (shared vertices) of largest surface area; reindex."""
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
-    n = len(v)
-    rows = np.concatenate([f[:, 0], f[:, 1], f[:, 2]])
-    cols = np.concatenate([f[:, 1], f[:, 2], f[:, 0]])
-    adj = coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(n, n))
-    _, lab = connected_components(adj, directed=False)
-    area = 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1)
-    comp_area = np.bincount(lab[f[:, 0]], weights=area)
-    keep_f = lab[f[:, 0]] == int(np.argmax(comp_area))
-    f = f[keep_f]
-    used = np.unique(f)
-    remap = np.full(n, -1, dtype=np.int64)
-    remap[used] = np.arange(len(used))
-    return v[used], remap[f]
-
-
 @numba.njit(cache=True)
 def _fps_kernel(x, k, start):  # pragma: no cover - compiled
     n = x.shape[0]
@@ -218,13 +199,6 @@ def farthest_point_sampling(x: np.ndarray, k: int, *, start: int = 0) -> np.ndar
     if k >= len(x):
         return np.arange(len(x), dtype=np.int64)
     return _fps_kernel(x, int(k), int(start))
-
-
-def vertex_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
-    """(V, 3) area-weighted unit vertex normals (trimesh's)."""
-    import trimesh
-
-    return np.asarray(trimesh.Trimesh(v, f, process=False).vertex_normals, dtype=np.float64)
 
 
 def field_weights(field_query: Callable[[Tensor], Tensor], v: np.ndarray) -> np.ndarray:

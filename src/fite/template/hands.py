@@ -17,6 +17,7 @@ import torch
 from torch import Tensor
 
 from fite.body import SkinnedBody
+from fite.geometry.mesh import vertex_normals
 from fite.geometry.occupancy import OccupancyQuery
 from fite.template.config import TemplateConfig
 
@@ -109,11 +110,9 @@ def hand_samples(
     (deviation), that share of them is uniform in the finger boxes instead: there every scan candidate
     is invalid, so without them nothing but the near-surface points says what lies beyond the fingers.
     """
-    import trimesh
-
     v = body.posed_vertices(canonical_pose).detach().cpu().numpy()
     f = body.faces.cpu().numpy()
-    n = np.asarray(trimesh.Trimesh(v, f, process=False).vertex_normals)
+    n = vertex_normals(v, f, method="trimesh")
     lx = float(regions.palms[0, 0]) - cfg.hand_margin
     rx = float(regions.palms[1, 0]) + cfg.hand_margin
     sel = np.flatnonzero((v[:, 0] > lx) | (v[:, 0] < rx))

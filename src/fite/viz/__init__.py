@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from fite.viz.camera import NAMED_VIEWS, Framing, View, frame_views, parse_views, project
 from fite.viz.image import contact_sheet, save_gif, save_png
-from fite.viz.render import error_colors, rasterize, render_mesh, render_points, vertex_normals
+from fite.viz.render import error_colors, rasterize, render_mesh, render_points
 
 __all__ = [
     "NAMED_VIEWS",
@@ -19,7 +19,6 @@ __all__ = [
     "render_mesh",
     "render_points",
     "error_colors",
-    "vertex_normals",
     "contact_sheet",
     "save_png",
     "save_gif",

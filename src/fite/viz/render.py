@@ -14,6 +14,7 @@ import numpy as np
 
 from fite._util.checks import check_finite
 from fite.errors import ShapeError
+from fite.geometry.mesh import face_cross, vertex_normals
 from fite.geometry.raster import (
     Fragments,
     as_size,
@@ -94,23 +95,6 @@ def _to_uint8(img01: np.ndarray) -> np.ndarray:
     return np.clip(np.rint(img01 * 255.0), 0, 255).astype(np.uint8)
 
 
-def face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(F, 3) float64 face normals (right-hand rule on the winding), length = twice the area."""
-    v = np.asarray(vertices, dtype=np.float64)
-    f = np.asarray(faces, dtype=np.int64)
-    return np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-
-
-def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(V, 3) unit area-weighted vertex normals of a triangle mesh (zeros for unused vertices)."""
-    f = np.asarray(faces, dtype=np.int64)
-    fn = face_normals(vertices, f)  # (F, 3), area-weighted
-    idx = f.ravel()
-    V = len(vertices)
-    vn = np.stack([np.bincount(idx, np.repeat(fn[:, k], 3), minlength=V) for k in range(3)], 1)
-    return _unit(vn)
-
-
 def rasterize(
     vertices: np.ndarray, faces: np.ndarray, view: View, framing: Framing, size: int | Sequence[int]
 ) -> Fragments:
@@ -168,12 +152,12 @@ def render_mesh(
         R = view.rotation()
         c = None if colors is None else _rgb01(colors, "colors")
         per_vertex = c is not None and c.ndim == 2 and len(c) == len(v)
-        attrs = ([vertex_normals(v, f) @ R.T] if smooth else []) + ([c] if per_vertex else [])
+        attrs = ([_unit(vertex_normals(v, f, method="faces", unit=False)) @ R.T] if smooth else []) + ([c] if per_vertex else [])
         blend = interpolate_vertex_attributes(frags, f, np.concatenate(attrs, 1))[mask] if attrs else None
         if smooth:
             n = _unit(blend[:, :3])  # (P, 3) view frame
         else:
-            n = _unit(face_normals(v, f) @ R.T)[fid]  # (P, 3) view frame
+            n = _unit(face_cross(v, f) @ R.T)[fid]  # (P, 3) view frame
         shade = ambient + (1.0 - ambient) * np.abs(n @ _light())  # (P,)
         if per_vertex:
             col = blend[:, -3:]

@@ -15,6 +15,7 @@ import torch
 from fite.body import SkinnedBody
 from fite.data.frame import ScanFrame
 from fite.errors import MeshError
+from fite.geometry.knn import KDTree
 from fite.geometry.mesh import boundary_edge_count
 from fite.geometry.sampling import sample_surface
 
@@ -85,11 +86,9 @@ def sample_points(v, f, settings: ImportSettings, rng) -> tuple[np.ndarray, np.n
 
 def body_to_scan_mm(body: SkinnedBody, frame: ScanFrame) -> float:
     """Mean distance (mm) from the posed body's vertices to the nearest scan vertex or sample (a sanity check)."""
-    from pykdtree.kdtree import KDTree
-
     pose = torch.from_numpy(np.asarray(frame.pose, np.float64))
     transl = torch.from_numpy(np.asarray(frame.transl, np.float64))
     x_w = body.posed_vertices(pose, transl).numpy()
     target = np.concatenate([frame.scan_v, frame.scan_pc])  # vertices and samples: a dense proxy
-    d, _ = KDTree(np.asarray(target, np.float64)).query(x_w, k=1)
+    d, _ = KDTree(target).query(x_w, k=1)
     return float(np.mean(d) * 1000.0)
