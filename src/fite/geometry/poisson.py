@@ -7,7 +7,7 @@ meshes for stage 1 come from the same step. fite uses MeshLab's screened Poisson
 (trimming opens holes, and stage 1 needs closed meshes). The result is checked to be watertight
 and oriented outward.
 
-This module is a leaf: it imports only numpy, pymeshlab, trimesh, ``fite._util`` and
+This module is a leaf: it imports only numpy, pymeshlab, trimesh, ``fite._util``, ``fite.geometry.mesh`` and
 ``fite.errors``, so data importers and the synthetic generator can use it.
 """
 

@@ -1,5 +1,5 @@
 """Pictures without OpenGL: orthographic views, numba rasterisation, shaded meshes and point clouds,
-error colours, contact sheets, PNG and GIF files. Draws plain arrays; imports only fite.body/fite.data.
+error colours, contact sheets, PNG and GIF files. Draws plain arrays; imports only fite.geometry and fite._util.
 """
 
 from __future__ import annotations
