@@ -62,13 +62,10 @@ def _uniform_in_band(v: np.ndarray, f: np.ndarray, width: float, n: int, rng) ->
 
 
 def _components(v: np.ndarray, f: np.ndarray) -> int:
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
+    """Connected components of the vertex graph (an unused vertex counts as one)."""
+    from fite.geometry.mesh import connected_components
 
-    rows = np.concatenate([f[:, 0], f[:, 1], f[:, 2]])
-    cols = np.concatenate([f[:, 1], f[:, 2], f[:, 0]])
-    adj = coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(len(v), len(v)))
-    return int(connected_components(adj, directed=False)[0])
+    return connected_components(len(v), np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]))[0]
 
 
 def main() -> None:
