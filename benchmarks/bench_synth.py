@@ -25,8 +25,8 @@ from _common import ROOT, add_data_argument, print_header, row  # noqa: E402
 
 from fite import runtime  # noqa: E402
 from fite.data.check import check_subject  # noqa: E402
-from fite.data.synth.generate import STAGES, generate_subject  # noqa: E402
-from fite.data.synth.scanner import ScannerSettings  # noqa: E402
+from fite.synth.generate import STAGES, generate_subject  # noqa: E402
+from fite.synth.scanner import ScannerSettings  # noqa: E402
 
 
 def _cpu_s() -> float:

@@ -43,13 +43,13 @@ import torch.nn.functional as F
 sys.path.insert(0, str(Path(__file__).parent))
 from _common import add_data_argument  # noqa: E402
 
-from fite._util.knn import KDTree  # noqa: E402
 from fite.avatar.animate import spaced_frames  # noqa: E402
 from fite.avatar.model import AvatarModel, SubjectData, base_output, local_transforms  # noqa: E402
 from fite.avatar.run import load_run  # noqa: E402
 from fite.avatar.train import load_frames  # noqa: E402
 from fite.data import Subject  # noqa: E402
-from fite.eval import PoissonSettings  # noqa: E402
+from fite.geometry.knn import KDTree  # noqa: E402
+from fite.geometry.poisson import PoissonSettings  # noqa: E402
 
 REGIONS = {
     "head": ("head", "neck"),
@@ -111,7 +111,8 @@ def paper_rows(variants: dict, subjects, split_frames, poisson, samples) -> dict
     """
     from fite.avatar.animate import predict
     from fite.errors import MeshError
-    from fite.eval import closed_poisson_mesh, paper_metrics
+    from fite.eval import paper_metrics
+    from fite.geometry.poisson import closed_poisson_mesh
 
     out = {label: {} for label in variants}
     first = next(iter(variants.values()))

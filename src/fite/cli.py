@@ -21,7 +21,7 @@ COMMANDS: dict[str, str] = {
     "motion": "fite.motion.commands",
     "check": "fite.data.commands",
     "import": "fite.data.importers.commands",
-    "synth": "fite.data.synth.commands",
+    "synth": "fite.synth.commands",
     "skinning": "fite.skinning.commands",
     "template": "fite.template.commands",
     "train": "fite.avatar.commands.train",

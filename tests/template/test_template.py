@@ -147,7 +147,7 @@ def test_per_step_batch_solves_all_frames_in_one_batched_call(rng):
     frame by frame, the same candidates as solving each frame alone."""
     import trimesh
 
-    from fite.data import OccupancyQuery
+    from fite.geometry.occupancy import OccupancyQuery
     from fite.template.correspondence import FieldSampler
     from fite.template.pool import TrainFrame, per_step_batch
 
@@ -302,7 +302,7 @@ def test_finger_boxes_as_corners_match_the_containment_test():
 def test_hand_box_points_are_uniform_in_the_boxes_and_labelled_by_the_body(smpl_like):
     """A ``hand_box_fraction`` share of the near-hand pool lies in the finger boxes, labelled inside
     exactly where the minimal body is; the rest stays near the hand's surface."""
-    from fite.data import OccupancyQuery
+    from fite.geometry.occupancy import OccupancyQuery
     from fite.template.hands import hand_regions, hand_samples
 
     body = smpl_like
@@ -319,7 +319,7 @@ def test_hand_box_points_are_uniform_in_the_boxes_and_labelled_by_the_body(smpl_
     truth = OccupancyQuery(v, body.faces.numpy()).inside(box_pts.numpy())
     np.testing.assert_array_equal(hs.label[3000:].numpy() > 0.5, truth)
     near = hs.x_c[:3000].double().numpy()
-    from scipy.spatial import cKDTree
+    from fite.geometry.knn import nearest
 
-    d, _ = cKDTree(v).query(near)
+    d, _ = nearest(near, v)
     assert np.percentile(d, 95) < 4 * cfg.hand_sigma + 0.01  # near the hand, not spread in the box

@@ -162,7 +162,7 @@ def paper() -> AvatarConfig:
 
 
 def cpu_small() -> AvatarConfig:
-    """CPU-scale settings for the 2-core goals: 128² posmaps, 10k points, narrower networks.
+    """2-core CPU quality: 128² posmaps, 10k points, narrower networks.
 
     Loss weights keep their published values; the schedules are scaled to the shorter run (the
     normal loss turns on at ~60% of training, as 250/401 does in the paper).
