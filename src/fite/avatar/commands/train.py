@@ -43,18 +43,18 @@ def run(args: argparse.Namespace) -> int:
     sets = [*args.set, *([f"epochs={args.epochs}"] if args.epochs is not None else [])]
     if args.resume and run_folder.is_run:
         cfg, facts = C.load_config(run_folder.config_path)
+        if args.subjects and [str(Path(s).resolve()) for s in args.subjects] != facts["subjects"]:
+            raise ConfigError(f"{run_folder.config_path}: the run was trained on {facts['subjects']}; "
+                              "--resume needs the same --subjects (or none)")
+        cfg = C.apply_sets(cfg, sets)
         if args.preset or args.config:  # asked for settings: they must be the run's (the demo's re-runs)
-            asked = resolve_config(argparse.Namespace(**{**vars(args), "set": []}), "avatar", C.PRESETS,
+            asked = resolve_config(argparse.Namespace(**{**vars(args), "set": sets}), "avatar", C.PRESETS,
                                    command="train").cfg
             changed = [f.name for f in dataclasses.fields(cfg) if getattr(cfg, f.name) != getattr(asked, f.name)]
             if changed:
                 raise ConfigError(f"{run_folder.config_path}: the run was trained with other settings "
                                   f"({', '.join(changed[:4])}); --resume continues its own (change one with "
                                   "--set), --fresh starts over with these")
-        if args.subjects and [str(Path(s).resolve()) for s in args.subjects] != facts["subjects"]:
-            raise ConfigError(f"{run_folder.config_path}: the run was trained on {facts['subjects']}; "
-                              "--resume needs the same --subjects (or none)")
-        cfg = C.apply_sets(cfg, sets)
         source = f"{run_folder.config_path}" + (f" + {len(sets)} --set" if sets else "")
     else:
         args.set = sets
