@@ -3,7 +3,7 @@
 Usage: ``python benchmarks/import_graph.py OUT.png [--src SRC]``, where ``SRC`` holds ``fite/``
 (default this checkout's ``src``; a ``git archive`` of an older commit works the same). The layer
 order and the checker are those of ``tests/test_layers.py`` (loaded by path, so they stay one).
-Nodes sit in rows by layer, lowest at the bottom; every CLI module (``*.commands``, ``*_command``)
+Nodes sit in rows by layer, lowest at the bottom; every CLI module (``*.commands``, ``*.commands.*``)
 is drawn as one node ``commands`` in the top layer. Prints the upward imports and their count.
 """
 

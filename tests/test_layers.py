@@ -15,7 +15,7 @@ packages of one layer are independent and may not import each other, except in t
 9. ``fite.avatar`` (stage 2)
 10. ``fite.synth``: the synthetic-data generator (bodies, motions, garments, scanner, pictures)
 11. top: ``fite.cli``, ``fite.config``, ``fite.demo``, ``fite.testing``, ``fite.machine``,
-    ``fite.__main__`` and every CLI module (``*.commands``, ``*_command``); they may import anything.
+    ``fite.__main__`` and every CLI module (``*.commands`` and ``*.commands.*``); they may import anything.
 
 Imports are read with ``ast`` (nothing is imported); imports inside functions count too.
 """
@@ -54,9 +54,9 @@ def package_of(module: str) -> str:
 
 
 def is_command(module: str) -> bool:
-    """CLI modules (``*.commands``, ``*_command``) sit in the top layer wherever they live."""
-    last = module.rsplit(".", 1)[-1]
-    return last == "commands" or last.endswith("_command")
+    """CLI modules (a ``commands`` module or any module of a ``commands`` package) sit in the top layer
+    wherever they live."""
+    return "commands" in module.split(".")[1:]
 
 
 def layer_of(module: str) -> int:
