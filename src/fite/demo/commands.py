@@ -8,19 +8,14 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from fite._util.stage_args import (
-    add_config_arguments,
-    add_run_arguments,
-    print_config,
-    resolve_config,
-)
+from fite._util import stage_args
 from fite.config import PRESETS, STAGES
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    add_config_arguments(p, None, default="demo")
+    stage_args.add_config_arguments(p, None, default="demo")
     p.add_argument("--out", type=Path, default=None, help="run folder (default runs/<preset>)")
-    add_run_arguments(p, fresh="delete what fite wrote in the run folder and redo every stage",
+    stage_args.add_run_arguments(p, fresh="delete what fite wrote in the run folder and redo every stage",
                       resume="continue: skip the finished stages (the default)")
     p.add_argument("--stop-after", choices=STAGES, default=None, help="stop after this stage")
 
@@ -28,9 +23,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from fite.demo.pipeline import run_demo
 
-    resolved = resolve_config(args, None, PRESETS, command="demo")
+    resolved = stage_args.resolve_config(args, None, PRESETS, command="demo")
     if args.print_config:
-        print_config(resolved, None)
+        stage_args.print_config(resolved, None)
         return 0
     cfg = resolved.cfg
     root = args.out or Path("runs") / cfg.preset

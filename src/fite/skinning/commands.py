@@ -12,25 +12,20 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from fite._util.stage_args import (
-    add_config_arguments,
-    add_run_arguments,
-    print_config,
-    resolve_config,
-)
+from fite._util import stage_args
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     from fite.skinning.surface import ESTIMATORS
 
     p.add_argument("subject", type=Path, help="subject folder holding body.npz")
-    add_config_arguments(p, "skinning")
+    stage_args.add_config_arguments(p, "skinning")
     p.add_argument("--resolution", type=int, help="grid cells per axis (the same as --set resolution=N; "
                                                   "the published grid is 256)")
     p.add_argument("--leg-angle", type=float, help="canonical hip spread, degrees (--set leg_angle_deg=X)")
     p.add_argument("--gradient-estimator", choices=ESTIMATORS,
                    help="surface gradients: lstsq (least squares) or fite (the published estimator)")
-    add_run_arguments(p, fresh="solve again even if an up-to-date field exists",
+    stage_args.add_run_arguments(p, fresh="solve again even if an up-to-date field exists",
                       resume="keep an up-to-date field (the default: a field has no checkpoints)")
 
 
@@ -43,9 +38,9 @@ def run(args: argparse.Namespace) -> int:
     shortcuts = {"resolution": args.resolution, "leg_angle_deg": args.leg_angle,
                  "gradient_estimator": args.gradient_estimator}
     args.set = [f"{k}={v}" for k, v in shortcuts.items() if v is not None] + list(args.set)
-    resolved = resolve_config(args, "skinning", PRESETS, command="skinning")
+    resolved = stage_args.resolve_config(args, "skinning", PRESETS, command="skinning")
     if args.print_config:
-        print_config(resolved, "skinning")
+        stage_args.print_config(resolved, "skinning")
         return 0
     cfg = resolved.cfg
     subject = Subject(args.subject)

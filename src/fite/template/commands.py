@@ -16,25 +16,19 @@ from __future__ import annotations
 import argparse
 import os
 
-from fite._util.stage_args import (
-    add_config_arguments,
-    add_run_arguments,
-    print_config,
-    refuse_silent_rerun,
-    resolve_config,
-)
+from fite._util import stage_args
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("subject", help="subject folder with body.npz, train/ and fite/skinning.npz")
-    add_config_arguments(p, "template")
+    stage_args.add_config_arguments(p, "template")
     p.add_argument("--steps", type=int, help="optimiser steps (the same as --set steps=N)")
     p.add_argument("--correspondences", choices=("pool", "per-step"),
                    help="reuse a per-frame correspondence pool or solve every step (--set correspondences=...)")
     p.add_argument("--threads", type=int,
                    help="torch threads (default: every core; use 1 when other work shares the cores, "
                         "where two threads run the MLP 3-5x slower than one)")
-    add_run_arguments(p, fresh="delete the earlier checkpoints and log first",
+    stage_args.add_run_arguments(p, fresh="delete the earlier checkpoints and log first",
                       resume="continue from the latest checkpoint")
 
 
@@ -53,14 +47,14 @@ def run(args: argparse.Namespace) -> int:
 
     shortcuts = {"steps": args.steps, "correspondences": args.correspondences}
     args.set = [f"{k}={v}" for k, v in shortcuts.items() if v is not None] + list(args.set)
-    resolved = resolve_config(args, "template", PRESETS, command="template")  # a typo costs no loading
+    resolved = stage_args.resolve_config(args, "template", PRESETS, command="template")  # a typo costs no loading
     if args.print_config:
-        print_config(resolved, "template")
+        stage_args.print_config(resolved, "template")
         return 0
     runtime.setup(num_threads=args.threads if args.threads is not None else default_threads())
     subject = Subject(args.subject)
     run_dir = subject.template_run_dir
-    refuse_silent_rerun(latest_checkpoint(run_dir) is not None, args, run_dir)
+    stage_args.refuse_silent_rerun(latest_checkpoint(run_dir) is not None, args, run_dir)
     print(f"fite template: settings {resolved.source}")
     res = run_template(subject, resolved.cfg, preset=resolved.preset, seed=args.seed, resume=args.resume,
                        fresh=args.fresh, progress=not args.no_progress)

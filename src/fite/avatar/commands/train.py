@@ -6,20 +6,14 @@ import argparse
 import dataclasses
 from pathlib import Path
 
-from fite._util.stage_args import (
-    add_config_arguments,
-    add_run_arguments,
-    print_config,
-    refuse_silent_rerun,
-    resolve_config,
-)
+from fite._util import stage_args
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("run", type=Path, help="run folder (runs/<name>)")
     p.add_argument("--subjects", nargs="+", help="subject folders (data/a data/b ...)")
-    add_config_arguments(p, "avatar")
-    add_run_arguments(p, fresh="delete what an earlier training wrote in the run folder first",
+    stage_args.add_config_arguments(p, "avatar")
+    stage_args.add_run_arguments(p, fresh="delete what an earlier training wrote in the run folder first",
                       resume="continue from the latest checkpoint with the run's own settings "
                              "(--set may change them)")
     p.add_argument("--epochs", type=int, help="training epochs (the same as --set epochs=N)")
@@ -48,7 +42,7 @@ def run(args: argparse.Namespace) -> int:
                               "--resume needs the same --subjects (or none)")
         cfg = C.apply_sets(cfg, sets)
         if args.preset or args.config:  # asked for settings: they must be the run's (the demo's re-runs)
-            asked = resolve_config(argparse.Namespace(**{**vars(args), "set": sets}), "avatar", C.PRESETS,
+            asked = stage_args.resolve_config(argparse.Namespace(**{**vars(args), "set": sets}), "avatar", C.PRESETS,
                                    command="train").cfg
             changed = [f.name for f in dataclasses.fields(cfg) if getattr(cfg, f.name) != getattr(asked, f.name)]
             if changed:
@@ -58,9 +52,9 @@ def run(args: argparse.Namespace) -> int:
         source = f"{run_folder.config_path}" + (f" + {len(sets)} --set" if sets else "")
     else:
         args.set = sets
-        resolved = resolve_config(args, "avatar", C.PRESETS, command="train")
+        resolved = stage_args.resolve_config(args, "avatar", C.PRESETS, command="train")
         if args.print_config:
-            print_config(resolved, "avatar")
+            stage_args.print_config(resolved, "avatar")
             return 0
         if not args.subjects:
             raise ConfigError("--subjects: at least one subject folder is needed")
@@ -70,7 +64,7 @@ def run(args: argparse.Namespace) -> int:
         from fite.avatar.commands._common import print_run_config
 
         return print_run_config(cfg, facts)
-    refuse_silent_rerun(run_folder.has_checkpoints(), args, run_folder.root)
+    stage_args.refuse_silent_rerun(run_folder.has_checkpoints(), args, run_folder.root)
     print(f"fite train: settings {source}")
     train_run(run_folder, cfg, facts, resume=args.resume, fresh=args.fresh, evaluate=args.evaluate,
               progress=not args.no_progress)
