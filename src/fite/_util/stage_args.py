@@ -114,7 +114,7 @@ def resolve_config(args: argparse.Namespace, section: str | None,
         raise ConfigError(f"{getattr(args, 'config', None) or '--preset'}: preset {name!r}; expected "
                           f"one of {', '.join(presets)}")
     cfg = presets[name]()
-    parts = [f"preset {name}" + (f" ({why})" if why else "")]
+    parts = [f"preset {name}" + (f" ({why})" if why and not why.startswith("from ") else "")]
     if getattr(args, "config", None):
         cfg = replace_from(cfg, _section_of(blob, section, str(args.config)), where=str(args.config))
         parts.append(str(args.config))
