@@ -26,6 +26,7 @@ from fite.avatar.model import (
     local_transforms,
     prepare_inputs,
 )
+from fite.avatar.run import RunFolder, find_subject, fit_outfit, load_run, train_run
 from fite.avatar.train import TrainFrame, TrainState, load_frames, train_avatar
 from fite.avatar.unet import PoseUNet, sample_features, unet_depth
 
@@ -39,5 +40,5 @@ __all__ = [
     "Prediction", "predict", "animate_sequence", "evaluate_frames",
     "FitResult", "fit_features", "transfer_features",
     "standin_template", "load_subject_template", "subject_data", "latest_checkpoint",
-    "load_checkpoint", "write_points_ply",
+    "load_checkpoint", "write_points_ply", "RunFolder", "train_run", "load_run", "find_subject", "fit_outfit",
 ]

@@ -242,7 +242,7 @@ def test_motion(subject: Subject) -> tuple[torch.Tensor, torch.Tensor, float]:
 
 
 @dataclass(frozen=True)
-class FitResult:
+class FittedOutfit:
     """What :func:`fit_outfit` wrote and measured."""
 
     features: torch.Tensor
@@ -253,7 +253,7 @@ class FitResult:
 
 def fit_outfit(run: RunFolder, subject_path: Path, scan_path: Path, loaded, *, init: str | None = None,
                iterations: int | None = None, stand_in: bool = False, evaluate: int = 0,
-               progress: bool = True) -> FitResult:
+               progress: bool = True) -> FittedOutfit:
     """Fit a new outfit's features to one scan with the run's networks frozen (method §7.2); writes
     ``fits/<subject>/features.pt`` and ``fit.json``. ``loaded`` is :func:`load_run`'s result."""
     cfg, extra, model, feats, datas = loaded
@@ -280,4 +280,4 @@ def fit_outfit(run: RunFolder, subject_path: Path, scan_path: Path, loaded, *, i
         info["test"] = evaluate_frames(model, res.g, sd, test, max_frames=evaluate)
     with atomic_write(out / "fit.json", "w") as f:
         json.dump(info, f, indent=2)
-    return FitResult(res.g, sd, info, out)
+    return FittedOutfit(res.g, sd, info, out)
