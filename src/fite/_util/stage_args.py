@@ -105,8 +105,6 @@ def resolve_config(args: argparse.Namespace, section: str | None,
     name, why = getattr(args, "preset", None), ""
     if name is None:
         name = blob.get("preset") or getattr(args, "_default_preset", "auto")
-        if getattr(args, "config", None) and "preset" in blob:
-            why = f"from {args.config}"
     if name == "auto":
         name, why = auto_preset(getattr(args, "device", "auto"))
         why = f"auto: {why}"
@@ -114,7 +112,7 @@ def resolve_config(args: argparse.Namespace, section: str | None,
         raise ConfigError(f"{getattr(args, 'config', None) or '--preset'}: preset {name!r}; expected "
                           f"one of {', '.join(presets)}")
     cfg = presets[name]()
-    parts = [f"preset {name}" + (f" ({why})" if why and not why.startswith("from ") else "")]
+    parts = [f"preset {name}" + (f" ({why})" if why else "")]
     if getattr(args, "config", None):
         cfg = replace_from(cfg, _section_of(blob, section, str(args.config)), where=str(args.config))
         parts.append(str(args.config))
