@@ -132,14 +132,12 @@ def resolve_config(args: argparse.Namespace, section: str | None,
     return Resolved(cfg, name, " + ".join(parts))
 
 
-def print_config(resolved: Resolved, section: str | None, *, extra: dict | None = None) -> None:
+def print_config(resolved: Resolved, section: str | None) -> None:
     """Print the resolved settings as YAML that ``--config`` reads back to the same config."""
     import yaml
 
     plain = to_plain(resolved.cfg)
-    blob = {"preset": resolved.preset, **(extra or {})}
-    blob.update(plain if section is None else {section: plain})
-    blob["preset"] = resolved.preset
+    blob = {"preset": resolved.preset, **(plain if section is None else {section: plain})}
     sys.stdout.write(yaml.safe_dump(blob, sort_keys=False))
 
 

@@ -33,7 +33,7 @@ from fite.data import NEEDS, Subject, read_frame
 from fite.errors import ConfigError, DataError
 
 __all__ = ["RUN_KIND", "RunFolder", "train_run", "load_run", "find_subject", "fit_outfit", "attach_novelty",
-           "training_poses", "subject_datas"]
+           "training_poses", "subject_datas", "run_config"]
 
 RUN_KIND = "avatar run"
 
@@ -186,21 +186,26 @@ def train_run(run: RunFolder, cfg: C.AvatarConfig, facts: dict, *, resume: bool 
 
 
 # ----------------------------------------------------------------------------------- a trained run
-def load_run(run_dir: str | Path, *, overrides: list[str] | None = None,
-             allowed: tuple[str, ...] = C.INFERENCE_KEYS) -> tuple[C.AvatarConfig, dict, AvatarModel, torch.Tensor, list]:
-    """(config, run facts, eval-mode model, (S, C, N) features, SubjectData list) of a run.
-
-    ``overrides`` (``key=value``) change the ``allowed`` settings (inference-only ones such as
-    ``novelty_gate``); the others are fixed by training.
-    """
-    run = RunFolder(Path(run_dir))
-    cfg, extra = C.load_config(run.config_path)
+def run_config(run_dir: str | Path, *, overrides: list[str] | None = None,
+               allowed: tuple[str, ...] = C.INFERENCE_KEYS) -> tuple[C.AvatarConfig, dict]:
+    """(config, run facts) of a trained run with ``overrides`` (``key=value``) applied; only the
+    ``allowed`` settings (inference-only ones such as ``novelty_gate``) may change, the others are fixed
+    by training."""
+    cfg, extra = C.load_config(RunFolder(Path(run_dir)).config_path)
     for item in overrides or ():
         key = item.split("=", 1)[0].strip().removeprefix("avatar.")
         if key not in allowed:
             raise ConfigError(f"--set {item!r}: {key!r} is fixed by training; a trained run takes only "
                               f"{', '.join(allowed)}")
-    cfg = C.apply_sets(cfg, overrides)
+    return C.apply_sets(cfg, overrides), extra
+
+
+def load_run(run_dir: str | Path, *, overrides: list[str] | None = None,
+             allowed: tuple[str, ...] = C.INFERENCE_KEYS) -> tuple[C.AvatarConfig, dict, AvatarModel, torch.Tensor, list]:
+    """(config, run facts, eval-mode model, (S, C, N) features, SubjectData list) of a run, with
+    :func:`run_config`'s ``overrides``."""
+    run = RunFolder(Path(run_dir))
+    cfg, extra = run_config(run.root, overrides=overrides, allowed=allowed)
     ckpt = io.latest_checkpoint(run.root)
     if ckpt is None:
         raise DataError(f"{run.checkpoints}: no checkpoint; train the run first")

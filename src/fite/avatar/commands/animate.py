@@ -29,13 +29,13 @@ def run(args: argparse.Namespace) -> int:
 
     from fite.avatar.animate import animate_sequence
     from fite.avatar.commands._common import print_run_config, run_overrides
-    from fite.avatar.run import RunFolder, find_subject, load_run, test_motion
+    from fite.avatar.run import RunFolder, find_subject, load_run, run_config, test_motion
     from fite.motion import resolve_motion
 
     run_folder = RunFolder(args.run)
-    cfg, extra, model, feats, datas = load_run(run_folder.root, overrides=run_overrides(args))
     if args.print_config:
-        return print_run_config(cfg, extra)
+        return print_run_config(*run_config(run_folder.root, overrides=run_overrides(args)))
+    cfg, extra, model, feats, datas = load_run(run_folder.root, overrides=run_overrides(args))
     sd, g, subj = find_subject(run_folder, args.subject, extra, datas, feats, cfg, model)
     if args.motion is None:
         poses, transl, fps = test_motion(subj)

@@ -47,10 +47,9 @@ def run(args: argparse.Namespace) -> int:
         torch.set_num_threads(args.threads)
     overrides = run_overrides(args)
     if args.print_config:
-        from fite.avatar import config as C
+        from fite.avatar.run import run_config
 
-        cfg, facts = C.load_config(RunFolder(args.run).config_path)
-        return print_run_config(C.apply_sets(cfg, overrides), facts)
+        return print_run_config(*run_config(args.run, overrides=overrides))
     t0 = time.perf_counter()
     run_folder = RunFolder(args.run)
     with run_folder.holding(args.out if args.out is not None else run_folder.report):

@@ -28,16 +28,16 @@ def run(args: argparse.Namespace) -> int:
     from fite.avatar.animate import animate_sequence
     from fite.avatar.commands._common import print_run_config, run_overrides
     from fite.avatar.config import FIT_KEYS, INFERENCE_KEYS
-    from fite.avatar.run import RunFolder, fit_outfit, load_run, test_motion
+    from fite.avatar.run import RunFolder, fit_outfit, load_run, run_config, test_motion
     from fite.data import Subject
 
     run_folder = RunFolder(args.run)
     sets = run_overrides(args)
     sets += [f"fit_init={args.init}"] * (args.init is not None)
     sets += [f"fit_iterations={args.iterations}"] * (args.iterations is not None)
-    loaded = load_run(run_folder.root, overrides=sets, allowed=INFERENCE_KEYS + FIT_KEYS)
     if args.print_config:
-        return print_run_config(loaded[0], loaded[1])
+        return print_run_config(*run_config(run_folder.root, overrides=sets, allowed=INFERENCE_KEYS + FIT_KEYS))
+    loaded = load_run(run_folder.root, overrides=sets, allowed=INFERENCE_KEYS + FIT_KEYS)
     path = Path(args.subject)
     if not path.is_dir():
         path = Path("data") / args.subject
