@@ -66,7 +66,7 @@ def predict(model: AvatarModel, g: Tensor, sd: SubjectData, poses: Tensor, trans
             ids = [0] * len(pose)
             posmaps, grid, p, M = prepare_inputs([sd], ids, pose)
             ref = sd.novelty if model.cfg.novelty_gate else None
-            out = model(posmaps, grid, g[None].expand(len(pose), -1, -1), p, M, reference=ref)
+            out = model(posmaps, grid, g[None].expand(len(pose), *g.shape), p, M, reference=ref)
             x, n = out.x, out.n
         xs.append(x + transl[i:i + batch_size, None].float())
         ns.append(n)

@@ -19,6 +19,8 @@ from fite.errors import ConfigError
 WIRINGS = ("corrected", "published")
 UP_MODES = ("upconv", "upsample")
 FIT_INITS = ("nearest", "zeros", "mean")
+METHODS = ("fite", "pop")
+"""``method``: FITE's template point avatar, or the POP baseline on UV posmaps of the body (§7.2)."""
 NOVELTY_FALLBACKS = ("nearest", "mean")
 INFERENCE_KEYS = ("novelty_gate", "novelty_low", "novelty_high", "novelty_fallback", "novelty_frames")
 """Settings a trained run may change at inference (``fite evaluate|animate|fit --set``)."""
@@ -30,6 +32,8 @@ FIT_KEYS = ("fit_iterations", "fit_lr", "fit_init")
 class AvatarConfig:
     """Stage 2 settings; defaults are the published ones (method §4, ``configs/step3.yaml``)."""
 
+    method: str = "fite"
+    """``fite`` (template points, 4-view posmaps) or ``pop`` (the POP baseline: the body's UV posmaps)."""
     # ---------------------------------------------------------------- data (§4.2, §4.3)
     posmap_size: int = 256
     """Posmap height and width, pixels (published 256)."""
@@ -37,6 +41,10 @@ class AvatarConfig:
     """Template points per subject (``verts_downsampled``; published 50000)."""
     scan_points: int = 0
     """Scan points per frame used by the losses, a fixed subset drawn once (0: all points)."""
+    uv_size: int = 128
+    """POP: input UV posmap and geometric feature map size, pixels (published 128)."""
+    uv_query_size: int = 256
+    """POP: query UV grid size; its valid pixels are the points (published 256)."""
     leg_angle_deg: float = 15.0
     """Canonical (Da-pose) hip spread, degrees (method §1.2); templates must match."""
     # ---------------------------------------------------------------- networks (§4.4)
@@ -148,7 +156,18 @@ class AvatarConfig:
             (min(self.decay_every, self.rise_every) > 0, "decay_every/rise_every", "positive"),
             (self.unet_wiring != "published" or self.posmap_size >= 128, "unet_wiring",
              "'corrected' for posmaps below 128² (the published reuse needs ≥ 6 levels)"),
+            (self.method in METHODS, "method", f"one of {METHODS}"),
         ]
+        if self.method == "pop":
+            checks += [
+                (self.uv_size >= 32 and self.uv_size & (self.uv_size - 1) == 0, "uv_size", "a power of two ≥ 32"),
+                (self.uv_query_size >= self.uv_size, "uv_query_size", f"≥ uv_size ({self.uv_size})"),
+                (self.unet_wiring != "published" or self.uv_size >= 128, "unet_wiring",
+                 "'corrected' for UV posmaps below 128²"),
+                (not self.predeform, "predeform", "false (POP has no template corrector)"),
+                (not self.novelty_gate, "novelty_gate", "false (the gate is a fite option)"),
+                (self.fit_init != "nearest", "fit_init", "'mean' (POP's) or 'zeros'"),
+            ]
         for ok, name, expected in checks:
             if not ok:
                 raise ConfigError(f"avatar config: field {name!r} is {getattr(self, name.split('/')[0])!r}; "
@@ -168,8 +187,8 @@ def cpu_small() -> AvatarConfig:
     normal loss turns on at ~60% of training, as 250/401 does in the paper).
     """
     return AvatarConfig(
-        posmap_size=128, num_points=10_000, scan_points=10_000, nf=8, c_pose=32, c_geom=32,
-        hidden=128, corrector_hidden=32, epochs=60, normal_start_epoch=36, decay_start=36,
+        posmap_size=128, num_points=10_000, scan_points=10_000, uv_size=64, uv_query_size=128, nf=8,
+        c_pose=32, c_geom=32, hidden=128, corrector_hidden=32, epochs=60, normal_start_epoch=36, decay_start=36,
         decay_every=400, rise_every=400, checkpoint_every=500, log_every=10, preview_every=500,
         fit_iterations=300,
     )
@@ -186,7 +205,7 @@ def demo() -> AvatarConfig:
 def tiny() -> AvatarConfig:
     """The CI smoke run (``fite demo --preset tiny``): 32² posmaps, 2000 points, narrow networks."""
     return AvatarConfig(
-        posmap_size=32, num_points=2000, scan_points=2000, nf=4, c_pose=16, c_geom=16, hidden=64,
+        posmap_size=32, num_points=2000, scan_points=2000, uv_size=32, uv_query_size=64, nf=4, c_pose=16, c_geom=16, hidden=64,
         corrector_hidden=16, epochs=100, batch_size=4, normal_start_epoch=60, decay_start=60,
         checkpoint_every=100, log_every=5, preview_every=0, fit_iterations=20,
     )
@@ -194,6 +213,27 @@ def tiny() -> AvatarConfig:
 
 PRESETS = {"tiny": tiny, "demo": demo, "cpu-small": cpu_small, "paper": paper}
 """The shared preset vocabulary (``fite._util.stage_args.PRESET_NAMES``)."""
+
+
+def with_method(cfg: AvatarConfig, method: str) -> AvatarConfig:
+    """``cfg`` for ``method``: POP's published constants where they differ from FITE's (method §7.2).
+
+    POP rotates its residual by the body's local frames scaled by 0.02 (FITE: 0.01), has no corrector,
+    and fits a new outfit from the mean of the trained feature maps. Its one U-Net gets twice FITE's
+    per-view width (published 32 against 16), keeping the preset's ratio. Everything else (losses,
+    weights, schedules, optimiser, batch, epochs, decoder) is shared.
+    """
+    if method not in METHODS:
+        raise ConfigError(f"--method {method!r}: expected one of {', '.join(METHODS)}")
+    if method == "fite":
+        return dataclasses.replace(cfg, method="fite")
+    return dataclasses.replace(cfg, method="pop", residual_scaling=0.02, predeform=False, novelty_gate=False,
+                               fit_init="mean", nf=2 * cfg.nf)
+
+
+def method_presets(method: str) -> dict:
+    """``PRESETS`` for ``method`` (each preset passed through :func:`with_method`)."""
+    return {name: (lambda fn=fn: with_method(fn(), method)) for name, fn in PRESETS.items()}
 
 
 def preset(name: str) -> AvatarConfig:

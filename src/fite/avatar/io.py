@@ -140,9 +140,9 @@ def load_checkpoint(path: str | os.PathLike) -> dict:
     if missing:
         raise DataError(f"{path}: not a fite avatar checkpoint (missing {', '.join(missing)})")
     if not isinstance(blob["model"], dict) or not isinstance(blob["features"], torch.Tensor) \
-            or blob["features"].ndim != 3:
+            or blob["features"].ndim not in (3, 4):
         raise DataError(f"{path}: not a fite avatar checkpoint ('model' must map names to tensors and "
-                        "'features' be an (S, C, N) tensor)")
+                        "'features' be an (S, C, N) or (S, C, H, W) tensor)")
     return blob
 
 

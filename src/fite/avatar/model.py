@@ -53,6 +53,23 @@ class SubjectData:
     body: SkinnedBody
     novelty: NoveltyReference | None = None
 
+    def inputs(self, pose: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """(B, J, 3) poses → posmaps (B, K, 3, H, W), projections (B, K, N, 2), template points (B, N, 3)
+        and local transforms (B, N, 4, 4), float32."""
+        B = pose.shape[0]
+        return (self.posmap.posmaps(pose.float()), self.grid[None].expand(B, -1, -1, -1),
+                self.points[None].expand(B, -1, -1), local_transforms(self, pose))
+
+    def base(self, pose: Tensor) -> tuple[Tensor, Tensor]:
+        """The published "base" output: template points LBS-posed, no corrector, no residual (§4.5).
+
+        Returns points (B, N, 3) and unit normals normalize(R · normals_downsampled) (B, N, 3).
+        """
+        M = local_transforms(self, pose)
+        R = M[..., :3, :3]
+        x = (R @ self.points[..., None])[..., 0] + M[..., :3, 3]
+        return x, F.normalize((R @ self.normals[..., None])[..., 0], dim=-1)
+
 
 def build_subject_data(name: str, body: SkinnedBody, verts_mesh: Tensor, faces_mesh: Tensor,
                        weights_mesh: Tensor, points: Tensor, normals: Tensor, weights: Tensor, *,
@@ -97,16 +114,18 @@ def local_transforms(sd: SubjectData, pose: Tensor) -> Tensor:
 
 
 class GeomFeatures(nn.Module):
-    """Auto-decoded geometric features, (S, C, N), one slice per subject (method §4.3)."""
+    """Auto-decoded geometric features, (S, C, *shape), one slice per subject (method §4.3): per point,
+    (S, C, N), for FITE; a feature map, (S, C, H, W), for POP."""
 
-    def __init__(self, num_subjects: int, channels: int, num_points: int, *, std: float = 0.01,
+    def __init__(self, num_subjects: int, channels: int, shape: int | Sequence[int], *, std: float = 0.01,
                  generator: torch.Generator | None = None) -> None:
         super().__init__()
-        init = torch.randn(num_subjects, channels, num_points, generator=generator) * std
+        dims = (shape,) if isinstance(shape, int) else tuple(shape)
+        init = torch.randn(num_subjects, channels, *dims, generator=generator) * std
         self.g = nn.Parameter(init)
 
     def forward(self, subject_ids: Tensor) -> Tensor:
-        """(B,) int64 → (B, C, N) features."""
+        """(B,) int64 → (B, C, *shape) features."""
         return self.g[subject_ids]
 
 
@@ -205,38 +224,24 @@ class AvatarModel(nn.Module):
 
 def prepare_inputs(subjects: Sequence[SubjectData], subject_ids: Sequence[int], poses: Tensor
                    ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-    """Posmaps, projections, points and local transforms of a mixed-subject batch.
+    """Network inputs of a mixed-subject batch: each item's ``subjects[id].inputs(pose)``, stacked.
 
     Args:
-        subjects: all subjects' data (same N and K).
+        subjects: all subjects' data (same N and K); FITE's SubjectData or POP's PopSubjectData.
         subject_ids: (B,) the subject of each item.
         poses: (B, J, 3) float poses (each item's own body's joints).
 
     Returns:
         posmaps (B, K, 3, H, W), grid (B, K, N, 2), p (B, N, 3), M (B, N, 4, 4), float32.
     """
-    posmaps, grids, ps, Ms = [], [], [], []
+    items = []
     with torch.no_grad():
         for s, pose in zip(subject_ids, poses, strict=True):
-            sd = subjects[int(s)]
-            posmaps.append(sd.posmap.posmaps(pose[None].float())[0])
-            grids.append(sd.grid)
-            ps.append(sd.points)
-            Ms.append(local_transforms(sd, pose[None])[0])
-    return torch.stack(posmaps), torch.stack(grids), torch.stack(ps), torch.stack(Ms)
+            items.append([t[0] for t in subjects[int(s)].inputs(pose[None])])
+    return tuple(torch.stack(ts) for ts in zip(*items, strict=True))  # type: ignore[return-value]
 
 
 def base_output(sd: SubjectData, pose: Tensor) -> tuple[Tensor, Tensor]:
-    """The published "base" output: template points LBS-posed, no corrector, no residual (§4.5).
-
-    Args:
-        sd: the subject.
-        pose: (B, J, 3) poses.
-
-    Returns:
-        points (B, N, 3) and unit normals normalize(R · normals_downsampled) (B, N, 3).
-    """
-    M = local_transforms(sd, pose)
-    R = M[..., :3, :3]
-    x = (R @ sd.points[..., None])[..., 0] + M[..., :3, 3]
-    return x, F.normalize((R @ sd.normals[..., None])[..., 0], dim=-1)
+    """The subject's "base" output at (B, J, 3) poses: points (B, N, 3) and unit normals (B, N, 3)
+    (FITE: the LBS-posed template; POP: the LBS-posed body at its query pixels)."""
+    return sd.base(pose)

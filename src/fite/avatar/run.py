@@ -27,6 +27,7 @@ from fite.avatar import config as C
 from fite.avatar import io
 from fite.avatar.animate import evaluate_frames, render_pair
 from fite.avatar.fit import fit_features, transfer_features
+from fite.avatar.methods import make_model, uses_template
 from fite.avatar.model import AvatarModel, SubjectData
 from fite.avatar.train import load_frames, save_loss_curves, to_train_frame, train_avatar
 from fite.data import NEEDS, Subject, read_frame
@@ -99,6 +100,10 @@ def subject_datas(paths: list[str], cfg: C.AvatarConfig, stand_in: bool, seed: i
     names = [s.name for s in subjects]
     if len(set(names)) != len(names):
         raise DataError(f"--subjects: subject names must be unique; got {names}")
+    if not uses_template(cfg):
+        from fite.avatar.pop import build_pop_subject
+
+        return subjects, [build_pop_subject(s.name, s.body, cfg) for s in subjects]
     datas = [io.subject_data(s.name, s.body, io.load_subject_template(s, cfg, stand_in=stand_in, seed=seed),
                              cfg, where=str(s.template_path)) for s in subjects]
     return subjects, datas
@@ -155,6 +160,26 @@ def run_facts(subjects: list[str], *, preset: str, stand_in: bool, seed: int) ->
             "stand_in": bool(stand_in), "seed": int(seed)}
 
 
+def _inputs_line(cfg: C.AvatarConfig, datas: list) -> str:
+    """What the method feeds its networks, for the start line of ``fite train``."""
+    if uses_template(cfg):
+        return f"method fite: {cfg.posmap_size}² posmaps, {cfg.num_points} points"
+    uv = datas[0].uv
+    return (f"method pop: {uv.input_size}² UV posmaps, {uv.num_points} points (valid pixels of the "
+            f"{uv.query_size}² query grid, UV layout {uv.layout.source})")
+
+
+def _save_uv_picture(run: RunFolder, sd) -> None:
+    """``report/uv_layout.png``: the body's UV query grid coloured by rest position."""
+    from fite.posmap.uv import uv_picture
+    from fite.viz import contact_sheet, save_png
+
+    uv = sd.uv
+    save_png(run.report / "uv_layout.png", contact_sheet(
+        [uv_picture(uv, size=max(256, uv.query_size))], ncols=1,
+        labels=[f"{uv.layout.source}: {uv.num_points} valid pixels of {uv.query_size}²"]))
+
+
 def train_run(run: RunFolder, cfg: C.AvatarConfig, facts: dict, *, resume: bool = False, fresh: bool = False,
               evaluate: int = 0, progress: bool = True, echo=print) -> dict:
     """Train (or, with ``resume``, continue) the avatar of ``run`` on ``facts["subjects"]``; writes the
@@ -164,7 +189,9 @@ def train_run(run: RunFolder, cfg: C.AvatarConfig, facts: dict, *, resume: bool 
         subjects, datas = subject_datas(facts["subjects"], cfg, facts["stand_in"], facts["seed"])
         frames = [f for i, s in enumerate(subjects) for f in load_frames(s, i, cfg, seed=facts["seed"])]
         echo(f"fite train: {len(subjects)} subject(s), {len(frames)} frames, preset {facts['preset']}, "
-             f"{cfg.posmap_size}² posmaps, {cfg.num_points} points; run {run.root}")
+             f"{_inputs_line(cfg, datas)}; run {run.root}")
+        if not uses_template(cfg):
+            _save_uv_picture(run, datas[0])
         t0 = time.perf_counter()
         state = train_avatar(datas, frames, cfg, run_dir=run.root, seed=facts["seed"], resume=resume,
                              progress=progress, preview=_preview(run, datas))
@@ -210,7 +237,7 @@ def load_run(run_dir: str | Path, *, overrides: list[str] | None = None,
     if ckpt is None:
         raise DataError(f"{run.checkpoints}: no checkpoint; train the run first")
     blob = io.load_checkpoint(ckpt)
-    model = AvatarModel(cfg)
+    model = make_model(cfg)
     io.load_model(model, blob, ckpt)
     model.eval()
     subjects, datas = subject_datas(extra["subjects"], cfg, extra["stand_in"], extra["seed"])
@@ -269,7 +296,12 @@ def fit_outfit(run: RunFolder, subject_path: Path, scan_path: Path, loaded, *, i
     scan = to_train_frame(read_frame(scan_path, needs=NEEDS["avatar"], num_joints=subj.num_joints), 0, cfg,
                           np.random.default_rng(0))
     mode = init or cfg.fit_init
-    g0 = transfer_features(sd.points, datas, feats, mode=mode)
+    if uses_template(cfg):
+        g0 = transfer_features(sd.points, datas, feats, mode=mode)
+    else:
+        from fite.avatar.pop import initial_feature_map
+
+        g0 = initial_feature_map(feats, mode)
     t0 = time.perf_counter()
     res = fit_features(model, sd, scan, g0, cfg, iterations=iterations, progress=progress)
     out = run.fit_dir(subj.name)

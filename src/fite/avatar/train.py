@@ -26,7 +26,8 @@ from fite._util.plots import loss_figure
 from fite.avatar import io
 from fite.avatar.config import AvatarConfig
 from fite.avatar.losses import avatar_losses
-from fite.avatar.model import AvatarModel, GeomFeatures, SubjectData, prepare_inputs
+from fite.avatar.methods import feature_shape, make_model
+from fite.avatar.model import GeomFeatures, SubjectData, prepare_inputs
 from fite.data import NEEDS, ScanFrame, Subject, read_frame
 from fite.errors import DataError
 
@@ -87,7 +88,7 @@ def load_frames(subject: Subject, subject_id: int, cfg: AvatarConfig, *, split: 
 class TrainState:
     """Mutable training state; a checkpoint restores all of it."""
 
-    model: AvatarModel
+    model: torch.nn.Module
     features: GeomFeatures
     optimiser: torch.optim.Optimizer
     step: int = 0
@@ -98,9 +99,9 @@ class TrainState:
 def new_state(cfg: AvatarConfig, num_subjects: int, *, seed: int = 0) -> TrainState:
     """Fresh networks, N(0, σ²) features and Adam with the two published learning rates."""
     torch.manual_seed(seed)
-    model = AvatarModel(cfg)
+    model = make_model(cfg)
     gen = torch.Generator().manual_seed(seed + 1)
-    feats = GeomFeatures(num_subjects, cfg.c_geom, cfg.num_points, std=cfg.feature_init_std,
+    feats = GeomFeatures(num_subjects, cfg.c_geom, feature_shape(cfg), std=cfg.feature_init_std,
                          generator=gen)
     opt = torch.optim.Adam([{"params": model.parameters(), "lr": cfg.lr},
                             {"params": feats.parameters(), "lr": cfg.lr_geomfeat}])

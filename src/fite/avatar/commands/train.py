@@ -12,6 +12,9 @@ from fite._util import stage_args
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("run", type=Path, help="run folder (runs/<name>)")
     p.add_argument("--subjects", nargs="+", help="subject folders (data/a data/b ...)")
+    p.add_argument("--method", choices=("fite", "pop"),
+                   help="fite (default), or the POP baseline on the body's UV posmaps (needs no template; "
+                        "its published constants replace FITE's where they differ: docs/baselines.md)")
     stage_args.add_config_arguments(p, "avatar")
     stage_args.add_run_arguments(p, fresh="delete what an earlier training wrote in the run folder first",
                       resume="continue from the latest checkpoint with the run's own settings "
@@ -41,9 +44,12 @@ def run(args: argparse.Namespace) -> int:
             raise ConfigError(f"{run_folder.config_path}: the run was trained on {facts['subjects']}; "
                               "--resume needs the same --subjects (or none)")
         cfg = C.apply_sets(cfg, sets)
+        if args.method and args.method != cfg.method:
+            raise ConfigError(f"{run_folder.config_path}: the run was trained with method {cfg.method}; "
+                              f"--resume cannot switch it to {args.method} (--fresh starts over)")
         if args.preset or args.config:  # asked for settings: they must be the run's (the demo's re-runs)
-            asked = stage_args.resolve_config(argparse.Namespace(**{**vars(args), "set": sets}), "avatar", C.PRESETS,
-                                   command="train").cfg
+            asked = stage_args.resolve_config(argparse.Namespace(**{**vars(args), "set": sets}), "avatar",
+                                              C.method_presets(args.method or cfg.method), command="train").cfg
             changed = [f.name for f in dataclasses.fields(cfg) if getattr(cfg, f.name) != getattr(asked, f.name)]
             if changed:
                 raise ConfigError(f"{run_folder.config_path}: the run was trained with other settings "
@@ -52,7 +58,8 @@ def run(args: argparse.Namespace) -> int:
         source = f"{run_folder.config_path}" + (f" + {len(sets)} --set" if sets else "")
     else:
         args.set = sets
-        resolved = stage_args.resolve_config(args, "avatar", C.PRESETS, command="train")
+        resolved = stage_args.resolve_config(args, "avatar", C.method_presets(args.method or "fite"),
+                                             command="train")
         if args.print_config:
             stage_args.print_config(resolved, "avatar")
             return 0
