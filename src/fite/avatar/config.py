@@ -45,6 +45,8 @@ class AvatarConfig:
     """POP: input UV posmap and geometric feature map size, pixels (published 128)."""
     uv_query_size: int = 256
     """POP: query UV grid size; its valid pixels are the points (published 256)."""
+    uv_template: str = ""
+    """POP: a UV template OBJ on the body's faces (e.g. SMPL's); "" = Anny's own layout, else xatlas's."""
     leg_angle_deg: float = 15.0
     """Canonical (Da-pose) hip spread, degrees (method §1.2); templates must match."""
     # ---------------------------------------------------------------- networks (§4.4)

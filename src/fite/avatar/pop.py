@@ -71,10 +71,10 @@ class PopSubjectData:
         return self.uv.query_points(v), self.uv.query_normals(v)
 
 
-def build_pop_subject(name: str, body: SkinnedBody, cfg: AvatarConfig, *,
-                      uv_template: str | None = None) -> PopSubjectData:
-    """Rasterise the body's UV layout at ``cfg.uv_size`` and ``cfg.uv_query_size``."""
-    uvp = UVPosmap.build(body, uv_layout_for(body, uv_template), input_size=cfg.uv_size,
+def build_pop_subject(name: str, body: SkinnedBody, cfg: AvatarConfig) -> PopSubjectData:
+    """Rasterise the body's UV layout (``cfg.uv_template`` or the body's own) at ``cfg.uv_size`` and
+    ``cfg.uv_query_size``."""
+    uvp = UVPosmap.build(body, uv_layout_for(body, cfg.uv_template or None), input_size=cfg.uv_size,
                          query_size=cfg.uv_query_size)
     rest = uvp.query_points(body.vertices.float()[None])[0]
     return PopSubjectData(name, uvp, rest, body)
