@@ -143,23 +143,41 @@ def spaced_frames(frames: Sequence[TrainFrame], max_frames: int | None) -> list[
 
 
 def frame_jobs(model: AvatarModel, g: Tensor, sd: SubjectData, frames: Sequence[TrainFrame], *,
-               minimal_body: bool = False) -> list[dict]:
-    """The arrays :func:`measure_frame` needs per frame: ground-truth, avatar and base points with
-    normals (world frame), and the LBS-posed naked body when ``minimal_body``. The networks run here,
-    so the measuring can go to worker processes that need no model."""
+               minimal_body: bool = False, key: str = "",
+               others: dict[str, tuple[AvatarModel, Tensor, SubjectData]] | None = None,
+               base: str | None = None) -> list[dict]:
+    """The arrays :func:`measure_frame` needs per frame: ground truth, the points with normals (world
+    frame) of every avatar measured (``job["methods"]``, by key), one base output, and the LBS-posed
+    naked body when ``minimal_body``. The networks run here, so the measuring can go to worker
+    processes that need no model.
+
+    Args:
+        model, g, sd: the avatar measured under ``key`` ("" gives today's ``chamfer``/``cos``).
+        frames: the frames; every avatar is posed by the same poses.
+        others: further avatars by key (other runs of the same subject), measured on the same frames
+            against the same ground-truth mesh.
+        base: key of the avatar whose base output is measured (default ``key``).
+    """
     frames = list(frames)
     if not frames:
         return []
+    avatars = {key: (model, g, sd), **(others or {})}
+    if {"base", "minimal"} & set(avatars):
+        from fite.errors import ConfigError
+
+        raise ConfigError(f"avatar keys {sorted(avatars)}: 'base' and 'minimal' name the reference rows")
     poses = torch.stack([f.pose for f in frames])
     transl = torch.stack([f.transl for f in frames])
-    pred = predict(model, g, sd, poses, transl)
-    base = predict(model, g, sd, poses, transl, base=True)
+    preds = {k: predict(m, gk, sdk, poses, transl) for k, (m, gk, sdk) in avatars.items()}
+    based = avatars[key if base is None else base]
+    base_pred = predict(*based, poses, transl, base=True)
     faces = sd.body.faces.cpu().numpy()
     jobs = []
     for t, fr in enumerate(frames):
         job = {"subject": sd.name, "frame": fr.name,
                "gt": ((fr.points + fr.transl).numpy(), fr.normals.numpy()),
-               "pred": (pred.x[t].numpy(), pred.n[t].numpy()), "base": (base.x[t].numpy(), base.n[t].numpy())}
+               "methods": {k: (p.x[t].numpy(), p.n[t].numpy()) for k, p in preds.items()},
+               "base": (base_pred.x[t].numpy(), base_pred.n[t].numpy())}
         if minimal_body:
             with torch.no_grad():
                 v = (sd.body.posed_vertices(fr.pose.double()) + fr.transl.double()).cpu().numpy()
@@ -169,26 +187,30 @@ def frame_jobs(model: AvatarModel, g: Tensor, sd: SubjectData, frames: Sequence[
 
 
 def measure_frame(job: dict, *, num_samples: int = 200_000, seed: int = 0, poisson=None) -> dict | None:
-    """Paper-protocol metrics of one :func:`frame_jobs` entry: Poisson meshes of the ground truth (once,
-    shared), the avatar and the base, then Chamfer and S_cos of each (and of the naked body's mesh).
-    None when a mesh fails (logged): e.g. an untrained avatar whose Poisson mesh is not watertight."""
+    """Paper-protocol metrics of one :func:`frame_jobs` entry: the ground truth's Poisson mesh is built
+    once and shared by every avatar, the base and the naked body's mesh; each avatar and the base are
+    Poisson-meshed, then Chamfer and S_cos of each (``chamfer_<key>``, ``cos_<key>``; the base's and
+    the body's end in ``_base`` and ``_minimal``). None when a mesh fails (logged), for every method
+    alike, so all rows of a table measure the same frames: e.g. an untrained avatar whose Poisson mesh
+    is not watertight."""
     from fite.eval import paper_metrics
     from fite.geometry.poisson import PoissonSettings, closed_poisson_mesh
 
     poisson = poisson or PoissonSettings()
     kw = {"num_samples": num_samples, "rng": seed}
+    measured = {**job["methods"], "base": job["base"]}
     try:
         gt = closed_poisson_mesh(*job["gt"], poisson)
-        m = paper_metrics(*gt, *closed_poisson_mesh(*job["pred"], poisson), **kw)
-        mb = paper_metrics(*gt, *closed_poisson_mesh(*job["base"], poisson), **kw)
-        mm = paper_metrics(*gt, *job["minimal"], **kw) if "minimal" in job else None
+        metrics = {k: paper_metrics(*gt, *closed_poisson_mesh(*xn, poisson), **kw) for k, xn in measured.items()}
+        if "minimal" in job:
+            metrics["minimal"] = paper_metrics(*gt, *job["minimal"], **kw)
     except MeshError as e:
         log.warning("%s: frame %s not evaluated (%s)", job["subject"], job["frame"], e)
         return None
-    out = {"frame": job["frame"], "chamfer": m.chamfer, "chamfer_base": mb.chamfer, "cos": m.cos_sim,
-           "cos_base": mb.cos_sim}
-    if mm is not None:
-        out.update(chamfer_minimal=mm.chamfer, cos_minimal=mm.cos_sim)
+    out: dict = {"frame": job["frame"]}
+    for k, m in metrics.items():
+        sfx = f"_{k}" if k else ""
+        out.update({f"chamfer{sfx}": m.chamfer, f"cos{sfx}": m.cos_sim})
     return out
 
 
@@ -244,11 +266,15 @@ def evaluate_frames(model: AvatarModel, g: Tensor, sd: SubjectData, frames: list
     return collect_metrics(measured, minimal_body=minimal_body)
 
 
-def collect_metrics(measured: Sequence[dict | None], *, minimal_body: bool = False) -> dict:
-    """Per-frame lists and means of :func:`measure_frame` results (failed frames, None, left out)."""
-    keys = ["chamfer", "chamfer_base", "cos", "cos_base"] + (["chamfer_minimal", "cos_minimal"] if minimal_body else [])
-    res: dict[str, list] = {"frames": [r["frame"] for r in measured if r is not None],
-                            **{k: [r[k] for r in measured if r is not None] for k in keys}}
+def collect_metrics(measured: Sequence[dict | None], *, minimal_body: bool = False,
+                    methods: Sequence[str] = ("",)) -> dict:
+    """Per-frame lists and means of :func:`measure_frame` results (failed frames, None, left out), of
+    the avatars ``methods`` (keys of :func:`frame_jobs`), the base and, with ``minimal_body``, the body."""
+    sfx = [f"_{k}" if k else "" for k in (*methods, "base")]
+    keys = [f"{metric}{x}" for metric in ("chamfer", "cos") for x in sfx]
+    keys += ["chamfer_minimal", "cos_minimal"] if minimal_body else []
+    ok = [r for r in measured if r is not None]
+    res: dict[str, list] = {"frames": [r["frame"] for r in ok], **{k: [r[k] for r in ok] for k in keys}}
     for k in keys:
         res[f"mean_{k}"] = float(np.mean(res[k])) if res[k] else float("nan")
     return res
