@@ -1,10 +1,13 @@
-"""``fite evaluate`` end to end on a tiny run, skipped frames, a missing split, and the error colours."""
+"""``fite evaluate`` end to end on a tiny run, skipped frames, a missing split, the error colours, and
+several runs in one table."""
 
 from __future__ import annotations
 
 import argparse
 import csv
 import json
+import shutil
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -12,7 +15,7 @@ import pytest
 from fite import testing
 from fite.avatar.commands import evaluate as evaluate_command
 from fite.avatar.commands import train as train_command
-from fite.avatar.evaluate import ERROR_VMAX_M, distance_colors, spaced_frames
+from fite.avatar.evaluate import ERROR_VMAX_M, comparisons, distance_colors, run_rows, spaced_frames
 from fite.cli import _common_parser, build_parser
 from fite.data import ScanFrame, read_frame, write_frame
 from fite.errors import DataError
@@ -27,13 +30,16 @@ def _run(mod, argv):
     return mod.run(p.parse_args(argv))
 
 
+def _train_tiny(run, subjects, *more):
+    """A one-epoch tiny run on stand-in templates of ``subjects`` (``more``: extra flags, e.g. a seed)."""
+    assert _run(train_command, [str(run), "--subjects", *map(str, subjects), "--config", testing.config_file("avatar"),
+                                "--stand-in", "--no-progress", "--epochs", "1", *more]) == 0
+    return run
+
+
 @pytest.fixture
 def tiny_run(tmp_path, tiny_subjects):
-    run = tmp_path / "runs" / "r"
-    a, b = (str(p) for p in tiny_subjects)
-    assert _run(train_command, [str(run), "--subjects", a, b, "--config", testing.config_file("avatar"), "--stand-in",
-                                "--no-progress", "--epochs", "1"]) == 0
-    return run
+    return _train_tiny(tmp_path / "runs" / "r", tiny_subjects)
 
 
 def _pushed_avatar(monkeypatch, push: float = 0.01) -> None:
@@ -175,3 +181,96 @@ def test_distance_colors_match_brute_force():
 def test_spaced_frames():
     assert spaced_frames(list(range(10)), 3) == [0, 4, 9]  # as evaluate_frames picks them
     assert spaced_frames(list(range(3)), None) == [0, 1, 2] and spaced_frames([1, 2], 5) == [1, 2]
+
+
+def _csv_rows(path):
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def test_two_runs_in_one_table(tiny_run, tiny_subjects, monkeypatch, capsys):
+    """Two runs of the same subjects: one table with both rows and the ratio rows, and each run's numbers
+    those of evaluating it alone (the shared ground-truth mesh changes nothing)."""
+    from PIL import Image
+
+    _pushed_avatar(monkeypatch)  # a second seed gives other stand-in template points, so other numbers
+    other = _train_tiny(tiny_run.parent / "r2", tiny_subjects, "--seed", "1")
+    fast = ["--frames", "1", "--minimal-body", "--workers", "1", *FAST]
+    capsys.readouterr()
+    assert _run(evaluate_command, [str(tiny_run), str(other), *fast]) == 0
+    printed = capsys.readouterr().out
+    report = tiny_run / "report"
+    assert not (report / "metrics_test.csv").exists()  # a single-run report keeps its names
+    md = (report / "metrics_test_compare.md").read_text()
+    assert md in printed and str(report / "errors_test_compare.png") in printed
+    labels = [ln.split(" | ")[0].removeprefix("| ") for ln in md.splitlines() if ln.startswith("| ")][1:]
+    assert labels == ["minimal body (naked, LBS-posed)", "base (LBS-posed template of runs/r)", "fite (runs/r)",
+                      "fite (runs/r2)", "fite (runs/r) / base (d_cham ratio; S_cos difference)",
+                      "fite (runs/r2) / base (d_cham ratio; S_cos difference)",
+                      "fite (runs/r2) / fite (runs/r) (d_cham ratio; S_cos difference)"]
+    for line in ("fite (runs/r) / base Chamfer on test: a ", "fite (runs/r2) / fite (runs/r) Chamfer on test: a "):
+        assert line in printed
+
+    rows = _csv_rows(report / "metrics_test_compare.csv")
+    assert list(rows[0]) == ["subject", "frame", "fite_r_chamfer_x1e5", "fite_r_cos_sim", "fite_r2_chamfer_x1e5",
+                             "fite_r2_cos_sim", "base_chamfer_x1e5", "base_cos_sim", "minimal_chamfer_x1e5",
+                             "minimal_cos_sim"]
+    alone = {}
+    for run in (tiny_run, other):
+        assert _run(evaluate_command, [str(run), "--out", str(run / "alone"), *fast]) == 0
+        alone[run.name] = _csv_rows(run / "alone" / "metrics_test.csv")
+    assert [(r["subject"], r["frame"]) for r in rows] == [(r["subject"], r["frame"]) for r in alone["r"]]
+    assert len(rows) == 2
+    for both, r1, r2 in zip(rows, alone["r"], alone["r2"], strict=True):
+        for c in ("chamfer_x1e5", "cos_sim"):
+            assert (both[f"fite_r_{c}"], both[f"fite_r2_{c}"]) == (r1[c], r2[c])
+            assert (both[f"base_{c}"], both[f"minimal_{c}"]) == (r1[f"base_{c}"], r1[f"minimal_{c}"])
+        assert both["fite_r_chamfer_x1e5"] != both["fite_r2_chamfer_x1e5"]
+
+    blob = json.loads((report / "metrics_test_compare.json").read_text())
+    assert blob["settings"]["runs"] == [str(tiny_run.resolve()), str(other.resolve())]
+    for name, info in blob["subjects"].items():
+        mine = [r for r in rows if r["subject"] == name]
+        np.testing.assert_allclose(info["mean_fite_r2_chamfer_x1e5"],
+                                   np.mean([float(r["fite_r2_chamfer_x1e5"]) for r in mine]), rtol=1e-8)
+    img = np.asarray(Image.open(report / "errors_test_compare.png").convert("RGB"))
+    assert img.shape[1] == PAD + 4 * (256 + PAD)  # each run, the base, the scan
+
+
+def test_runs_with_other_subjects_are_refused(tiny_run, capsys):
+    import yaml
+
+    from fite.cli import main
+
+    swapped = tiny_run.parent / "swapped"
+    shutil.copytree(tiny_run, swapped)
+    cfg = yaml.safe_load((swapped / "config.yaml").read_text())
+    cfg["subjects"] = cfg["subjects"][::-1]
+    (swapped / "config.yaml").write_text(yaml.safe_dump(cfg, sort_keys=False))
+    capsys.readouterr()
+    assert main(["evaluate", str(tiny_run), str(swapped), "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(tiny_run) in err[0] and str(swapped) in err[0] and "a, b" in err[0]
+    assert "b, a" in err[0]
+    assert not (tiny_run / "report" / "metrics_test_compare.md").exists()
+    assert main(["evaluate", str(tiny_run), str(tiny_run), "--no-progress"]) == 2
+    assert "given twice" in capsys.readouterr().err
+    assert main(["evaluate", str(tiny_run), str(swapped), "--print-config"]) == 0
+    docs = list(yaml.safe_load_all(capsys.readouterr().out))
+    assert [d["subjects"] for d in docs] == [cfg["subjects"][::-1], cfg["subjects"]]
+
+
+def test_run_rows_name_each_run_once(tmp_path):
+    from fite.avatar.evaluate import SINGLE_ROWS, _base_run
+
+    rows = run_rows([tmp_path / "runs" / "pop", tmp_path / "runs" / "demo"], ["pop", "fite"])
+    assert [(r.label, r.short, r.prefix) for r in rows] == [("pop (runs/pop)", "pop", "pop_"),
+                                                             ("fite (runs/demo)", "fite", "fite_")]
+    assert [r.field for r in rows] == ["", "fite"]  # the first run fills SubjectMetrics.chamfer/cos
+    base = SINGLE_ROWS["base"]
+    assert [(n.short, d.short) for n, d in comparisons([base, *rows])] == [("pop", "base"), ("fite", "base"),
+                                                                           ("fite", "pop")]
+    same = run_rows([tmp_path / "x" / "r", tmp_path / "y" / "r"], ["fite", "fite"])
+    assert [r.prefix for r in same] == ["fite_r_1_", "fite_r_2_"] and same[1].short == "fite (y/r)"
+    runs = [SimpleNamespace(cfg=SimpleNamespace(method=m)) for m in ("pop", "fite", "fite")]
+    assert _base_run(runs) is runs[1] and _base_run(runs[:1]) is runs[0]

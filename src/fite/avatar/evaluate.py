@@ -12,6 +12,16 @@ Frames whose Poisson mesh fails (MeshError) are skipped with a warning and count
 With ``minimal_body`` a third row measures the naked body (the subject's body mesh posed by LBS),
 against the same ground-truth Poisson mesh; the body is already a mesh, so it is not re-meshed.
 
+:func:`evaluate_runs` measures several runs of the same subjects in one table: the frames are picked
+once (from the first run's subject folders), each frame's ground-truth Poisson mesh, base output
+(from the first run whose ``method`` is not "pop") and naked body are built once and shared, and every
+run's avatar is a row of its own, labelled by its method and run folder (``fite (runs/demo)``). A POP
+run's base is the posed body sampled at its points, so a fite run's template is preferred as the base.
+Ratio rows give each run against the base and each later run against the first; a frame whose mesh
+fails for any row is left out of every row, so all rows measure the same frames. The CSV and JSON
+columns are ``<key>_chamfer_x1e5``/``<key>_cos_sim`` per run (the key is its method, e.g. ``pop``, or
+method and folder where methods repeat), then ``base_*`` and ``minimal_*``.
+
 Files written to ``runs/<name>/report/`` (or ``out_dir``)::
 
     metrics_<split>.csv   one row per (subject, frame)
@@ -19,6 +29,9 @@ Files written to ``runs/<name>/report/`` (or ``out_dir``)::
     metrics_<split>.json  per-subject means and per-frame values (read by ``fite demo``)
     errors_<split>.png    Fig. 4-like renders: avatar and base coloured by the distance of each point to
                           the nearest scan point (0 → ``ERROR_VMAX_M``), beside the scan
+
+With several runs the files go to the first run's report folder (or ``out_dir``) as
+``metrics_<split>_compare.*`` and ``errors_<split>_compare.png``, so a single-run report stays as it is.
 """
 
 from __future__ import annotations
@@ -27,15 +40,18 @@ import csv
 import dataclasses
 import json
 import logging
-from collections.abc import Sequence
+import re
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
 
 from fite._util.io import atomic_write
 from fite.avatar.animate import collect_metrics, frame_jobs, measure_frames, predict, spaced_frames
+from fite.avatar.config import AvatarConfig
 from fite.avatar.model import AvatarModel, SubjectData
 from fite.avatar.train import TrainFrame, load_frames
 from fite.data import Subject
@@ -46,8 +62,9 @@ from fite.geometry.knn import KDTree
 log = logging.getLogger(__name__)
 
 __all__ = [
-    "ERROR_VMAX_M", "ERROR_CMAP", "METHOD_LABELS", "SubjectMetrics", "EvaluationResult",
-    "evaluate_run", "distance_colors", "colorbar_strip", "metrics_table", "spaced_frames",
+    "ERROR_VMAX_M", "ERROR_CMAP", "METHOD_LABELS", "TableRow", "SubjectMetrics", "EvaluationResult",
+    "evaluate_run", "evaluate_runs", "distance_colors", "colorbar_strip", "metrics_table", "comparisons",
+    "run_rows", "SINGLE_ROWS", "spaced_frames",
 ]
 
 ERROR_VMAX_M = 0.02
@@ -59,12 +76,42 @@ ERROR_AMBIENT = 0.6
 METHOD_LABELS = {"minimal": "minimal body (naked, LBS-posed)", "base": "base (LBS-posed template)",
                  "fite": "fite (avatar)"}
 """Row labels of the markdown table, in table order ("minimal" only with ``minimal_body``)."""
-_KEYS = {"fite": ("chamfer", "cos"), "base": ("chamfer_base", "cos_base"),
-         "minimal": ("chamfer_minimal", "cos_minimal")}
-_PREFIX = {"fite": "", "base": "base_", "minimal": "minimal_"}  # of the CSV / JSON column names
 MAX_POISSON_DEPTH = 16
 """PoissonSettings' largest octree depth."""
 _FLOAT_FMT = ".10g"
+POP = "pop"
+"""``method`` of a POP-baseline run: its base output is the posed body, so another run's base is preferred."""
+
+
+@dataclass(frozen=True)
+class TableRow:
+    """One method row of the table, and where its values live.
+
+    Attributes:
+        label: the row's label, e.g. "fite (avatar)" or "fite (runs/demo)".
+        short: its name in ratio rows, the printed summary and the frame lists, e.g. "avatar", "pop".
+        field: suffix of its SubjectMetrics keys ("" → chamfer/cos, "base" → chamfer_base/cos_base).
+        prefix: of its CSV and JSON columns ("" → chamfer_x1e5, "pop_" → pop_chamfer_x1e5).
+        run: whether the row is a trained run's avatar (not the base or the naked body).
+    """
+
+    label: str
+    short: str
+    field: str
+    prefix: str
+    run: bool = False
+
+    @property
+    def keys(self) -> tuple[str, str]:
+        """The SubjectMetrics keys (Chamfer, S_cos) of the row."""
+        sfx = f"_{self.field}" if self.field else ""
+        return f"chamfer{sfx}", f"cos{sfx}"
+
+
+SINGLE_ROWS = {"minimal": TableRow(METHOD_LABELS["minimal"], "minimal body", "minimal", "minimal_"),
+               "base": TableRow(METHOD_LABELS["base"], "base", "base", "base_"),
+               "fite": TableRow(METHOD_LABELS["fite"], "avatar", "", "", run=True)}
+"""The rows of a single-run evaluation, by METHOD_LABELS key."""
 
 
 @dataclass(frozen=True)
@@ -75,13 +122,16 @@ class SubjectMetrics:
         name: subject name.
         folder: the split's folder of this subject.
         frames: names of the evaluated frames (those whose Poisson meshes succeeded), in order.
-        chamfer: (T,) float64 avatar Chamfer, unitless (×1e5 gives the paper's unit).
+        chamfer: (T,) float64 avatar Chamfer, unitless (×1e5 gives the paper's unit); of the first run
+            when several are compared.
         cos: (T,) float64 avatar normal consistency S_cos.
-        chamfer_base: (T,) float64 Chamfer of the LBS-posed template.
-        cos_base: (T,) float64 S_cos of the LBS-posed template.
+        chamfer_base: (T,) float64 Chamfer of the base output.
+        cos_base: (T,) float64 S_cos of the base output.
         skipped: frames selected but not evaluated (MeshError).
         chamfer_minimal: (T,) float64 Chamfer of the naked LBS-posed body, or None when not measured.
         cos_minimal: (T,) float64 its S_cos, or None.
+        more: (T,) float64 values of the further runs compared, by key (``chamfer_<field>``,
+            ``cos_<field>`` of their TableRow).
     """
 
     name: str
@@ -94,21 +144,26 @@ class SubjectMetrics:
     skipped: int
     chamfer_minimal: np.ndarray | None = None
     cos_minimal: np.ndarray | None = None
+    more: Mapping[str, np.ndarray] = dataclasses.field(default_factory=dict)
 
     @property
     def methods(self) -> tuple[str, ...]:
         """Measured methods, in table order ("minimal" first when present, then "base", "fite")."""
-        return tuple(m for m in METHOD_LABELS if getattr(self, _KEYS[m][0]) is not None)
+        return tuple(m for m in METHOD_LABELS if self.values(SINGLE_ROWS[m].keys[0]) is not None)
+
+    def values(self, key: str) -> np.ndarray | None:
+        """Per-frame values of ``key``: a field (e.g. "chamfer", "cos_base") or a compared run's."""
+        return self.more[key] if key in self.more else getattr(self, key)
 
     def mean(self, key: str) -> float:
-        """Mean of the field ``key`` (e.g. "chamfer", "cos_base"); NaN when empty or not measured."""
-        v = getattr(self, key)
+        """Mean of the values of ``key`` (e.g. "chamfer", "cos_base"); NaN when empty or not measured."""
+        v = self.values(key)
         return float(np.mean(v)) if v is not None and len(v) else float("nan")
 
 
 @dataclass(frozen=True)
 class EvaluationResult:
-    """What :func:`evaluate_run` measured and wrote.
+    """What :func:`evaluate_run` / :func:`evaluate_runs` measured and wrote.
 
     Attributes:
         split: the evaluated split.
@@ -116,6 +171,7 @@ class EvaluationResult:
         table: the markdown table (also in ``paths["md"]``).
         paths: written files by kind: "csv", "md", "json", "png".
         skipped: frames skipped over all subjects (MeshError).
+        rows: the table's method rows, in table order.
     """
 
     split: str
@@ -123,6 +179,16 @@ class EvaluationResult:
     table: str
     paths: dict[str, Path]
     skipped: int
+    rows: tuple[TableRow, ...] = ()
+
+    @property
+    def comparisons(self) -> list[tuple[TableRow, TableRow]]:
+        """(numerator, denominator) of the table's ratio rows (:func:`comparisons`)."""
+        return comparisons(self.rows)
+
+    def ratios(self, num: TableRow, den: TableRow) -> list[float]:
+        """Per subject, the mean Chamfer of row ``num`` over that of row ``den``."""
+        return [s.mean(num.keys[0]) / s.mean(den.keys[0]) for s in self.subjects]
 
 
 # ----------------------------------------------------------------------------------- colours
@@ -171,70 +237,98 @@ def _fmt(x: float, digits: int) -> str:
     return "n/a" if not np.isfinite(x) else f"{x:.{digits}f}"
 
 
-def metrics_table(subjects: Sequence[SubjectMetrics], *, split: str = "test") -> str:
-    """Markdown table in the paper's layout: method rows, per subject d_cham ×1e5 and S_cos, and a mean.
+def default_rows(subjects: Sequence[SubjectMetrics]) -> list[TableRow]:
+    """The rows of a single-run table: the methods every subject measured, in table order."""
+    return [SINGLE_ROWS[m] for m in METHOD_LABELS if all(m in s.methods for s in subjects)]
+
+
+def comparisons(rows: Sequence[TableRow]) -> list[tuple[TableRow, TableRow]]:
+    """(numerator, denominator) of the ratio rows: every run against the base, then every later run
+    against the first."""
+    runs = [r for r in rows if r.run]
+    bases = [r for r in rows if r.field == "base"]
+    return [(r, b) for r in runs for b in bases] + [(r, runs[0]) for r in runs[1:]]
+
+
+def _cells(subjects: Sequence[SubjectMetrics], row: TableRow) -> list[str]:
+    """Label, per-subject mean d_cham ×1e5 and S_cos, and their means over subjects."""
+    kc, ks = row.keys
+    cham = [s.mean(kc) * 1e5 for s in subjects]
+    cos = [s.mean(ks) for s in subjects]
+    cells = [row.label]
+    for c, k in zip(cham, cos, strict=True):
+        cells += [_fmt(c, 3), _fmt(k, 4)]
+    return cells + [_fmt(float(np.mean(cham)), 3), _fmt(float(np.mean(cos)), 4)]
+
+
+def _ratio_cells(subjects: Sequence[SubjectMetrics], num: TableRow, den: TableRow) -> list[str]:
+    """Per subject the d_cham ratio and S_cos difference of row ``num`` against row ``den``."""
+    (nc, ns), (dc, ds) = num.keys, den.keys
+    ratios = [s.mean(nc) / s.mean(dc) for s in subjects]
+    cells = [f"{num.short} / {den.short} (d_cham ratio; S_cos difference)"]
+    for s, q in zip(subjects, ratios, strict=True):
+        cells += [f"{_fmt(q, 2)}×", f"{s.mean(ns) - s.mean(ds):+.4f}"]
+    return cells + [f"{_fmt(float(np.mean(ratios)), 2)}×", ""]
+
+
+def metrics_table(subjects: Sequence[SubjectMetrics], *, split: str = "test",
+                  rows: Sequence[TableRow] | None = None) -> str:
+    """Markdown table in the paper's layout: method rows, per subject d_cham ×1e5 and S_cos, and a mean;
+    then the ratio rows (:func:`comparisons`) and the frames where a run is worse than the base.
 
     The mean column is the mean over subjects of the per-subject means (each subject counts once).
+    ``rows`` defaults to the single-run rows the subjects measured (:func:`default_rows`).
     """
+    rows = list(rows) if rows is not None else default_rows(subjects)
     head = ["method"]
     for s in subjects:
         head += [f"{s.name} d_cham ×1e5 ↓", f"{s.name} S_cos ↑"]
     head += ["mean d_cham ×1e5 ↓", "mean S_cos ↑"]
-    lines = ["| " + " | ".join(head) + " |", "|" + "|".join([":---"] + ["---:"] * (len(head) - 1)) + "|"]
-    methods = [m for m in METHOD_LABELS if all(m in s.methods for s in subjects)]
-    for method in methods:
-        kc, ks = _KEYS[method]
-        cham = [s.mean(kc) * 1e5 for s in subjects]
-        cos = [s.mean(ks) for s in subjects]
-        cells = [METHOD_LABELS[method]]
-        for c, k in zip(cham, cos, strict=True):
-            cells += [_fmt(c, 3), _fmt(k, 4)]
-        cells += [_fmt(float(np.mean(cham)), 3), _fmt(float(np.mean(cos)), 4)]
-        lines.append("| " + " | ".join(cells) + " |")
-    if "base" in methods and "fite" in methods:
-        ratios = [s.mean("chamfer") / s.mean("chamfer_base") for s in subjects]
-        cells = ["avatar / base (d_cham ratio; S_cos difference)"]
-        for s, q in zip(subjects, ratios, strict=True):
-            cells += [f"{_fmt(q, 2)}×", f"{s.mean('cos') - s.mean('cos_base'):+.4f}"]
-        cells += [f"{_fmt(float(np.mean(ratios)), 2)}×", ""]
-        lines.append("| " + " | ".join(cells) + " |")
+    table = [head, *(_cells(subjects, r) for r in rows),
+             *(_ratio_cells(subjects, n, d) for n, d in comparisons(rows))]
+    lines = ["| " + " | ".join(c) + " |" for c in table]
+    lines.insert(1, "|" + "|".join([":---"] + ["---:"] * (len(head) - 1)) + "|")
     counts = ", ".join(f"{s.name} {len(s.frames)}" + (f" (+{s.skipped} skipped)" if s.skipped else "")
                        for s in subjects)
     caption = (f"Paper protocol (method §5) on the {split} split: Poisson meshes, bbox-normalised Chamfer "
                f"d_cham ×10⁵ (lower is better) and normal consistency S_cos (higher is better); the mean "
                f"is over subjects. Frames: {counts}.")
-    return "\n".join(lines) + "\n\n" + caption + "\n" + worse_than_base(subjects)
+    worse = "".join(worse_than_base(subjects, n, d) for n, d in comparisons(rows) if d.field == "base")
+    return "\n".join(lines) + "\n\n" + caption + "\n" + worse
 
 
-def worse_than_base(subjects: Sequence[SubjectMetrics]) -> str:
-    """Markdown list of every frame whose avatar Chamfer exceeds its base's ("" when there is none)."""
-    items = [f"- {s.name} {name}: avatar {1e5 * a:.3f} vs base {1e5 * b:.3f} ({a / b:.2f}×)"
-             for s in subjects for name, a, b in zip(s.frames, s.chamfer, s.chamfer_base, strict=True)
-             if a > b]
+def worse_than_base(subjects: Sequence[SubjectMetrics], row: TableRow = SINGLE_ROWS["fite"],
+                    base: TableRow = SINGLE_ROWS["base"]) -> str:
+    """Markdown list of every frame whose Chamfer of ``row`` (the avatar) exceeds the base's ("" when
+    there is none)."""
+    kc, kb = row.keys[0], base.keys[0]
+    items = [f"- {s.name} {name}: {row.short} {1e5 * a:.3f} vs base {1e5 * b:.3f} ({a / b:.2f}×)"
+             for s in subjects
+             for name, a, b in zip(s.frames, s.values(kc), s.values(kb), strict=True) if a > b]
     if not items:
         return ""
     n = sum(len(s.frames) for s in subjects)
-    return f"\nFrames where the avatar is worse than its base ({len(items)} of {n}):\n\n" + "\n".join(items) + "\n"
+    who = "the avatar is worse than its base" if row == SINGLE_ROWS["fite"] else f"{row.short} is worse than the base"
+    return f"\nFrames where {who} ({len(items)} of {n}):\n\n" + "\n".join(items) + "\n"
 
 
-def _columns(methods: Sequence[str]) -> list[tuple[str, str, float]]:
-    """(column name, SubjectMetrics field, scale) of the measured methods, avatar first."""
+def _columns(rows: Sequence[TableRow]) -> list[tuple[str, str, float]]:
+    """(column name, SubjectMetrics key, scale) of the rows: the runs first, then base, naked body."""
     cols = []
-    for m in ("fite", "base", "minimal"):
-        if m in methods:
-            kc, ks = _KEYS[m]
-            cols += [(f"{_PREFIX[m]}chamfer_x1e5", kc, 1e5), (f"{_PREFIX[m]}cos_sim", ks, 1.0)]
+    for r in sorted(rows, key=lambda r: (not r.run, r.field == "minimal")):
+        kc, ks = r.keys
+        cols += [(f"{r.prefix}chamfer_x1e5", kc, 1e5), (f"{r.prefix}cos_sim", ks, 1.0)]
     return cols
 
 
-def _write_csv(path: Path, subjects: Sequence[SubjectMetrics]) -> None:
-    cols = _columns(subjects[0].methods)
+def _write_csv(path: Path, subjects: Sequence[SubjectMetrics], rows: Sequence[TableRow]) -> None:
+    cols = _columns(rows)
     with atomic_write(path, "w") as f:
         w = csv.writer(f, lineterminator="\n")
         w.writerow(["subject", "frame"] + [c for c, _, _ in cols])
         for s in subjects:
             for t, name in enumerate(s.frames):
-                w.writerow([s.name, name] + [format(float(getattr(s, k)[t] * k_scale), _FLOAT_FMT)
+                w.writerow([s.name, name] + [format(float(s.values(k)[t] * k_scale), _FLOAT_FMT)
                                              for _, k, k_scale in cols])
 
 
@@ -242,15 +336,16 @@ def _json_float(x: float) -> float | None:
     return float(x) if np.isfinite(x) else None
 
 
-def _write_json(path: Path, subjects: Sequence[SubjectMetrics], settings: dict) -> None:
+def _write_json(path: Path, subjects: Sequence[SubjectMetrics], settings: dict,
+                rows: Sequence[TableRow]) -> None:
     """Per subject: ``mean_<column>`` (None when no frame was evaluated) and the per-frame ``<column>``."""
     blob: dict = {"settings": settings, "subjects": {}}
+    cols = _columns(rows)
     for s in subjects:
-        cols = _columns(s.methods)
         entry = {"folder": s.folder, "num_frames": len(s.frames), "skipped": s.skipped}
         entry.update({f"mean_{c}": _json_float(s.mean(k) * scale) for c, k, scale in cols})
         entry["frames"] = list(s.frames)
-        entry.update({c: (getattr(s, k) * scale).tolist() for c, k, scale in cols})
+        entry.update({c: (s.values(k) * scale).tolist() for c, k, scale in cols})
         blob["subjects"][s.name] = entry
     with atomic_write(path, "w") as f:
         json.dump(blob, f, indent=2)
@@ -267,28 +362,34 @@ def _splat_radius(points: np.ndarray, pixels_per_metre: float, size: int) -> flo
     return float(np.clip(0.6 * spacing_px, lo, max(lo, size / 40)))
 
 
-def _error_row(model: AvatarModel, g: torch.Tensor, sd: SubjectData, fr: TrainFrame, views: list,
+Avatar = tuple[AvatarModel, torch.Tensor, SubjectData]
+"""(model, features (C, N), subject) of one run's avatar of one subject."""
+
+
+def _error_row(avatars: Sequence[tuple[str, Avatar]], base: Avatar, fr: TrainFrame, views: list,
                size: int, vmax: float, cmap: str) -> tuple[list[np.ndarray], list[str]]:
-    """Renders [avatar, base, scan] per view of one frame, one framing for the row."""
+    """Renders [each avatar, base, scan] per view of one frame, one framing for the row; ``avatars``
+    are (name in the labels, avatar)."""
     from fite.viz import frame_views, render_points
 
     pose, transl = fr.pose[None], fr.transl[None]
-    pr = predict(model, g, sd, pose, transl)
-    pb = predict(model, g, sd, pose, transl, base=True)
+    preds = [predict(*a, pose, transl) for _, a in avatars] + [predict(*base, pose, transl, base=True)]
     gt = (fr.points + fr.transl).numpy()
-    clouds = [(pr.x[0].numpy(), pr.n[0].numpy()), (pb.x[0].numpy(), pb.n[0].numpy())]
+    clouds = [(p.x[0].numpy(), p.n[0].numpy()) for p in preds]
     cols, dists = zip(*(distance_colors(x, gt, vmax=vmax, cmap=cmap) for x, _ in clouds), strict=True)
     framing = frame_views([c[0] for c in clouds] + [gt], views, size)
-    radii = [_splat_radius(x, framing.pixels_per_metre, size) for x in (clouds[0][0], clouds[1][0], gt)]
+    radii = [_splat_radius(x, framing.pixels_per_metre, size) for x in [c[0] for c in clouds] + [gt]]
+    names = [n for n, _ in avatars] + ["base"]
+    heads = [f"{base[2].name} {fr.name} {names[0]}"] + names[1:]
     imgs, labels = [], []
     for view in views:
-        for (x, n), c, r in zip(clouds, cols, radii[:2], strict=True):
+        for (x, n), c, r in zip(clouds, cols, radii[:-1], strict=True):
             imgs.append(render_points(x, n, colors=c, view=view, size=size, framing=framing, radius=r,
                                       ambient=ERROR_AMBIENT))
         imgs.append(render_points(gt, fr.normals.numpy(), view=view, size=size, framing=framing,
-                                  radius=radii[2]))
-        labels += [f"{sd.name} {fr.name} fite {1e3 * dists[0].mean():.1f} mm",
-                   f"base {1e3 * dists[1].mean():.1f} mm", f"scan ({view.name})"]
+                                  radius=radii[-1]))
+        labels += [f"{h} {1e3 * d.mean():.1f} mm" for h, d in zip(heads, dists, strict=True)]
+        labels.append(f"scan ({view.name})")
     return imgs, labels
 
 
@@ -307,47 +408,27 @@ def _error_sheet(rows: list[tuple[list[np.ndarray], list[str]]], ncols: int, spl
     return np.concatenate([sheet, bar], axis=0)
 
 
-# ----------------------------------------------------------------------------------- entry
-def evaluate_run(run_dir: str | Path, *, split: str = "test", max_frames: int | None = None,
-                 poisson_depth: int = 9, num_samples: int = 200_000, out_dir: str | Path | None = None,
-                 seed: int = 0, render_frames: int = 1, views: Sequence[str] = ("front",),
-                 render_size: int = 256, error_vmax: float = ERROR_VMAX_M, cmap: str = ERROR_CMAP,
-                 minimal_body: bool = False, progress: bool = True,
-                 overrides: Sequence[str] | None = None, workers: int = 1) -> EvaluationResult:
-    """Evaluate every subject of a trained run on one split (paper protocol) and write the report.
+# ----------------------------------------------------------------------------------- runs
+@dataclass(frozen=True)
+class _Run:
+    """A loaded run and its table row."""
 
-    Args:
-        run_dir: ``runs/<name>`` with config.yaml and a checkpoint.
-        split: one of ``fite.data.subject.SPLITS``.
-        max_frames: evaluate at most this many frames per subject, evenly spaced; None for all.
-        poisson_depth: octree depth of the Poisson meshes (9 = the paper-protocol meshes).
-        num_samples: surface samples per mesh for the metrics (200000 in the paper).
-        out_dir: report folder (default ``run_dir/report``).
-        seed: seed of the surface sampling.
-        render_frames: frames per subject in the error renders (the middle evaluated ones).
-        views: view names of the error renders ("front", "side", ...).
-        render_size: pixels per rendered picture (square).
-        error_vmax: distance at the top of the error colour scale, metres.
-        cmap: matplotlib colormap of the error renders.
-        minimal_body: also measure the naked body posed by LBS (a third table row).
-        progress: show a tqdm bar over the frames.
-        overrides: ``key=value`` settings applied to the run's config before loading (inference
-            settings such as ``novelty_gate=false``).
-        workers: processes that mesh and measure frames side by side (the numbers do not depend on it).
+    path: Path
+    cfg: AvatarConfig
+    extra: dict
+    model: AvatarModel
+    feats: torch.Tensor
+    datas: list[SubjectData]
+    row: TableRow
 
-    Returns:
-        EvaluationResult with the metrics, the table and the written paths.
+    def avatar(self, i: int) -> Avatar:
+        """The run's avatar of its ``i``-th subject."""
+        return self.model, self.feats[i], self.datas[i]
 
-    Raises:
-        ConfigError: for an unknown split or out-of-range settings.
-        DataError: when the run cannot be loaded or a subject has no frames in the split.
-    """
-    from tqdm import tqdm
 
-    from fite.avatar.run import load_run
-    from fite.geometry.poisson import PoissonSettings
-    from fite.viz import parse_views, save_png
-
+def _check_settings(split: str, max_frames: int | None, num_samples: int, poisson_depth: int,
+                    workers: int, render_frames: int, render_size: int) -> None:
+    """Refuse out-of-range settings before any slow work (ConfigError)."""
     if split not in SPLITS:
         raise ConfigError(f"split {split!r} is unknown; expected one of {', '.join(SPLITS)}")
     if max_frames is not None and max_frames < 1:
@@ -360,52 +441,221 @@ def evaluate_run(run_dir: str | Path, *, split: str = "test", max_frames: int | 
         raise ConfigError(f"workers is {workers}; expected at least 1")
     if render_frames < 1 or render_size < 16:
         raise ConfigError(f"render_frames {render_frames} / render_size {render_size}: expected ≥ 1 / ≥ 16")
-    view_list = parse_views(",".join(views))
-    run_dir = Path(run_dir)
-    out = Path(out_dir) if out_dir is not None else run_dir / "report"
-    cfg, extra, model, feats, datas = load_run(run_dir, overrides=list(overrides or ()))
-    gt_cfg = dataclasses.replace(cfg, scan_points=0)  # the whole scan is the ground truth
-    subjects = [Subject(p) for p in extra["subjects"]]
+
+
+def _run_name(path: Path) -> str:
+    """A run folder as the table names it: its parent and its own name (``runs/demo``)."""
+    return Path(*path.resolve().parts[-2:]).as_posix()
+
+
+def _slug(text: str) -> str:
+    """Lower-case letters, digits and ``_`` (a column-name part)."""
+    return re.sub(r"[^0-9a-z]+", "_", text.lower()).strip("_") or "run"
+
+
+def run_rows(paths: Sequence[Path], methods: Sequence[str]) -> list[TableRow]:
+    """The table rows of compared runs, ``method (runs/name)``; each is named (ratio rows, columns) by its
+    method where that is unique among the runs, else by method and folder, else also its position."""
+    labels = [f"{m} ({_run_name(p)})" for m, p in zip(methods, paths, strict=True)]
+    keys = [_slug(m) for m in methods]
+    if len(set(keys)) < len(keys):
+        keys = [_slug(f"{m}_{p.resolve().name}") for m, p in zip(methods, paths, strict=True)]
+    if len(set(keys)) < len(keys):
+        keys = [f"{k}_{i + 1}" for i, k in enumerate(keys)]
+    keys = [f"run_{k}" if k in ("base", "minimal") else k for k in keys]
+    shorts = [m if methods.count(m) == 1 else lb for m, lb in zip(methods, labels, strict=True)]
+    return [TableRow(lb, sh, "" if i == 0 else k, f"{k}_", run=True)
+            for i, (lb, sh, k) in enumerate(zip(labels, shorts, keys, strict=True))]
+
+
+def _load_runs(paths: Sequence[Path], overrides: list[str]) -> list[_Run]:
+    """Load every run, after checking (from their configs alone) that they share their subjects.
+
+    Raises:
+        ConfigError: a run given twice. DataError: runs whose subjects differ, or a run that cannot load.
+    """
+    from fite.avatar.run import load_run, run_config
+
+    seen = [p.resolve() for p in paths]
+    for i, p in enumerate(seen):
+        if p in seen[:i]:
+            raise ConfigError(f"{paths[i]}: run given twice; compare different runs")
+    names = [[Subject(s).name for s in run_config(p, overrides=overrides)[1]["subjects"]] for p in paths]
+    for p, n in zip(paths[1:], names[1:], strict=True):
+        if n != names[0]:
+            raise DataError(f"{paths[0]} has subjects {', '.join(names[0])} but {p} has {', '.join(n)}; "
+                            "compared runs need the same subjects in the same order")
+    loaded = [load_run(p, overrides=overrides) for p in paths]
+    methods = [getattr(cfg, "method", "fite") for cfg, *_ in loaded]
+    rows = run_rows(paths, methods) if len(paths) > 1 else [SINGLE_ROWS["fite"]]
+    return [_Run(p, *run, row) for p, run, row in zip(paths, loaded, rows, strict=True)]
+
+
+def _base_run(runs: Sequence[_Run]) -> _Run:
+    """The run whose base output is the table's base: the first whose method is not "pop"."""
+    return next((r for r in runs if getattr(r.cfg, "method", "fite") != POP), runs[0])
+
+
+def _base_row(runs: Sequence[_Run], base: _Run) -> TableRow:
+    """The base row; with several runs its label says whose base it is."""
+    if len(runs) == 1:
+        return SINGLE_ROWS["base"]
+    what = "posed body at the points" if getattr(base.cfg, "method", "fite") == POP else "LBS-posed template"
+    return dataclasses.replace(SINGLE_ROWS["base"], label=f"base ({what} of {_run_name(base.path)})")
+
+
+def _select_frames(run: _Run, split: str, max_frames: int | None) -> tuple[list[Subject], list[list[TrainFrame]]]:
+    """The run's subjects and the frames of ``split`` measured for each (whole scans as ground truth).
+
+    Raises:
+        DataError: a subject without frames in the split.
+    """
+    gt_cfg = dataclasses.replace(run.cfg, scan_points=0)  # the whole scan is the ground truth
+    subjects = [Subject(p) for p in run.extra["subjects"]]
     for s in subjects:  # fail before any slow work
         if not s.frame_paths(split):
             raise DataError(f"{s.root / split}: no {split} frames of subject {s.name}; "
                             f"cannot evaluate split {split!r}")
-    selected = [spaced_frames(load_frames(s, i, gt_cfg, split=split), max_frames)
-                for i, s in enumerate(subjects)]
+    return subjects, [spaced_frames(load_frames(s, i, gt_cfg, split=split), max_frames)
+                      for i, s in enumerate(subjects)]
+
+
+def _subject_jobs(runs: Sequence[_Run], base: _Run, i: int, frames: Sequence[TrainFrame],
+                  minimal_body: bool) -> list[dict]:
+    """Frame jobs of subject ``i`` carrying every run's avatar (keys: the rows' fields)."""
+    first, *rest = runs
+    return frame_jobs(*first.avatar(i), frames, minimal_body=minimal_body, key=first.row.field,
+                      others={r.row.field: r.avatar(i) for r in rest}, base=base.row.field)
+
+
+def _subject_metrics(subject: Subject, split: str, frames: Sequence[TrainFrame], measured: list,
+                     rows: Sequence[TableRow]) -> SubjectMetrics:
+    """SubjectMetrics of one subject's rows from its measured frames (failed ones logged and counted)."""
+    minimal = any(r.field == "minimal" for r in rows)
+    acc = collect_metrics(measured, minimal_body=minimal, methods=[r.field for r in rows if r.run])
+    arr = {k: np.asarray(acc[k], dtype=np.float64) for r in rows for k in r.keys}
+    fields = {f.name for f in dataclasses.fields(SubjectMetrics)}
+    return SubjectMetrics(name=subject.name, folder=str(subject.root / split), frames=tuple(acc["frames"]),
+                          skipped=len(frames) - len(acc["frames"]),
+                          **{k: v for k, v in arr.items() if k in fields},
+                          more={k: v for k, v in arr.items() if k not in fields})
+
+
+def _render_frames(frames: Sequence[TrainFrame], measured: SubjectMetrics, n: int) -> list[TrainFrame]:
+    """The frames drawn in the error renders: ``n`` (or the middle one) of those measured, else of all."""
+    done = set(measured.frames)
+    shown = [fr for fr in frames if fr.name in done] or list(frames)  # prefer frames that were measured
+    return spaced_frames(shown, n) if n > 1 else [shown[len(shown) // 2]]
+
+
+def _report_paths(out: Path, split: str, compare: bool) -> dict[str, Path]:
+    """Where the report goes; several runs get ``_compare`` names, so a run's own report stays."""
+    sfx = "_compare" if compare else ""
+    return {k: out / f"{stem}_{split}{sfx}.{k}" for k, stem in
+            (("csv", "metrics"), ("md", "metrics"), ("json", "metrics"), ("png", "errors"))}
+
+
+def _settings(runs: Sequence[_Run], base: _Run, overrides: list[str], **kw) -> dict:
+    """The JSON's ``settings``: the evaluation's keywords and, per run, its folder and novelty gate."""
+    if len(runs) == 1:
+        return {"run": str(runs[0].path.resolve()), **kw, "novelty_gate": runs[0].cfg.novelty_gate,
+                "overrides": overrides}
+    return {"runs": [str(r.path.resolve()) for r in runs], **kw,
+            "rows": {r.row.prefix.rstrip("_"): r.row.label for r in runs},
+            "methods": [getattr(r.cfg, "method", "fite") for r in runs], "base": str(base.path.resolve()),
+            "novelty_gate": [r.cfg.novelty_gate for r in runs], "overrides": overrides}
+
+
+# ----------------------------------------------------------------------------------- entry
+def evaluate_run(run_dir: str | Path, **kwargs: Any) -> EvaluationResult:
+    """Evaluate every subject of one trained run on one split (paper protocol) and write the report:
+    :func:`evaluate_runs` of that run alone (same keywords; ``metrics_<split>.*``, columns
+    ``chamfer_x1e5``, ``base_chamfer_x1e5``, ...)."""
+    return evaluate_runs([run_dir], **kwargs)
+
+
+def evaluate_runs(run_dirs: Sequence[str | Path], *, split: str = "test", max_frames: int | None = None,
+                  poisson_depth: int = 9, num_samples: int = 200_000, out_dir: str | Path | None = None,
+                  seed: int = 0, render_frames: int = 1, views: Sequence[str] = ("front",),
+                  render_size: int = 256, error_vmax: float = ERROR_VMAX_M, cmap: str = ERROR_CMAP,
+                  minimal_body: bool = False, progress: bool = True,
+                  overrides: Sequence[str] | None = None, workers: int = 1) -> EvaluationResult:
+    """Evaluate one or more trained runs of the same subjects on one split (paper protocol), in one table.
+
+    Args:
+        run_dirs: ``runs/<name>`` folders with config.yaml and a checkpoint; several must have the same
+            subject names in the same order. The frames are picked from the first run's subject folders.
+        split: one of ``fite.data.subject.SPLITS``.
+        max_frames: evaluate at most this many frames per subject, evenly spaced; None for all.
+        poisson_depth: octree depth of the Poisson meshes (9 = the paper-protocol meshes).
+        num_samples: surface samples per mesh for the metrics (200000 in the paper).
+        out_dir: report folder (default the first run's ``report``); several runs write
+            ``metrics_<split>_compare.*`` and ``errors_<split>_compare.png`` there.
+        seed: seed of the surface sampling.
+        render_frames: frames per subject in the error renders (the middle evaluated ones).
+        views: view names of the error renders ("front", "side", ...).
+        render_size: pixels per rendered picture (square).
+        error_vmax: distance at the top of the error colour scale, metres.
+        cmap: matplotlib colormap of the error renders.
+        minimal_body: also measure the naked body posed by LBS (a table row of its own).
+        progress: show a tqdm bar over the frames.
+        overrides: ``key=value`` settings applied to every run's config before loading (inference
+            settings such as ``novelty_gate=false``).
+        workers: processes that mesh and measure frames side by side (the numbers do not depend on it).
+
+    Returns:
+        EvaluationResult with the metrics, the table and the written paths; with several runs the
+        SubjectMetrics' ``chamfer``/``cos`` are the first run's and ``more`` holds the others'.
+
+    Raises:
+        ConfigError: for an unknown split, out-of-range settings or a run given twice.
+        DataError: when a run cannot be loaded, the runs' subjects differ, or a subject has no frames
+            in the split.
+    """
+    from tqdm import tqdm
+
+    from fite.geometry.poisson import PoissonSettings
+    from fite.viz import parse_views, save_png
+
+    _check_settings(split, max_frames, num_samples, poisson_depth, workers, render_frames, render_size)
+    view_list = parse_views(",".join(views))
+    paths = [Path(r) for r in run_dirs]
+    if not paths:
+        raise ConfigError("no run to evaluate; expected at least one run folder")
+    overrides = list(overrides or ())
+    runs = _load_runs(paths, overrides)
+    base = _base_run(runs)
+    rows = ([SINGLE_ROWS["minimal"]] if minimal_body else []) + [_base_row(runs, base)] + [r.row for r in runs]
+    subjects, selected = _select_frames(runs[0], split, max_frames)
     poisson = PoissonSettings(depth=poisson_depth, full_depth=min(PoissonSettings.full_depth, poisson_depth))
-    keys = ("chamfer", "cos", "chamfer_base", "cos_base")
-    jobs = [frame_jobs(model, feats[i], sd, frames, minimal_body=minimal_body)
-            for i, (sd, frames) in enumerate(zip(datas, selected, strict=True))]
+    jobs = [_subject_jobs(runs, base, i, frames, minimal_body) for i, frames in enumerate(selected)]
     bar = tqdm(total=sum(map(len, selected)), disable=not progress, desc="fite evaluate", unit="frame")
     flat = measure_frames([j for js in jobs for j in js], workers=workers, on_result=lambda: bar.update(1),
                           num_samples=num_samples, seed=seed, poisson=poisson)
     bar.close()
-    results, rows, at = [], [], 0
-    for i, (s, sd, frames) in enumerate(zip(subjects, datas, selected, strict=True)):
-        acc = collect_metrics(flat[at:at + len(frames)], minimal_body=minimal_body)  # failed frames: logged
+    results, renders, at = [], [], 0
+    names = ["fite"] if len(runs) == 1 else [r.row.short for r in runs]
+    for i, (s, frames) in enumerate(zip(subjects, selected, strict=True)):
+        res = _subject_metrics(s, split, frames, flat[at:at + len(frames)], rows)
         at += len(frames)
-        arrays = {k: np.asarray(acc[k], dtype=np.float64) for k in keys}
-        if minimal_body:
-            arrays.update({k: np.asarray(acc[k], dtype=np.float64) for k in ("chamfer_minimal", "cos_minimal")})
-        results.append(SubjectMetrics(name=s.name, folder=str(s.root / split), frames=tuple(acc["frames"]),
-                                      skipped=len(frames) - len(acc["frames"]), **arrays))
-        done = set(acc["frames"])
-        shown = [fr for fr in frames if fr.name in done] or frames  # prefer frames that were measured
-        for fr in spaced_frames(shown, render_frames) if render_frames > 1 else [shown[len(shown) // 2]]:
-            rows.append(_error_row(model, feats[i], sd, fr, view_list, render_size, error_vmax, cmap))
+        results.append(res)
+        avatars = [(n, r.avatar(i)) for n, r in zip(names, runs, strict=True)]
+        renders += [_error_row(avatars, base.avatar(i), fr, view_list, render_size, error_vmax, cmap)
+                    for fr in _render_frames(frames, res, render_frames)]
     skipped = sum(r.skipped for r in results)
     if skipped:
         log.warning("%d frame(s) of split %s not evaluated (Poisson mesh failed)", skipped, split)
-    table = metrics_table(results, split=split)
-    paths = {k: out / f"{stem}_{split}.{k}" for k, stem in
-             (("csv", "metrics"), ("md", "metrics"), ("json", "metrics"), ("png", "errors"))}
-    _write_csv(paths["csv"], results)
-    with atomic_write(paths["md"], "w") as f:
+    table = metrics_table(results, split=split, rows=rows)
+    out = Path(out_dir) if out_dir is not None else paths[0] / "report"
+    files = _report_paths(out, split, len(runs) > 1)
+    _write_csv(files["csv"], results, rows)
+    with atomic_write(files["md"], "w") as f:
         f.write(table)
-    settings = {"run": str(run_dir.resolve()), "split": split, "max_frames": max_frames,
-                "poisson_depth": poisson_depth, "num_samples": num_samples, "seed": seed,
-                "minimal_body": minimal_body, "ground_truth": "whole scan", "error_vmax_m": error_vmax,
-                "cmap": cmap, "novelty_gate": cfg.novelty_gate, "overrides": list(overrides or ())}
-    _write_json(paths["json"], results, settings)
-    save_png(paths["png"], _error_sheet(rows, 3 * len(view_list), split, error_vmax, cmap))
-    return EvaluationResult(split, tuple(results), table, paths, skipped)
+    settings = _settings(runs, base, overrides, split=split, max_frames=max_frames,
+                         poisson_depth=poisson_depth, num_samples=num_samples, seed=seed,
+                         minimal_body=minimal_body, ground_truth="whole scan", error_vmax_m=error_vmax,
+                         cmap=cmap)
+    _write_json(files["json"], results, settings, rows)
+    ncols = (len(runs) + 2) * len(view_list)
+    save_png(files["png"], _error_sheet(renders, ncols, split, error_vmax, cmap))
+    return EvaluationResult(split, tuple(results), table, files, skipped, tuple(rows))

@@ -1,4 +1,4 @@
-"""paper-protocol metrics of a trained run: per-frame CSV, markdown table (avatar vs LBS-posed template), error renders"""
+"""paper-protocol metrics of trained runs: per-frame CSV, markdown table (each run vs the LBS-posed template), error renders"""
 
 from __future__ import annotations
 
@@ -16,7 +16,10 @@ __all__ = ["add_arguments", "run"]
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """Arguments of ``fite evaluate`` (the common flags come from the CLI's common parser)."""
-    p.add_argument("run", type=Path, help="trained run folder (runs/<name>)")
+    p.add_argument("runs", type=Path, nargs="+", metavar="RUN",
+                   help="trained run folder(s) (runs/<name>); several runs of the same subjects are measured "
+                        "on the same frames in one table, written as metrics_<split>_compare.* and "
+                        "errors_<split>_compare.png so a run's own report stays")
     p.add_argument("--split", choices=SPLITS, default="test",
                    help="frames to evaluate (default test)")
     p.add_argument("--frames", type=int, metavar="N",
@@ -25,9 +28,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="Poisson octree depth of the evaluation meshes (default 9, the paper protocol)")
     p.add_argument("--samples", type=int, default=200_000,
                    help="surface samples per mesh (default 200000, the paper protocol)")
-    p.add_argument("--out", type=Path, help="report folder (default <run>/report)")
+    p.add_argument("--out", type=Path, help="report folder (default <first run>/report)")
     p.add_argument("--minimal-body", action="store_true",
-                   help="also measure the naked body posed by LBS (a third table row)")
+                   help="also measure the naked body posed by LBS (a table row of its own)")
     p.add_argument("--views", default="front", help="views of the error renders, e.g. front,side")
     p.add_argument("--threads", type=int, help="torch threads")
     p.add_argument("--workers", type=int, default=2,
@@ -38,32 +41,45 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Evaluate, print the markdown table and the written paths; 0 on success."""
-    from fite.avatar.commands._common import print_run_config, run_overrides
-    from fite.avatar.evaluate import evaluate_run
+    """Evaluate, print the markdown table, the ratios and the written paths; 0 on success."""
+    from fite.avatar.commands._common import run_overrides
+    from fite.avatar.evaluate import evaluate_runs
     from fite.avatar.run import RunFolder
 
     if args.threads:
         torch.set_num_threads(args.threads)
     overrides = run_overrides(args)
     if args.print_config:
-        from fite.avatar.run import run_config
-
-        return print_run_config(*run_config(args.run, overrides=overrides))
+        return _print_configs(args.runs, overrides)
     t0 = time.perf_counter()
-    run_folder = RunFolder(args.run)
-    with run_folder.holding(args.out if args.out is not None else run_folder.report):
-        res = evaluate_run(args.run, split=args.split, max_frames=args.frames,
-                           poisson_depth=args.poisson_depth, num_samples=args.samples, out_dir=args.out,
-                           seed=args.seed, views=[v for v in args.views.split(",") if v.strip()],
-                           minimal_body=args.minimal_body, progress=not args.no_progress,
-                           overrides=overrides, workers=args.workers)
+    first = RunFolder(args.runs[0])  # the report goes there, so only that run is held
+    with first.holding(args.out if args.out is not None else first.report):
+        res = evaluate_runs(args.runs, split=args.split, max_frames=args.frames,
+                            poisson_depth=args.poisson_depth, num_samples=args.samples, out_dir=args.out,
+                            seed=args.seed, views=[v for v in args.views.split(",") if v.strip()],
+                            minimal_body=args.minimal_body, progress=not args.no_progress,
+                            overrides=overrides, workers=args.workers)
     n = sum(len(s.frames) for s in res.subjects)
     skipped = f", {res.skipped} skipped (Poisson mesh failed)" if res.skipped else ""
-    ratios = ", ".join(f"{s.name} {s.mean('chamfer') / s.mean('chamfer_base'):.2f}×" for s in res.subjects)
-    lines = [res.table, f"avatar / base Chamfer on {res.split}: {ratios}", f"fite evaluate: {n} frame(s) of {len(res.subjects)} subject(s) on split "
-             f"{res.split} in {time.perf_counter() - t0:.1f} s{skipped}"]
+    lines = [res.table]
+    for num, den in res.comparisons:
+        ratios = ", ".join(f"{s.name} {q:.2f}×" for s, q in zip(res.subjects, res.ratios(num, den), strict=True))
+        lines.append(f"{num.short} / {den.short} Chamfer on {res.split}: {ratios}")
+    lines.append(f"fite evaluate: {n} frame(s) of {len(res.subjects)} subject(s) on split {res.split} in "
+                 f"{time.perf_counter() - t0:.1f} s{skipped}")
     lines += [f"  wrote {path}" for path in res.paths.values()]
     # A command prints its result, as fite.*.commands do (pyproject allows print only there by name).
     print("\n".join(lines))  # noqa: T201
+    return 0
+
+
+def _print_configs(runs: list[Path], overrides: list[str]) -> int:
+    """``--print-config``: the run's settings; of several runs, one YAML document per run."""
+    from fite.avatar.commands._common import print_run_config
+    from fite.avatar.run import run_config
+
+    for path in runs:
+        if len(runs) > 1:
+            print(f"--- # {path}")  # noqa: T201
+        print_run_config(*run_config(path, overrides=overrides))
     return 0
