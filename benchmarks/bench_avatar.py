@@ -1,7 +1,9 @@
-"""Stage 2 point avatar: training step time and inference frames/s at 50k points, per preset.
+"""Stage 2 point avatar: training step time and inference frames/s at 50k points, per preset and method.
 
 Subject: the SMPL-like test body with a stand-in template (canonical minimal body, area-uniform
-points). Cases per preset (``paper``, ``cpu-small``):
+points); for ``--methods pop`` the same body with its xatlas UV layout, whose valid query pixels are
+POP's points (their count is in the size column; compare per point). Cases per preset (``paper``,
+``cpu-small``):
   - ``train step (B=4)``: posmap gather + forward + losses + backward + Adam, at the preset's own
     posmap size and point count (``items_per_s`` = frames per second);
   - ``infer batched (B=4)`` vs ``infer per-frame`` (naive): eval-mode forward at 50k points;
@@ -24,7 +26,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 from _common import print_header, row, time_median  # noqa: E402
 
 from fite import runtime  # noqa: E402
-from fite.avatar.config import preset  # noqa: E402
+from fite.avatar.config import preset, with_method  # noqa: E402
 from fite.avatar.io import standin_template, subject_data  # noqa: E402
 from fite.avatar.losses import avatar_losses, nearest_indices, nearest_indices_cdist  # noqa: E402
 from fite.avatar.model import prepare_inputs  # noqa: E402
@@ -86,6 +88,51 @@ def bench_preset(name: str, repeats: int, body) -> list[str]:
     return rows
 
 
+def bench_pop(name: str, repeats: int, body) -> list[str]:
+    """POP's training step and batched inference at the preset's UV sizes (the published 128² → 256²
+    for ``paper``), with the same batch, losses and optimiser as fite."""
+    from fite.avatar.pop import build_pop_subject
+
+    cfg = with_method(preset(name), "pop")
+    sd = build_pop_subject("bench", body, cfg)
+    N = sd.uv.num_points
+    state = new_state(cfg, 1, seed=0)
+    B = cfg.batch_size
+    poses = random_pose(body.num_joints, batch=B, scale=0.5).float()
+    ids = torch.zeros(B, dtype=torch.long)
+    scan_n = cfg.scan_points or 40_000
+    x0 = sd.points
+    scans = [(x0[torch.randint(N, (scan_n,))] + 0.01 * torch.randn(scan_n, 3),
+              torch.nn.functional.normalize(torch.randn(scan_n, 3), dim=-1)) for _ in range(B)]
+
+    def step():
+        posmaps, grid, p, M = prepare_inputs([sd], ids.tolist(), poses)
+        g = state.features(ids)
+        out = state.model(posmaps, grid, g, p, M)
+        t = avatar_losses(out, g, scans, cfg, 0)
+        state.optimiser.zero_grad()
+        t.total.backward()
+        state.optimiser.step()
+
+    state.model.train()
+    size = f"{cfg.uv_size}²→{cfg.uv_query_size}²/{N / 1000:.1f}k"
+    rows = [row("avatar", f"pop {name}: train step (B={B})", size, "cpu", time_median(step, repeats=repeats), B, "-")]
+    model = state.model.eval()
+    g = state.features(torch.zeros(1, dtype=torch.long)).detach()
+
+    @torch.no_grad()
+    def infer(batch):
+        for i in range(0, 4, batch):
+            posmaps, grid, p, M = prepare_inputs([sd], [0] * batch, poses[i:i + batch])
+            model(posmaps, grid, g.expand(batch, *g.shape[1:]), p, M)
+
+    naive = time_median(lambda: infer(1), repeats=repeats)
+    rows.append(row("avatar", f"pop {name}: infer per-frame", size, "cpu", naive, 4, None))
+    rows.append(row("avatar", f"pop {name}: infer batched (B=4)", size, "cpu", time_median(lambda: infer(4), repeats=repeats),
+                    4, naive))
+    return rows
+
+
 def bench_nn(repeats: int) -> list[str]:
     g = torch.Generator().manual_seed(0)
     x = torch.rand(INFER_POINTS, 3, generator=g)
@@ -111,6 +158,8 @@ def main(argv=None) -> None:
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--presets", nargs="+", default=None)
+    ap.add_argument("--methods", nargs="+", choices=("fite", "pop"), default=["fite", "pop"],
+                    help="fite and/or the POP baseline (default both, side by side)")
     args = ap.parse_args(argv)
     runtime.setup(num_threads=args.threads)
     repeats = 2 if args.quick else args.repeats
@@ -120,8 +169,9 @@ def main(argv=None) -> None:
     for line in bench_nn(repeats):
         print(line, flush=True)
     for name in presets:
-        for line in bench_preset(name, repeats, body):
-            print(line, flush=True)
+        for method in args.methods:
+            for line in (bench_preset if method == "fite" else bench_pop)(name, repeats, body):
+                print(line, flush=True)
 
 
 if __name__ == "__main__":

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from pathlib import Path
@@ -23,7 +24,7 @@ def test_presets_validate_and_budgets():
         assert to_dict(cfg)["synth"]["outfits"] == list(cfg.synth.outfits)
     assert preset("demo").budget_total <= 15.0
     assert preset("tiny").budget_total <= 3.0
-    assert set(preset("demo").budget_minutes) == set(STAGES)
+    assert set(preset("demo").budget_minutes) == set(STAGES) - {"baselines"}  # baselines: outside the budget
     with pytest.raises(ConfigError, match="expected one of"):
         preset("huge")
 
@@ -31,10 +32,21 @@ def test_presets_validate_and_budgets():
 def test_stage_commands_parse(tmp_path):
     """Every command line the demo runs is accepted by the fite parser (flags and choices)."""
     parser = build_parser()
-    for name, cmds in stage_commands(preset("demo"), tmp_path).items():
-        for cmd in cmds:
+    cfg = dataclasses.replace(preset("demo"), baselines=("pop",))
+    cmds = stage_commands(cfg, tmp_path)
+    for name, lines in cmds.items():
+        for cmd in lines:
             args = parser.parse_args(cmd)
             assert args.command == cmd[0], name
+    assert [c[0] for c in cmds["baselines"]] == ["train", "evaluate", "evaluate"]
+    assert "--method" in cmds["baselines"][0] and str(tmp_path / "baselines" / "pop") in cmds["baselines"][1]
+    assert stage_commands(preset("demo"), tmp_path)["baselines"] == []
+    # a BVH motion: retargeted once by `fite motion`, scanned by `fite synth --motion`
+    bvh = dataclasses.replace(cfg, synth=dataclasses.replace(cfg.synth, motion="/data/cmu_131_01.bvh"))
+    lines = stage_commands(bvh, tmp_path)
+    assert lines["body"][2][:2] == ["motion", "/data/cmu_131_01.bvh"]
+    assert "--motion" in lines["synth"][0] and "--procedural" not in lines["synth"][0]
+    assert str(tmp_path / "data" / "cmu_131_01.npz") in lines["animate"][0]
 
 
 def test_foreground_fraction():
@@ -75,7 +87,7 @@ def test_demo_tiny_end_to_end(tmp_path):
     from fite.cli import main
 
     root = tmp_path / "demo"
-    assert main(["demo", "--preset", "tiny", "--out", str(root), "--no-progress"]) == 0
+    assert main(["demo", "--preset", "tiny", "--out", str(root), "--no-progress", "--baselines", "pop"]) == 0
     for stage in STAGES:
         assert (root / "stages" / f"{stage}.json").is_file(), stage
     rep = root / "report"
@@ -94,8 +106,20 @@ def test_demo_tiny_end_to_end(tmp_path):
                 bound = 2.0 if outfit == "tights" else 1.0
                 assert s["mean_chamfer_x1e5"] < bound * s["mean_minimal_chamfer_x1e5"], (split, outfit)
         assert f"### {split}" in index
+        # POP, trained on the same subjects and budget, beside fite in one table
+        both = json.loads((rep / f"metrics_{split}_compare.json").read_text())
+        for outfit in preset("tiny").synth.outfits:
+            row = both["subjects"][outfit]
+            assert math.isfinite(row["mean_pop_chamfer_x1e5"]) and math.isfinite(row["mean_fite_chamfer_x1e5"])
+            assert row["mean_fite_chamfer_x1e5"] == pytest.approx(m["subjects"][outfit]["mean_chamfer_x1e5"])
+        assert f"{split}: fite beside pop" in index
+    from fite.avatar.config import load_config
+
+    pop, fite = load_config(root / "baselines" / "pop" / "config.yaml")[0], load_config(root / "config.yaml")[0]
+    assert pop.method == "pop" and (pop.epochs, pop.batch_size, pop.lr) == (fite.epochs, fite.batch_size, fite.lr)
     checks = json.loads((rep / "pictures.json").read_text())
     assert len(checks) >= 12 and all(c["ok"] for c in checks), [c for c in checks if not c["ok"]]
-    # A re-run skips every finished stage.
-    assert main(["demo", "--preset", "tiny", "--out", str(root), "--no-progress"]) == 0
+    # A re-run skips every finished stage; one without the baselines is other settings, refused.
+    assert main(["demo", "--preset", "tiny", "--out", str(root), "--no-progress", "--baselines", "pop"]) == 0
+    assert main(["demo", "--preset", "tiny", "--out", str(root), "--no-progress"]) == 2
     assert Path(rep / "pictures.png").is_file()

@@ -28,8 +28,17 @@ from fite.template import config as template_config
 
 __all__ = ["SynthSettings", "EvaluationSettings", "FiteConfig", "PRESETS", "preset", "to_dict"]
 
-STAGES = ("body", "synth", "skinning", "template", "train", "animate", "evaluate", "report")
+STAGES = ("body", "synth", "skinning", "template", "train", "animate", "evaluate", "baselines", "report")
 """The demo's stages, in order."""
+
+
+BASELINES = ("pop",)
+"""Methods the demo can train beside fite (``FiteConfig.baselines``)."""
+
+
+def is_motion_file(motion: str) -> bool:
+    """Whether a motion setting names a file (BVH or motion npz) rather than a procedural motion."""
+    return motion.lower().endswith((".bvh", ".npz"))
 
 
 @dataclass(frozen=True)
@@ -38,8 +47,8 @@ class SynthSettings:
 
     outfits: tuple[str, ...] = ("tights", "skirt", "long-dress")
     motion: str = "walk"
-    """Procedural motion of the training and interpolation-test frames (why the walk and not the range
-    of motion: docs/unseen-motions.md)."""
+    """Motion of the training and interpolation-test frames: a procedural name, or a BVH file (e.g. a CMU
+    sequence, retargeted to the body); why the walk and not the range of motion: docs/unseen-motions.md."""
     seconds: float = 4.0
     """Length of ``motion`` (and of ``test_motion``), seconds."""
     frames: int = 20
@@ -83,6 +92,9 @@ class FiteConfig:
     template: template_config.TemplateConfig = field(default_factory=template_config.TemplateConfig)
     avatar: avatar_config.AvatarConfig = field(default_factory=avatar_config.AvatarConfig)
     evaluation: EvaluationSettings = field(default_factory=EvaluationSettings)
+    baselines: tuple[str, ...] = ()
+    """Baseline methods trained on the same subjects, data and budget as fite and evaluated beside it
+    (``pop``); off by default: the ``baselines`` stage's time is outside the budget."""
     budget_minutes: dict[str, float] = field(default_factory=dict)
     """Time budget per stage (minutes on 2 cores); empty: no budget."""
 
@@ -104,6 +116,10 @@ class FiteConfig:
         if self.synth.frames < self.synth.every:
             raise ConfigError(f"preset {self.preset!r}: synth.frames {self.synth.frames} leaves no test "
                               f"frame with every={self.synth.every}")
+        unknown_methods = set(self.baselines) - set(BASELINES)
+        if unknown_methods:
+            raise ConfigError(f"preset {self.preset!r}: baselines {sorted(unknown_methods)}; expected some "
+                              f"of {', '.join(BASELINES)}")
         unknown = set(self.budget_minutes) - set(STAGES)
         if unknown:
             raise ConfigError(f"preset {self.preset!r}: budget for unknown stage(s) {sorted(unknown)}; "

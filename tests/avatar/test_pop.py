@@ -108,14 +108,22 @@ def _run(mod, argv):
 
 
 def test_cli_pop_run_train_animate_fit(tmp_path, tiny_subjects, subject_factory, avatar_body, capsys):
-    cfg_path = testing.write_config(tmp_path / "pop.yaml", "avatar", pop_config())
+    # FITE's settings file with --method pop: POP's constants replace FITE's where they differ
     run = tmp_path / "runs" / "pop"
-    argv = [str(run), "--subjects", *map(str, tiny_subjects), "--method", "pop", "--config", cfg_path]
+    argv = [str(run), "--subjects", *map(str, tiny_subjects), "--method", "pop", "--config",
+            testing.config_file("avatar"), "--set", "uv_size=32", "--set", "uv_query_size=32"]
     assert _run(train_command, argv) == 0
     out = capsys.readouterr().out
     assert "method pop" in out and "valid pixels of the 32² query grid" in out
     assert (run / "report" / "uv_layout.png").is_file()
-    assert C.load_config(run / "config.yaml")[0].method == "pop"
+    cfg, fite = C.load_config(run / "config.yaml")[0], testing.avatar_config()
+    assert (cfg.method, cfg.predeform, cfg.residual_scaling, cfg.nf, cfg.epochs) == ("pop", False, 0.02, 2 * fite.nf,
+                                                                                    fite.epochs)
+    # the run's own config.yaml as --config keeps POP's settings (nf is not doubled twice)
+    again = tmp_path / "runs" / "pop2"
+    assert _run(train_command, [str(again), "--subjects", *map(str, tiny_subjects), "--method", "pop",
+                                "--config", str(run / "config.yaml"), "--epochs", "1"]) == 0
+    assert C.load_config(again / "config.yaml")[0].nf == cfg.nf
     assert _run(animate_command, [str(run), "--subject", "a"]) == 0
     assert sorted(p.name for p in (run / "outputs" / "animate-a").glob("*.ply"))[:1] == ["frame-00000.ply"]
     new = subject_factory(tmp_path / "data" / "c", avatar_body, seed=5, offset=0.02)

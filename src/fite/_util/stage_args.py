@@ -99,8 +99,10 @@ def _section_of(blob: dict, section: str | None, where: str) -> dict:
 
 
 def resolve_config(args: argparse.Namespace, section: str | None,
-                   presets: Mapping[str, Callable[[], T]], *, command: str) -> Resolved[T]:
-    """The config of ``section`` from ``--preset``/``--config``/``--set`` (in that order), validated."""
+                   presets: Mapping[str, Callable[[], T]], *, command: str,
+                   adjust: Callable[[T], T] | None = None) -> Resolved[T]:
+    """The config of ``section`` from ``--preset``/``--config``/``--set`` (in that order), validated;
+    ``adjust`` (e.g. a method's own constants) applies after the file and before ``--set``."""
     blob = read_yaml_mapping(args.config, "settings") if getattr(args, "config", None) else {}
     name, why = getattr(args, "preset", None), ""
     if name is None:
@@ -116,6 +118,8 @@ def resolve_config(args: argparse.Namespace, section: str | None,
     if getattr(args, "config", None):
         cfg = replace_from(cfg, _section_of(blob, section, str(args.config)), where=str(args.config))
         parts.append(str(args.config))
+    if adjust is not None:
+        cfg = adjust(cfg)
     sets = parse_sets(getattr(args, "set", None))
     if sets:
         if section is not None:

@@ -227,15 +227,20 @@ def with_method(cfg: AvatarConfig, method: str) -> AvatarConfig:
     """
     if method not in METHODS:
         raise ConfigError(f"--method {method!r}: expected one of {', '.join(METHODS)}")
+    if method == cfg.method:  # already that method's settings (e.g. a POP run's own config.yaml)
+        return cfg
     if method == "fite":
-        return dataclasses.replace(cfg, method="fite")
+        raise ConfigError("avatar settings of method pop cannot be turned back into fite's; start from a "
+                          "fite preset or config")
     return dataclasses.replace(cfg, method="pop", residual_scaling=0.02, predeform=False, novelty_gate=False,
                                fit_init="mean", nf=2 * cfg.nf)
 
 
-def method_presets(method: str) -> dict:
-    """``PRESETS`` for ``method`` (each preset passed through :func:`with_method`)."""
-    return {name: (lambda fn=fn: with_method(fn(), method)) for name, fn in PRESETS.items()}
+def method_adjust(method: str | None):
+    """The ``adjust`` step of settings resolution for ``--method``: the preset and any ``--config`` file
+    hold FITE's settings (or a POP run's own), then :func:`with_method` turns them into ``method``'s;
+    without ``--method`` the file's ``method`` (default fite) stays."""
+    return lambda cfg: with_method(cfg, method or cfg.method)
 
 
 def preset(name: str) -> AvatarConfig:

@@ -28,7 +28,7 @@ from pathlib import Path
 
 from fite._util.io import atomic_write
 from fite._util.owned import check_writable, inherit_env, owned_folder
-from fite.config import STAGES, FiteConfig, to_dict
+from fite.config import STAGES, FiteConfig, is_motion_file, to_dict
 from fite.errors import ConfigError, FiteError
 
 log = logging.getLogger(__name__)
@@ -84,14 +84,25 @@ def stage_commands(cfg: FiteConfig, root: Path, *, seed: int = 0, progress: bool
     common = ["--seed", seed, "--device", device, *quiet]
     subjects = [data / o for o in s.outfits]
     ev = cfg.evaluation
+    motion_npz = data / f"{Path(s.motion).stem}.npz"
+    if is_motion_file(s.motion):
+        motion_cmd = _fite("motion", Path(s.motion).resolve(), "--body", data / "body.npz", "--out", motion_npz,
+                           *common)
+        synth_motion = ["--motion", Path(s.motion).resolve()]
+    else:
+        motion_cmd = _fite("motion", "--procedural", s.motion, "--seconds", s.seconds, "--body",
+                           data / "body.npz", "--out", motion_npz, *common)
+        synth_motion = ["--procedural", s.motion, "--seconds", s.seconds]
+    evaluate = ["--poisson-depth", ev.poisson_depth, "--samples", ev.samples,
+                *(["--frames", ev.frames] if ev.frames else []), "--minimal-body", *common]
+    baseline_runs = [root / "baselines" / m for m in cfg.baselines]
     cmds: dict[str, list[list[str]]] = {
         "body": [_fite("body", "--out", data / "body.npz", *common),
                  _fite("render", data / "body.npz", "--views", "front,side", "--size", 320,
                        "--out", root / "report" / "body.png", *common),
-                 _fite("motion", "--procedural", s.motion, "--seconds", s.seconds, "--body", data / "body.npz",
-                       "--out", data / f"{s.motion}.npz", *common)],
-        "synth": [_fite("synth", "--out", data / o, "--outfit", o, "--procedural", s.motion,
-                        "--seconds", s.seconds, "--frames", s.frames, "--split", "interpolation",
+                 motion_cmd],
+        "synth": [_fite("synth", "--out", data / o, "--outfit", o, *synth_motion,
+                        "--frames", s.frames, "--split", "interpolation",
                         "--every", s.every, "--test-motion", s.test_motion, "--test-frames", s.test_frames,
                         "--poisson-depth", s.poisson_depth, "--points", s.points, "--views", s.views,
                         "--pixel-mm", s.pixel_mm, "--workers", s.workers,
@@ -101,13 +112,14 @@ def stage_commands(cfg: FiteConfig, root: Path, *, seed: int = 0, progress: bool
         "skinning": [_fite("skinning", subjects[0], "--config", config, "--resume", *common)],
         "template": [_fite("template", p, "--config", config, "--resume", *common) for p in subjects],
         "train": [_fite("train", root, "--subjects", *subjects, "--config", config, "--resume", *common)],
-        "animate": [_fite("animate", root, "--subject", o, "--motion", data / f"{s.motion}.npz",
+        "animate": [_fite("animate", root, "--subject", o, "--motion", motion_npz,
                           "--frames", 40, "--out", root / "outputs" / f"animate-{o}", *common)
                     for o in s.outfits],
-        "evaluate": [_fite("evaluate", root, "--split", split, "--poisson-depth", ev.poisson_depth,
-                           "--samples", ev.samples, *(["--frames", ev.frames] if ev.frames else []),
-                           "--minimal-body", *common)
-                     for split in ev.splits],
+        "evaluate": [_fite("evaluate", root, "--split", split, *evaluate) for split in ev.splits],
+        "baselines": [_fite("train", run, "--subjects", *subjects, "--method", m, "--config", config, "--resume",
+                            *common) for m, run in zip(cfg.baselines, baseline_runs, strict=True)]
+        + ([_fite("evaluate", root, *baseline_runs, "--split", split, *evaluate) for split in ev.splits]
+           if baseline_runs else []),
         "report": [],
     }
     return cmds
@@ -213,6 +225,8 @@ def _run_stages(cfg: FiteConfig, root: Path, *, seed: int, progress: bool, stop_
     env = inherit_env({**os.environ, "PYTHONUNBUFFERED": "1"}, root)
     result = DemoResult(root)
     for name in STAGES:
+        if name == "baselines" and not cfg.baselines:
+            continue
         marker = root / "stages" / f"{name}.json"
         if marker.is_file():
             rec = StageRecord(**{**json.loads(marker.read_text()), "skipped": True})

@@ -77,6 +77,12 @@ def collect_pictures(cfg: FiteConfig, root: Path) -> list[tuple[Path, str]]:
     wanted.append((rep / "loss_curves.png", "loss_curves.png", "Stage 2: training loss curves"))
     wanted += [(rep / f"errors_{s}.png", f"errors_{s}.png",
                 f"Predictions vs ground truth, coloured by error ({s} split)") for s in cfg.evaluation.splits]
+    if cfg.baselines:
+        wanted += [(rep / f"errors_{s}_compare.png", f"errors_{s}_compare.png",
+                    f"fite and {', '.join(cfg.baselines)} side by side, coloured by error ({s} split)")
+                   for s in cfg.evaluation.splits]
+        wanted += [(root / "baselines" / "pop" / "report" / "uv_layout.png", "pop_uv_layout.png",
+                    "POP's UV query grid of the body, coloured by rest position")] if "pop" in cfg.baselines else []
     wanted += [(root / "outputs" / f"animate-{o}" / "animation.gif", f"animation_{o}.gif",
                 f"Animated avatar, `{o}` ({cfg.synth.motion}, 40 frames)") for o in outfits]
     found = []
@@ -95,10 +101,11 @@ def _stage_table(cfg: FiteConfig, stages) -> list[str]:
         b = cfg.budget_minutes.get(s.name)
         lines.append(f"| {s.name} | {b:g} | {s.seconds / 60:.2f} | {s.peak_rss_gb:.2f} |" if b is not None
                      else f"| {s.name} | – | {s.seconds / 60:.2f} | {s.peak_rss_gb:.2f} |")
-    total = sum(s.seconds for s in stages) / 60
-    peak = max((s.peak_rss_gb for s in stages), default=0.0)
+    within = [s for s in stages if s.name != "baselines"]  # the baselines are outside the budget
+    total = sum(s.seconds for s in within) / 60
+    peak = max((s.peak_rss_gb for s in within), default=0.0)
     budget = f"{cfg.budget_total:g}" if cfg.budget_minutes else "–"
-    lines.append(f"| **total** | {budget} | **{total:.2f}** | **{peak:.2f}** |")
+    lines.append(f"| **total** (without baselines) | {budget} | **{total:.2f}** | **{peak:.2f}** |")
     return lines
 
 
@@ -132,6 +139,10 @@ def write_report(cfg: FiteConfig, root: Path, stages) -> Path:
         md = rep / f"metrics_{split}.md"
         if md.is_file():
             lines += [f"### {split}", "", md.read_text().strip(), ""]
+        compare = rep / f"metrics_{split}_compare.md"
+        if cfg.baselines and compare.is_file():
+            lines += [f"#### {split}: fite beside {', '.join(cfg.baselines)} (same data, frames, budget)", "",
+                      compare.read_text().strip(), ""]
     lines += ["## Pictures", ""]
     for c in checks:
         flag = "" if c.ok else f" **(check failed: {c.width}×{c.height}, {100 * c.foreground:.1f}% foreground)**"

@@ -49,7 +49,8 @@ def run(args: argparse.Namespace) -> int:
                               f"--resume cannot switch it to {args.method} (--fresh starts over)")
         if args.preset or args.config:  # asked for settings: they must be the run's (the demo's re-runs)
             asked = stage_args.resolve_config(argparse.Namespace(**{**vars(args), "set": sets}), "avatar",
-                                              C.method_presets(args.method or cfg.method), command="train").cfg
+                                              C.PRESETS, command="train",
+                                              adjust=C.method_adjust(args.method or cfg.method)).cfg
             changed = [f.name for f in dataclasses.fields(cfg) if getattr(cfg, f.name) != getattr(asked, f.name)]
             if changed:
                 raise ConfigError(f"{run_folder.config_path}: the run was trained with other settings "
@@ -58,8 +59,8 @@ def run(args: argparse.Namespace) -> int:
         source = f"{run_folder.config_path}" + (f" + {len(sets)} --set" if sets else "")
     else:
         args.set = sets
-        resolved = stage_args.resolve_config(args, "avatar", C.method_presets(args.method or "fite"),
-                                             command="train")
+        resolved = stage_args.resolve_config(args, "avatar", C.PRESETS, command="train",
+                                             adjust=C.method_adjust(args.method))
         if args.print_config:
             stage_args.print_config(resolved, "avatar")
             return 0
