@@ -1,11 +1,13 @@
-"""Novel scan: fit a never-trained MakeHuman outfit from ONE scan into a trained run.
+"""Novel scan: fit a never-trained MakeHuman outfit from ONE scan into trained runs (fite and POP).
 
 Synthesises the outfit on the run's body (one training scan, test frames of the same motion), copies
 the run's skinning field (same body), builds its template from that one scan, freezes the networks and
-fits only its geometric features (``fite fit``, nearest-neighbour init), then compares its test Chamfer
-(paper protocol, Poisson depth 9) with the trained outfits' on the same number of test frames.
+fits only its geometric features (``fite fit``; fite: nearest-neighbour init, POP: the mean of the
+trained feature maps), then compares its test Chamfer (paper protocol, Poisson depth 9) with the
+trained outfits' on the same number of test frames. Several runs (e.g. a fite run and a POP run of
+the same subjects) get the same synthesised outfit and the same scan.
 
-    python benchmarks/eval_novel_scan.py RUN [--data DIR] [--mhclo .../female_casualsuit02.mhclo]
+    python benchmarks/eval_novel_scan.py RUN [RUN2 ...] [--data DIR] [--mhclo .../female_casualsuit02.mhclo]
         [--test-frames 4] [--template-preset demo] [--init nearest]
 
 ``--mhclo`` defaults to a MakeHuman outfit of the shared data folder (``--data``, by default
@@ -29,13 +31,13 @@ from fite.cli import main as fite  # noqa: E402
 
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("run", type=Path)
+    p.add_argument("runs", type=Path, nargs="+", help="trained runs; the outfit is synthesised once, in the first")
     add_data_argument(p)
     p.add_argument("--mhclo", type=Path, default=None,
                    help="default DATA/makehuman/clothes/female_casualsuit02/female_casualsuit02.mhclo")
     p.add_argument("--test-frames", type=int, default=4)
     p.add_argument("--template-preset", default="demo")
-    p.add_argument("--init", default="nearest")
+    p.add_argument("--init", default=None, help="fite fit --init (default: each run's own fit_init)")
     p.add_argument("--out", type=Path, default=None, help="subject folder (default RUN/novel/<outfit>)")
     a = p.parse_args()
     a.mhclo = a.mhclo or a.data / "makehuman" / "clothes" / "female_casualsuit02" / "female_casualsuit02.mhclo"
@@ -44,45 +46,49 @@ def main() -> int:
         return 0
     import yaml
 
-    cfg = yaml.safe_load((a.run / "config.yaml").read_text())
+    cfg = yaml.safe_load((a.runs[0] / "config.yaml").read_text())
     trained = [Path(s) for s in cfg["subjects"]]
     name = a.mhclo.stem
-    subj = a.out or a.run / "novel" / name
+    subj = a.out or a.runs[0] / "novel" / name
     t0 = time.perf_counter()
     n = 10  # frames of the walk: frame 0 trains (the one scan), the other 9 test
-    steps = [
-        ["synth", "--out", subj, "--outfit", a.mhclo, "--procedural", "walk", "--seconds", "4", "--frames", n,
-         "--split", "interpolation", "--every", n, "--poisson-depth", "8", "--points", "20000", "--no-progress"],
-    ]
-    for cmd in steps:
-        if fite([str(c) for c in cmd]):
-            return 1
+    if fite([str(c) for c in ["synth", "--out", subj, "--outfit", a.mhclo, "--procedural", "walk", "--seconds", "4",
+                              "--frames", n, "--split", "interpolation", "--every", n, "--poisson-depth", "8",
+                              "--points", "20000", "--no-progress"]]):
+        return 1
     (subj / "fite").mkdir(exist_ok=True)
     for src in (trained[0] / "fite").glob("skinning*"):
         shutil.copyfile(src, subj / "fite" / src.name)
     t_synth = time.perf_counter() - t0
-    if fite(["template", str(subj), "--preset", a.template_preset, "--fresh", "--no-progress"]):
-        return 1
-    t_tpl = time.perf_counter() - t0 - t_synth
+    methods = [yaml.safe_load((r / "config.yaml").read_text())["avatar"].get("method", "fite") for r in a.runs]
+    t_tpl = 0.0
+    if any(m != "pop" for m in methods):  # POP needs no template
+        if fite(["template", str(subj), "--preset", a.template_preset, "--fresh", "--no-progress"]):
+            return 1
+        t_tpl = time.perf_counter() - t0 - t_synth
     scan = sorted((subj / "train").glob("*.npz"))[0]
-    if fite(["fit", str(a.run), "--scan", str(scan), "--subject", str(subj), "--init", a.init,
-             "--evaluate", str(a.test_frames), "--no-progress"]):
-        return 1
-    t_fit = time.perf_counter() - t0 - t_synth - t_tpl
-    fit = json.loads((a.run / "fits" / name / "fit.json").read_text())
-    if fite(["evaluate", str(a.run), "--split", "test", "--frames", str(a.test_frames), "--poisson-depth", "9",
-             "--out", str(a.run / "novel" / "trained_eval"), "--no-progress"]):
-        return 1
-    ev = json.loads((a.run / "novel" / "trained_eval" / "metrics_test.json").read_text())
-    trained_ch = {k: v["mean_chamfer_x1e5"] for k, v in ev["subjects"].items()}
-    novel = fit["test"]["mean_chamfer"] * 1e5
-    worst = max(trained_ch.values())
-    mean = sum(trained_ch.values()) / len(trained_ch)
-    print(f"# novel scan {name}: one scan, {args_frames(fit)} test frames; synth {t_synth:.0f} s, template "
-          f"{t_tpl:.0f} s, fit {t_fit:.0f} s ({fit['iterations']} iterations, {a.init} init)")
-    print(f"# novel test Chamfer x1e5 {novel:.3f} (base {fit['test']['mean_chamfer_base'] * 1e5:.3f}); trained "
-          + ", ".join(f"{k} {v:.3f}" for k, v in trained_ch.items())
-          + f"; ratio to their mean {novel / mean:.2f}, to the worst {novel / worst:.2f} (goal <= 2)")
+    print(f"# novel scan {name}: one scan; synth {t_synth:.0f} s, template {t_tpl:.0f} s")
+    for run, method in zip(a.runs, methods, strict=True):
+        t1 = time.perf_counter()
+        init = ["--init", a.init] if a.init else []
+        if fite(["fit", str(run), "--scan", str(scan), "--subject", str(subj), *init, "--evaluate",
+                 str(a.test_frames), "--no-progress"]):
+            return 1
+        t_fit = time.perf_counter() - t1
+        fit = json.loads((run / "fits" / name / "fit.json").read_text())
+        if fite(["evaluate", str(run), "--split", "test", "--frames", str(a.test_frames), "--poisson-depth", "9",
+                 "--out", str(run / "novel" / "trained_eval"), "--no-progress"]):
+            return 1
+        ev = json.loads((run / "novel" / "trained_eval" / "metrics_test.json").read_text())
+        trained_ch = {k: v["mean_chamfer_x1e5"] for k, v in ev["subjects"].items()}
+        novel = fit["test"]["mean_chamfer"] * 1e5
+        worst = max(trained_ch.values())
+        mean = sum(trained_ch.values()) / len(trained_ch)
+        print(f"# {method} ({run}): fit {t_fit:.0f} s ({fit['iterations']} iterations, {fit['init']} init), "
+              f"{args_frames(fit)} test frames")
+        print(f"# {method} novel test Chamfer x1e5 {novel:.3f} (base {fit['test']['mean_chamfer_base'] * 1e5:.3f}); "
+              "trained " + ", ".join(f"{k} {v:.3f}" for k, v in trained_ch.items())
+              + f"; ratio to their mean {novel / mean:.2f}, to the worst {novel / worst:.2f} (goal <= 2)")
     return 0
 
 

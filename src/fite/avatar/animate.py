@@ -18,7 +18,8 @@ from torch import Tensor
 
 from fite._util.spacing import evenly_spaced
 from fite.avatar.io import write_points_ply
-from fite.avatar.model import AvatarModel, SubjectData, base_output, prepare_inputs
+from fite.avatar.methods import AvatarNetworks, MethodSubject
+from fite.avatar.model import base_output, prepare_inputs
 from fite.avatar.train import TrainFrame
 from fite.errors import MeshError
 
@@ -41,7 +42,7 @@ class Prediction:
 
 
 @torch.no_grad()
-def predict(model: AvatarModel, g: Tensor, sd: SubjectData, poses: Tensor, transl: Tensor, *,
+def predict(model: AvatarNetworks, g: Tensor, sd: MethodSubject, poses: Tensor, transl: Tensor, *,
             batch_size: int = 4, base: bool = False) -> Prediction:
     """Run the avatar (or the "base" output) for a sequence of poses of one subject.
 
@@ -88,7 +89,7 @@ def render_pair(pred: np.ndarray, pred_n: np.ndarray, gt: np.ndarray | None, gt_
     return imgs
 
 
-def animate_sequence(model: AvatarModel, g: Tensor, sd: SubjectData, poses: Tensor, transl: Tensor,
+def animate_sequence(model: AvatarNetworks, g: Tensor, sd: MethodSubject, poses: Tensor, transl: Tensor,
                      out_dir: str | Path, *, meshes: bool = False, gif: bool = True, fps: float = 10.0,
                      batch_size: int = 4, progress: bool = False) -> list[Path]:
     """Write ``frame-00000.ply`` (points + normals, translation restored) per pose, and a GIF.
@@ -142,9 +143,9 @@ def spaced_frames(frames: Sequence[TrainFrame], max_frames: int | None) -> list[
     return evenly_spaced(frames, max_frames or None)
 
 
-def frame_jobs(model: AvatarModel, g: Tensor, sd: SubjectData, frames: Sequence[TrainFrame], *,
+def frame_jobs(model: AvatarNetworks, g: Tensor, sd: MethodSubject, frames: Sequence[TrainFrame], *,
                minimal_body: bool = False, key: str = "",
-               others: dict[str, tuple[AvatarModel, Tensor, SubjectData]] | None = None,
+               others: dict[str, tuple[AvatarNetworks, Tensor, MethodSubject]] | None = None,
                base: str | None = None) -> list[dict]:
     """The arrays :func:`measure_frame` needs per frame: ground truth, the points with normals (world
     frame) of every avatar measured (``job["methods"]``, by key), one base output, and the LBS-posed
@@ -243,7 +244,7 @@ def measure_frames(jobs: list[dict], *, workers: int = 1, on_result: Callable[[]
     return out
 
 
-def evaluate_frames(model: AvatarModel, g: Tensor, sd: SubjectData, frames: list[TrainFrame], *,
+def evaluate_frames(model: AvatarNetworks, g: Tensor, sd: MethodSubject, frames: list[TrainFrame], *,
                     num_samples: int = 200_000, max_frames: int | None = None, seed: int = 0,
                     poisson=None, minimal_body: bool = False, workers: int = 1) -> dict:
     """Paper-protocol Chamfer (Poisson meshes, bbox-normalised, method §5) of avatar and base.

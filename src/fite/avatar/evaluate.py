@@ -52,7 +52,7 @@ import torch
 from fite._util.io import atomic_write
 from fite.avatar.animate import collect_metrics, frame_jobs, measure_frames, predict, spaced_frames
 from fite.avatar.config import AvatarConfig
-from fite.avatar.model import AvatarModel, SubjectData
+from fite.avatar.methods import AvatarNetworks, MethodSubject
 from fite.avatar.train import TrainFrame, load_frames
 from fite.data import Subject
 from fite.data.subject import SPLITS
@@ -362,7 +362,7 @@ def _splat_radius(points: np.ndarray, pixels_per_metre: float, size: int) -> flo
     return float(np.clip(0.6 * spacing_px, lo, max(lo, size / 40)))
 
 
-Avatar = tuple[AvatarModel, torch.Tensor, SubjectData]
+Avatar = tuple[AvatarNetworks, torch.Tensor, MethodSubject]
 """(model, features (C, N), subject) of one run's avatar of one subject."""
 
 
@@ -416,9 +416,9 @@ class _Run:
     path: Path
     cfg: AvatarConfig
     extra: dict
-    model: AvatarModel
+    model: AvatarNetworks
     feats: torch.Tensor
-    datas: list[SubjectData]
+    datas: list[MethodSubject]
     row: TableRow
 
     def avatar(self, i: int) -> Avatar:

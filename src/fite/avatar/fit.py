@@ -19,7 +19,8 @@ from torch import Tensor
 
 from fite.avatar.config import AvatarConfig
 from fite.avatar.losses import avatar_losses
-from fite.avatar.model import AvatarModel, SubjectData, prepare_inputs
+from fite.avatar.methods import AvatarNetworks, MethodSubject
+from fite.avatar.model import SubjectData, prepare_inputs
 from fite.avatar.train import TrainFrame
 from fite.errors import ConfigError
 from fite.geometry.knn import KDTree
@@ -75,7 +76,7 @@ class FitResult:
     s2m: list
 
 
-def fit_features(model: AvatarModel, sd: SubjectData, scan: TrainFrame, g0: Tensor,
+def fit_features(model: AvatarNetworks, sd: MethodSubject, scan: TrainFrame, g0: Tensor,
                  cfg: AvatarConfig, *, iterations: int | None = None, progress: bool = False
                  ) -> FitResult:
     """Optimise only ``g`` so the frozen avatar of ``sd`` at the scan's pose matches the scan.

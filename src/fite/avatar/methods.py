@@ -2,19 +2,21 @@
 
 from __future__ import annotations
 
-from torch import nn
-
 from fite.avatar.config import AvatarConfig
-from fite.avatar.model import AvatarModel
+from fite.avatar.model import AvatarModel, SubjectData
+from fite.avatar.pop import PopModel, PopSubjectData
 
-__all__ = ["make_model", "feature_shape", "uses_template"]
+__all__ = ["AvatarNetworks", "MethodSubject", "make_model", "feature_shape", "uses_template"]
+
+AvatarNetworks = AvatarModel | PopModel
+"""The shared networks of either method: same ``forward(posmaps, grid, g, p, M)`` and output."""
+MethodSubject = SubjectData | PopSubjectData
+"""A subject as either method sees it: same ``inputs(pose)``, ``base(pose)``, ``name``, ``points``, ``body``."""
 
 
-def make_model(cfg: AvatarConfig) -> nn.Module:
+def make_model(cfg: AvatarConfig) -> AvatarNetworks:
     """The shared networks of ``cfg.method``: :class:`AvatarModel` or :class:`fite.avatar.pop.PopModel`."""
     if cfg.method == "pop":
-        from fite.avatar.pop import PopModel
-
         return PopModel(cfg)
     return AvatarModel(cfg)
 

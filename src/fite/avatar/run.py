@@ -27,7 +27,7 @@ from fite.avatar import config as C
 from fite.avatar import io
 from fite.avatar.animate import evaluate_frames, render_pair
 from fite.avatar.fit import fit_features, transfer_features
-from fite.avatar.methods import make_model, uses_template
+from fite.avatar.methods import AvatarNetworks, MethodSubject, make_model, uses_template
 from fite.avatar.model import AvatarModel, SubjectData
 from fite.avatar.train import load_frames, save_loss_curves, to_train_frame, train_avatar
 from fite.data import NEEDS, Subject, read_frame
@@ -94,7 +94,7 @@ class RunFolder:
 
 # ----------------------------------------------------------------------------------- subjects of a run
 def subject_datas(paths: list[str], cfg: C.AvatarConfig, stand_in: bool, seed: int
-                  ) -> tuple[list[Subject], list[SubjectData]]:
+                  ) -> tuple[list[Subject], list[MethodSubject]]:
     """The subjects at ``paths`` and their SubjectData (template points) for ``cfg``."""
     subjects = [Subject(p) for p in paths]
     names = [s.name for s in subjects]
@@ -140,7 +140,7 @@ def _with_run_reference(model: AvatarModel, g: torch.Tensor, sd: SubjectData, ex
 
 
 # ----------------------------------------------------------------------------------- training
-def _preview(run: RunFolder, subjects: list[SubjectData]):
+def _preview(run: RunFolder, subjects: list[MethodSubject]):
     def preview(step: int, out, batch) -> None:
         from fite.viz import contact_sheet, save_png
 
@@ -176,7 +176,7 @@ def _save_uv_picture(run: RunFolder, sd) -> None:
 
     uv = sd.uv
     save_png(run.report / "uv_layout.png", contact_sheet(
-        [uv_picture(uv, size=max(256, uv.query_size))], ncols=1,
+        [uv_picture(uv, size=max(512, uv.query_size))], ncols=1,
         labels=[f"{uv.layout.source}: {uv.num_points} valid pixels of {uv.query_size}²"]))
 
 
@@ -228,7 +228,7 @@ def run_config(run_dir: str | Path, *, overrides: list[str] | None = None,
 
 
 def load_run(run_dir: str | Path, *, overrides: list[str] | None = None,
-             allowed: tuple[str, ...] = C.INFERENCE_KEYS) -> tuple[C.AvatarConfig, dict, AvatarModel, torch.Tensor, list]:
+             allowed: tuple[str, ...] = C.INFERENCE_KEYS) -> tuple[C.AvatarConfig, dict, AvatarNetworks, torch.Tensor, list]:
     """(config, run facts, eval-mode model, (S, C, N) features, SubjectData list) of a run, with
     :func:`run_config`'s ``overrides``."""
     run = RunFolder(Path(run_dir))
@@ -246,8 +246,8 @@ def load_run(run_dir: str | Path, *, overrides: list[str] | None = None,
     return cfg, extra, model, blob["features"], datas
 
 
-def find_subject(run: RunFolder, name: str, extra: dict, datas: list[SubjectData], feats: torch.Tensor,
-                 cfg: C.AvatarConfig, model: AvatarModel) -> tuple[SubjectData, torch.Tensor, Subject]:
+def find_subject(run: RunFolder, name: str, extra: dict, datas: list[MethodSubject], feats: torch.Tensor,
+                 cfg: C.AvatarConfig, model: AvatarNetworks) -> tuple[MethodSubject, torch.Tensor, Subject]:
     """(SubjectData, features, Subject) of a trained subject of the run, or of one ``fite fit`` fitted."""
     names = [d.name for d in datas]
     if name in names:
