@@ -240,3 +240,66 @@ def config_file(section: str) -> str:
         cfg = {"template": template_config, "avatar": avatar_config}[section]()
         write_config(path, section, cfg)
     return str(path)
+
+
+def free_port() -> int:
+    """A TCP port on localhost nobody listens on now (for a test's process group)."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _train_rank(rank: int, world: int, port: int, paths: list, cfg, run_dir: str, seed: int,
+                stop_after: int | None, resume: bool, fail_at: int | None) -> None:
+    """One rank of :func:`train_ranks` (a spawned process, one thread)."""
+    import os
+
+    os.environ.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), RANK=str(rank), WORLD_SIZE=str(world),
+                      LOCAL_RANK=str(rank))
+    import torch.distributed as dist
+
+    from fite import runtime
+
+    runtime.setup(num_threads=1)  # as `fite train` does: denormals flushed, one thread
+
+    from fite.avatar.distributed import from_env
+    from fite.avatar.run import subject_datas
+    from fite.avatar.train import load_frames, train_avatar
+
+    ctx = from_env()
+    subjects, datas = subject_datas([str(p) for p in paths], cfg, True, seed)
+    frames = [f for i, s in enumerate(subjects) for f in load_frames(s, i, cfg, seed=seed)]
+    if fail_at is not None and rank == world - 1:
+        train_avatar(datas, frames, cfg, run_dir=run_dir, seed=seed, resume=resume, stop_after=fail_at,
+                     dist_ctx=ctx)
+        os._exit(3)  # dies without a word, as a killed process would
+    train_avatar(datas, frames, cfg, run_dir=run_dir, seed=seed, resume=resume, stop_after=stop_after,
+                 dist_ctx=ctx)
+    dist.destroy_process_group()
+
+
+def train_ranks(world: int, paths: list, cfg, run_dir, *, seed: int = 0, stop_after: int | None = None,
+                resume: bool = False, fail_at: int | None = None, timeout_s: float = 180.0) -> list[int]:
+    """Train stage 2 on ``world`` spawned CPU processes (gloo) as ``torchrun`` would run them, stand-in
+    templates; returns the processes' exit codes (``fail_at``: the last rank dies after that step)."""
+    import multiprocessing
+    import os
+    import time
+
+    ctx = multiprocessing.get_context("spawn")
+    port = free_port()
+    os.environ.setdefault("FITE_DIST_TIMEOUT", "20")
+    procs = [ctx.Process(target=_train_rank, args=(r, world, port, list(paths), cfg, str(run_dir), seed,
+                                                   stop_after, resume, fail_at)) for r in range(world)]
+    for p in procs:
+        p.start()
+    deadline = time.monotonic() + timeout_s
+    for p in procs:
+        p.join(max(0.0, deadline - time.monotonic()))
+    for p in procs:
+        if p.is_alive():
+            p.kill()
+            p.join()
+    return [p.exitcode for p in procs]

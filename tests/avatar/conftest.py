@@ -41,7 +41,12 @@ def tiny_cfg():
 
 @pytest.fixture(autouse=True)
 def _fixed_threads():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
+    import numba
+
+    from fite import runtime
+
+    n, m = torch.get_num_threads(), numba.get_num_threads()
+    runtime.set_threads(1)  # torch and numba: a numba kernel would otherwise reset torch's count
     yield
     torch.set_num_threads(n)
+    numba.set_num_threads(m)

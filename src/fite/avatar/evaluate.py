@@ -486,21 +486,21 @@ def _load_runs(paths: Sequence[Path], overrides: list[str]) -> list[_Run]:
             raise DataError(f"{paths[0]} has subjects {', '.join(names[0])} but {p} has {', '.join(n)}; "
                             "compared runs need the same subjects in the same order")
     loaded = [load_run(p, overrides=overrides) for p in paths]
-    methods = [getattr(cfg, "method", "fite") for cfg, *_ in loaded]
+    methods = [cfg.method for cfg, *_ in loaded]
     rows = run_rows(paths, methods) if len(paths) > 1 else [SINGLE_ROWS["fite"]]
     return [_Run(p, *run, row) for p, run, row in zip(paths, loaded, rows, strict=True)]
 
 
 def _base_run(runs: Sequence[_Run]) -> _Run:
     """The run whose base output is the table's base: the first whose method is not "pop"."""
-    return next((r for r in runs if getattr(r.cfg, "method", "fite") != POP), runs[0])
+    return next((r for r in runs if r.cfg.method != POP), runs[0])
 
 
 def _base_row(runs: Sequence[_Run], base: _Run) -> TableRow:
     """The base row; with several runs its label says whose base it is."""
     if len(runs) == 1:
         return SINGLE_ROWS["base"]
-    what = "posed body at the points" if getattr(base.cfg, "method", "fite") == POP else "LBS-posed template"
+    what = "posed body at the points" if base.cfg.method == POP else "LBS-posed template"
     return dataclasses.replace(SINGLE_ROWS["base"], label=f"base ({what} of {_run_name(base.path)})")
 
 
@@ -562,7 +562,7 @@ def _settings(runs: Sequence[_Run], base: _Run, overrides: list[str], **kw) -> d
                 "overrides": overrides}
     return {"runs": [str(r.path.resolve()) for r in runs], **kw,
             "rows": {r.row.prefix.rstrip("_"): r.row.label for r in runs},
-            "methods": [getattr(r.cfg, "method", "fite") for r in runs], "base": str(base.path.resolve()),
+            "methods": [r.cfg.method for r in runs], "base": str(base.path.resolve()),
             "novelty_gate": [r.cfg.novelty_gate for r in runs], "overrides": overrides}
 
 

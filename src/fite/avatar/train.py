@@ -25,6 +25,7 @@ from fite._util.io import append_log_line, truncate_log
 from fite._util.plots import loss_figure
 from fite.avatar import io
 from fite.avatar.config import AvatarConfig
+from fite.avatar.distributed import DistContext, local_slice, mean_across
 from fite.avatar.losses import avatar_losses
 from fite.avatar.methods import feature_shape, make_model
 from fite.avatar.model import GeomFeatures, SubjectData, prepare_inputs
@@ -96,10 +97,15 @@ class TrainState:
     history: list = field(default_factory=list)
 
 
-def new_state(cfg: AvatarConfig, num_subjects: int, *, seed: int = 0) -> TrainState:
-    """Fresh networks, N(0, σ²) features and Adam with the two published learning rates."""
+def new_state(cfg: AvatarConfig, num_subjects: int, *, seed: int = 0, cross_rank_bn: bool = False) -> TrainState:
+    """Fresh networks, N(0, σ²) features and Adam with the two published learning rates
+    (``cross_rank_bn``: batch norm over the ranks' global batch, before the optimiser sees the layers)."""
     torch.manual_seed(seed)
     model = make_model(cfg)
+    if cross_rank_bn:
+        from fite.avatar.distributed import convert_batchnorm
+
+        convert_batchnorm(model)
     gen = torch.Generator().manual_seed(seed + 1)
     feats = GeomFeatures(num_subjects, cfg.c_geom, feature_shape(cfg), std=cfg.feature_init_std,
                          generator=gen)
@@ -144,6 +150,7 @@ def train_avatar(
     progress: bool = False,
     stop_after: int | None = None,
     preview: Callable[[int, object, list], None] | None = None,
+    dist_ctx: DistContext | None = None,
 ) -> TrainState:
     """Stage 2 entry: train (or resume) the shared avatar; writes checkpoints and ``log.jsonl``.
 
@@ -157,6 +164,8 @@ def train_avatar(
         progress: show a tqdm bar with ETA and the loss.
         stop_after: stop (without saving) after this global step — simulates a kill in tests.
         preview: called as ``preview(step, output, batch_frames)`` every ``cfg.preview_every`` steps.
+        dist_ctx: the process group when several ranks train (:mod:`fite.avatar.distributed`): each takes
+            its share of every global batch, DDP averages the gradients, rank 0 alone writes.
 
     Returns:
         the final TrainState.
@@ -167,12 +176,14 @@ def train_avatar(
     B = min(cfg.batch_size, len(frames))
     per_epoch = max(1, len(frames) // B)  # drop_last
     total = cfg.epochs * per_epoch
-    state = new_state(cfg, len(subjects), seed=seed)
+    main = dist_ctx is None or dist_ctx.is_main
+    state = new_state(cfg, len(subjects), seed=seed, cross_rank_bn=dist_ctx is not None)
     cfg_json = json.dumps(cfg.__dict__, sort_keys=True)
     names = [s.name for s in subjects]
     order = epoch_order(len(frames), 0, seed)
     log_path = run_dir / "log.jsonl"
-    run_dir.mkdir(parents=True, exist_ok=True)
+    if main:
+        run_dir.mkdir(parents=True, exist_ok=True)
     if resume and (ckpt := io.latest_checkpoint(run_dir)) is not None:
         blob = io.load_checkpoint(ckpt)
         if blob["subjects"] != names:
@@ -181,45 +192,69 @@ def train_avatar(
             order = restore_state(state, blob)
         except (KeyError, RuntimeError, TypeError, ValueError) as e:
             raise io.checkpoint_mismatch(ckpt, e) from e
-        truncate_log(log_path, state.step)
+        if main:
+            truncate_log(log_path, state.step)
         log.info("resumed from %s (step %d of %d)", ckpt, state.step, total)
-    elif log_path.exists():
+    elif main and log_path.exists():
         log_path.unlink()
     state.model.train()
-    bar = tqdm(total=total, initial=state.step, disable=not progress, desc="fite train",
+    forward = _forward(state, cfg, dist_ctx)
+    bar = tqdm(total=total, initial=state.step, disable=not (progress and main), desc="fite train",
                unit="step", dynamic_ncols=True)
     t0 = time.perf_counter()
     while state.step < total:
         epoch, k = divmod(state.step, per_epoch)
         if k == 0:
             order = epoch_order(len(frames), epoch, seed)
-        batch = [frames[int(i)] for i in order[k * B:(k + 1) * B]]
+        batch = local_slice([frames[int(i)] for i in order[k * B:(k + 1) * B]], dist_ctx)
         ids = torch.tensor([f.subject_id for f in batch])
         posmaps, grid, p, M = prepare_inputs(subjects, ids.tolist(), torch.stack([f.pose for f in batch]))
-        g = state.features(ids)
-        out = state.model(posmaps, grid, g, p, M)
+        out, g = forward(posmaps, grid, ids, p, M)
         terms = avatar_losses(out, g, [(f.points, f.normals) for f in batch], cfg, epoch)
         state.optimiser.zero_grad(set_to_none=True)
         terms.total.backward()
         state.optimiser.step()
         state.step += 1
-        vals = terms.as_floats()
+        vals = _term_values(terms, dist_ctx)
         state.history.append([state.step, epoch] + [vals[k] for k in
                              ("total", "s2m", "m2s", "normal", "rgl", "latent")])
         bar.update(1)
         bar.set_postfix(loss=f"{vals['total']:.4g}", s2m=f"{vals['s2m']:.2e}")
-        if state.step % cfg.log_every == 0 or state.step == total:
+        if main and (state.step % cfg.log_every == 0 or state.step == total):
             line = {"step": state.step, "epoch": epoch, **vals,
                     "elapsed_s": round(time.perf_counter() - t0, 3)}
             append_log_line(log_path, line)
-        if preview is not None and cfg.preview_every and state.step % cfg.preview_every == 0:
+        if main and preview is not None and cfg.preview_every and state.step % cfg.preview_every == 0:
             preview(state.step, out, batch)
         if stop_after is not None and state.step >= stop_after:
             break
-        if state.step % cfg.checkpoint_every == 0 or state.step == total:
+        if main and (state.step % cfg.checkpoint_every == 0 or state.step == total):
             io.save_checkpoint(run_dir, state_blob(state, order, names, cfg_json))
     bar.close()
     return state
+
+
+def _forward(state: TrainState, cfg: AvatarConfig, dist_ctx: DistContext | None):
+    """``forward(posmaps, grid, ids, p, M) → (output, g)``: the networks directly, or under DDP."""
+    if dist_ctx is None:
+        def forward(posmaps, grid, ids, p, M):
+            g = state.features(ids)
+            return state.model(posmaps, grid, g, p, M), g
+
+        return forward
+    from fite.avatar.distributed import wrap_networks
+
+    return wrap_networks(state.model, state.features, dist_ctx, unused=cfg.unet_wiring == "published"
+                         or (cfg.method == "fite" and not cfg.predeform))
+
+
+def _term_values(terms, dist_ctx: DistContext | None) -> dict[str, float]:
+    """The loss terms as floats; with several ranks, their mean over the ranks (the global batch's)."""
+    if dist_ctx is None:
+        return terms.as_floats()
+    keys = ("total", "s2m", "m2s", "normal", "rgl", "latent", "predef")
+    vals = mean_across(torch.stack([getattr(terms, k).detach() for k in keys]), dist_ctx)
+    return dict(zip(keys, map(float, vals), strict=True))
 
 
 def save_loss_curves(path: str | Path, history: list) -> None:

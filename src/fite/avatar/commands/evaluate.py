@@ -6,8 +6,6 @@ import argparse
 import time
 from pathlib import Path
 
-import torch
-
 from fite.avatar.commands._common import add_run_settings_arguments
 from fite.data.subject import SPLITS
 
@@ -47,7 +45,9 @@ def run(args: argparse.Namespace) -> int:
     from fite.avatar.run import RunFolder
 
     if args.threads:
-        torch.set_num_threads(args.threads)
+        from fite import runtime
+
+        runtime.set_threads(args.threads)
     overrides = run_overrides(args)
     if args.print_config:
         return _print_configs(args.runs, overrides)

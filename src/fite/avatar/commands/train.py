@@ -28,14 +28,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import torch
 
     from fite.avatar import config as C
     from fite.avatar.run import RunFolder, run_facts, train_run
     from fite.errors import ConfigError
 
     if args.threads:
-        torch.set_num_threads(args.threads)
+        from fite import runtime
+
+        runtime.set_threads(args.threads)
     run_folder = RunFolder(args.run)
     sets = [*args.set, *([f"epochs={args.epochs}"] if args.epochs is not None else [])]
     if args.resume and run_folder.is_run:
