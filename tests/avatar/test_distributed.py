@@ -128,3 +128,25 @@ def test_cross_rank_batchnorm_single_rank_matches_batchnorm(tmp_path):
                 torch.testing.assert_close(mine[0].weight.grad, bn.weight.grad, rtol=1e-4, atol=1e-5)
     finally:
         dist.destroy_process_group()
+
+
+def test_cli_nproc_launches_torchrun(tmp_path, tiny_subjects):
+    import os
+    import subprocess
+    import sys
+
+    from fite import testing
+
+    run = tmp_path / "runs" / "r"
+    base = [sys.executable, "-m", "fite", "train", str(run), "--subjects", *map(str, tiny_subjects), "--stand-in",
+            "--config", testing.config_file("avatar"), "--no-progress", "--nproc", "2"]
+    env = {**os.environ, "FITE_DIST_TIMEOUT": "30"}
+    res = subprocess.run([*base, "--set", "batch_size=4", "--epochs", "2"], capture_output=True, text=True,
+                         env=env, timeout=240)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert res.stdout.count("fite train: settings") == 1 and "2 ranks (gloo)" in res.stdout  # rank 0 alone speaks
+    assert io.latest_checkpoint(run).name == "step-000000004.pt"
+    assert len((run / "log.jsonl").read_text().splitlines()) == 4
+    bad = subprocess.run([*base, "--set", "batch_size=3", "--fresh"], capture_output=True, text=True, env=env,
+                         timeout=240)
+    assert bad.returncode != 0 and "not divisible by the 2 ranks" in bad.stderr

@@ -79,3 +79,30 @@ def test_default_threads_is_every_core(monkeypatch):
     assert default_threads() == 2
     monkeypatch.setattr(os, "cpu_count", lambda: None)
     assert default_threads() == 1
+
+
+def test_several_subjects_over_two_ranks(tmp_path):
+    """`fite template a b --nproc 2`: each torchrun rank builds every 2nd subject; the templates equal
+    those of one process building each subject alone."""
+    import os
+    import subprocess
+    import sys
+
+    import numpy as np
+
+    from fite import testing
+    from fite.data import Subject
+
+    body = testing.tiny_body()
+    subjects = [testing.write_template_subject(tmp_path / n, body) for n in ("a", "b")]
+    cfg = testing.config_file("template")
+    res = subprocess.run([sys.executable, "-m", "fite", "template", *map(str, subjects), "--config", cfg,
+                          "--no-progress", "--nproc", "2"], capture_output=True, text=True, timeout=300,
+                         env={**os.environ, "OMP_NUM_THREADS": "1"})
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert "(rank 0 of 2)" in res.stdout and "(rank 1 of 2)" in res.stdout
+    alone = testing.write_template_subject(tmp_path / "b_alone", body)
+    assert subprocess.run([sys.executable, "-m", "fite", "template", str(alone), "--config", cfg, "--no-progress",
+                           "--threads", "1"], capture_output=True, timeout=300).returncode == 0
+    z1, z2 = np.load(Subject(subjects[1]).template_path), np.load(Subject(alone).template_path)
+    np.testing.assert_array_equal(z1["verts_downsampled"], z2["verts_downsampled"])

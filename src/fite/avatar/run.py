@@ -181,21 +181,34 @@ def _save_uv_picture(run: RunFolder, sd) -> None:
 
 
 def train_run(run: RunFolder, cfg: C.AvatarConfig, facts: dict, *, resume: bool = False, fresh: bool = False,
-              evaluate: int = 0, progress: bool = True, echo=print) -> dict:
+              evaluate: int = 0, progress: bool = True, echo=print, dist_ctx=None) -> dict:
     """Train (or, with ``resume``, continue) the avatar of ``run`` on ``facts["subjects"]``; writes the
-    run's config, checkpoints, log, loss curves and ``report/train.json``; returns that report."""
-    with owned_folder(run.root, RUN_KIND, legacy_marker="config.yaml", fresh=fresh):
-        C.save_config(run.config_path, cfg, facts)
+    run's config, checkpoints, log, loss curves and ``report/train.json``; returns that report. With
+    ``dist_ctx`` (several ranks, :mod:`fite.avatar.distributed`) rank 0 alone holds the folder and writes."""
+    main = dist_ctx is None or dist_ctx.is_main
+    holding = owned_folder(run.root, RUN_KIND, legacy_marker="config.yaml", fresh=fresh) if main \
+        else contextlib.nullcontext()
+    with holding:
+        if main:
+            C.save_config(run.config_path, cfg, facts)
+        if dist_ctx is not None:
+            import torch.distributed as dist
+
+            dist.barrier()  # rank 0 has cleared (--fresh) and locked the folder
         subjects, datas = subject_datas(facts["subjects"], cfg, facts["stand_in"], facts["seed"])
         frames = [f for i, s in enumerate(subjects) for f in load_frames(s, i, cfg, seed=facts["seed"])]
-        echo(f"fite train: {len(subjects)} subject(s), {len(frames)} frames, preset {facts['preset']}, "
-             f"{_inputs_line(cfg, datas)}; run {run.root}")
-        if not uses_template(cfg):
-            _save_uv_picture(run, datas[0])
+        ranks = f", {dist_ctx.world} ranks ({dist_ctx.backend})" if dist_ctx is not None else ""
+        if main:
+            echo(f"fite train: {len(subjects)} subject(s), {len(frames)} frames, preset {facts['preset']}, "
+                 f"{_inputs_line(cfg, datas)}{ranks}; run {run.root}")
+            if not uses_template(cfg):
+                _save_uv_picture(run, datas[0])
         t0 = time.perf_counter()
         state = train_avatar(datas, frames, cfg, run_dir=run.root, seed=facts["seed"], resume=resume,
-                             progress=progress, preview=_preview(run, datas))
+                             progress=progress, preview=_preview(run, datas), dist_ctx=dist_ctx)
         secs = time.perf_counter() - t0
+        if not main:
+            return {"steps": state.step, "train_seconds": round(secs, 1)}
         save_loss_curves(run.report / "loss_curves.png", state.history)
         report = {"steps": state.step, "train_seconds": round(secs, 1),
                   "final_loss": state.history[-1][2] if state.history else None}

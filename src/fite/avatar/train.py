@@ -177,6 +177,7 @@ def train_avatar(
     per_epoch = max(1, len(frames) // B)  # drop_last
     total = cfg.epochs * per_epoch
     main = dist_ctx is None or dist_ctx.is_main
+    local_slice(list(range(B)), dist_ctx)  # a batch that does not divide over the ranks fails here, not at step 1
     state = new_state(cfg, len(subjects), seed=seed, cross_rank_bn=dist_ctx is not None)
     cfg_json = json.dumps(cfg.__dict__, sort_keys=True)
     names = [s.name for s in subjects]

@@ -2,7 +2,7 @@
 
 ``fite template``: train the implicit canonical template of a subject and extract it (stage 1, §3).
 
-    fite template data/<subject> [--preset auto|tiny|demo|cpu-small|paper] [--config FILE]
+    fite template data/<subject> [data/<subject2> ...] [--nproc N] [--preset auto|tiny|demo|cpu-small|paper] [--config FILE]
                   [--set KEY=VALUE ...] [--steps N] [--correspondences pool|per-step] [--threads N]
                   [--resume | --fresh] [--print-config]
 
@@ -20,7 +20,9 @@ from fite._util import stage_args
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("subject", help="subject folder with body.npz, train/ and fite/skinning.npz")
+    p.add_argument("subjects", nargs="+", metavar="subject",
+                   help="subject folder(s) with body.npz, train/ and fite/skinning.npz; several are spread "
+                        "over the ranks of `torchrun -m fite template` (or --nproc), one at a time per rank")
     stage_args.add_config_arguments(p, "template")
     p.add_argument("--steps", type=int, help="optimiser steps (the same as --set steps=N)")
     p.add_argument("--correspondences", choices=("pool", "per-step"),
@@ -30,6 +32,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "where two threads run the MLP 3-5x slower than one)")
     stage_args.add_run_arguments(p, fresh="delete the earlier checkpoints and log first",
                       resume="continue from the latest checkpoint")
+    p.add_argument("--nproc", type=int, metavar="N",
+                   help="build the subjects' templates in N local processes (launches torchrun; each "
+                        "process takes every N-th subject, with cores / N threads)")
 
 
 def default_threads() -> int:
@@ -41,7 +46,9 @@ def default_threads() -> int:
 def run(args: argparse.Namespace) -> int:
     from fite import runtime
     from fite._util.checkpoints import latest_checkpoint
+    from fite._util.ranks import launch, rank_and_world
     from fite.data import Subject
+    from fite.errors import ConfigError
     from fite.template.build import run_template
     from fite.template.config import PRESETS
 
@@ -51,16 +58,24 @@ def run(args: argparse.Namespace) -> int:
     if args.print_config:
         stage_args.print_config(resolved, "template")
         return 0
+    if args.nproc is not None and args.nproc < 1:
+        raise ConfigError(f"--nproc {args.nproc}: expected at least 1")
+    rank, world = rank_and_world()
+    if args.nproc and args.nproc > 1 and world <= 1:
+        return launch("template", args.nproc, args.threads)
     runtime.setup(num_threads=args.threads if args.threads is not None else default_threads())
-    subject = Subject(args.subject)
-    run_dir = subject.template_run_dir
-    stage_args.refuse_silent_rerun(latest_checkpoint(run_dir) is not None, args, run_dir)
-    print(f"fite template: settings {resolved.source}")
-    res = run_template(subject, resolved.cfg, preset=resolved.preset, seed=args.seed, resume=args.resume,
-                       fresh=args.fresh, progress=not args.no_progress)
-    s = res.stats
-    print(f"fite template: {subject.template_path}: {len(res.verts_mesh)} vertices, "
-          f"{len(res.faces_mesh)} faces, {len(res.verts_downsampled)} points; steps {s['steps']}, pool "
-          f"{s['pool_build_s']:.1f} s, train {s['train_s']:.1f} s, extract {s['extract_s']:.1f} s, FPS "
-          f"{s['fps_s']:.1f} s, total {s['total_s']:.1f} s; conditioning of frame {res.extraction_frame}")
+    subjects = [Subject(p) for p in args.subjects]  # every folder checked on every rank before any work
+    for subject in subjects[rank::world]:
+        run_dir = subject.template_run_dir
+        stage_args.refuse_silent_rerun(latest_checkpoint(run_dir) is not None, args, run_dir)
+    print(f"fite template: settings {resolved.source}" + (f" (rank {rank} of {world})" if world > 1 else ""))
+    for subject in subjects[rank::world]:
+        res = run_template(subject, resolved.cfg, preset=resolved.preset, seed=args.seed, resume=args.resume,
+                           fresh=args.fresh, progress=not args.no_progress and world <= 1)
+        s = res.stats
+        print(f"fite template: {subject.template_path}: {len(res.verts_mesh)} vertices, "
+              f"{len(res.faces_mesh)} faces, {len(res.verts_downsampled)} points; steps {s['steps']}, pool "
+              f"{s['pool_build_s']:.1f} s, train {s['train_s']:.1f} s, extract {s['extract_s']:.1f} s, FPS "
+              f"{s['fps_s']:.1f} s, total {s['total_s']:.1f} s; conditioning of frame {res.extraction_frame}",
+              flush=True)
     return 0

@@ -24,15 +24,24 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="use the canonical minimal body as template (no stage-1 template needed)")
     p.add_argument("--evaluate", type=int, default=0, metavar="N",
                    help="after training, `fite evaluate` on N test frames per subject (report/ in the run)")
-    p.add_argument("--threads", type=int, help="torch threads (fixed threads make resume bitwise)")
+    p.add_argument("--threads", type=int, help="torch threads (fixed threads make resume bitwise); per rank")
+    p.add_argument("--nproc", type=int, metavar="N",
+                   help="train on N processes of this machine (DDP; launches `torchrun --nproc-per-node N "
+                        "-m fite train ...`; the global batch stays batch_size, each rank takes 1/N of it)")
 
 
 def run(args: argparse.Namespace) -> int:
-
+    from fite._util.ranks import launch, rank_and_world
     from fite.avatar import config as C
+    from fite.avatar.distributed import from_env
     from fite.avatar.run import RunFolder, run_facts, train_run
     from fite.errors import ConfigError
 
+    if args.nproc is not None and args.nproc < 1:
+        raise ConfigError(f"--nproc {args.nproc}: expected at least 1")
+    if args.nproc and args.nproc > 1 and rank_and_world()[1] <= 1:
+        return launch("train", args.nproc, args.threads)
+    dist_ctx = from_env(args.device)
     if args.threads:
         from fite import runtime
 
@@ -74,7 +83,13 @@ def run(args: argparse.Namespace) -> int:
 
         return print_run_config(cfg, facts)
     stage_args.refuse_silent_rerun(run_folder.has_checkpoints(), args, run_folder.root)
-    print(f"fite train: settings {source}")
+    main = dist_ctx is None or dist_ctx.is_main
+    if main:
+        print(f"fite train: settings {source}")
     train_run(run_folder, cfg, facts, resume=args.resume, fresh=args.fresh, evaluate=args.evaluate,
-              progress=not args.no_progress)
+              progress=not args.no_progress, echo=print if main else (lambda *_: None), dist_ctx=dist_ctx)
+    if dist_ctx is not None:
+        import torch.distributed as dist
+
+        dist.destroy_process_group()
     return 0
