@@ -66,6 +66,7 @@ def test_two_ranks_equal_one_process(tmp_path, tiny_subjects, cfg):
                                atol=1e-9)
 
 
+@pytest.mark.slow  # three 2-rank runs, ~45 s
 def test_killed_ranks_resume_bitwise(tmp_path, tiny_subjects, cfg):
     assert train_ranks(2, tiny_subjects, cfg, tmp_path / "full") == [0, 0]
     assert train_ranks(2, tiny_subjects, cfg, tmp_path / "part", stop_after=9) == [0, 0]  # after the step-6 save
@@ -78,6 +79,7 @@ def test_killed_ranks_resume_bitwise(tmp_path, tiny_subjects, cfg):
     assert torch.equal(a["features"], b["features"])
 
 
+@pytest.mark.slow  # waits out the collective timeout
 def test_a_dead_rank_stops_the_other(tmp_path, tiny_subjects, cfg):
     t0 = time.perf_counter()
     codes = train_ranks(2, tiny_subjects, cfg, tmp_path / "dead", fail_at=8, timeout_s=90)
