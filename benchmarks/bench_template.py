@@ -92,7 +92,7 @@ def main() -> None:
 
     def step(make):
         batch = make()
-        loss, _ = tr.step_loss(model, batch, cond[: cfg.batch_size], None, None, cfg)
+        loss, _ = tr.step_loss(model.flat, batch, cond[: cfg.batch_size], None, None, cfg)
         opt.zero_grad()
         loss.backward()
         opt.step()

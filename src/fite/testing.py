@@ -264,7 +264,7 @@ def _train_rank(rank: int, world: int, port: int, paths: list, cfg, run_dir: str
 
     runtime.setup(num_threads=1)  # as `fite train` does: denormals flushed, one thread
 
-    from fite.avatar.distributed import from_env
+    from fite._util.distributed import from_env
     from fite.avatar.run import subject_datas
     from fite.avatar.train import load_frames, train_avatar
 

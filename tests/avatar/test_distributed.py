@@ -91,7 +91,7 @@ def test_a_dead_rank_stops_the_other(tmp_path, tiny_subjects, cfg):
 
 
 def test_batch_must_divide_over_ranks():
-    from fite.avatar.distributed import DistContext, local_slice
+    from fite._util.distributed import DistContext, local_slice
     from fite.errors import ConfigError
 
     ctx = DistContext(rank=1, world=2, local_rank=1, backend="gloo")
@@ -104,7 +104,7 @@ def test_cross_rank_batchnorm_single_rank_matches_batchnorm(tmp_path):
     """With a world of one, the cross-rank layer is ordinary batch norm: values, gradients, running stats."""
     import torch.distributed as dist
 
-    from fite.avatar.distributed import convert_batchnorm
+    from fite._util.distributed import convert_batchnorm
     from fite.testing import free_port
 
     dist.init_process_group("gloo", init_method=f"tcp://127.0.0.1:{free_port()}", rank=0, world_size=1)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 import torch
@@ -105,4 +107,34 @@ def test_several_subjects_over_two_ranks(tmp_path):
     assert subprocess.run([sys.executable, "-m", "fite", "template", str(alone), "--config", cfg, "--no-progress",
                            "--threads", "1"], capture_output=True, timeout=300).returncode == 0
     z1, z2 = np.load(Subject(subjects[1]).template_path), np.load(Subject(alone).template_path)
+    np.testing.assert_array_equal(z1["verts_downsampled"], z2["verts_downsampled"])
+
+
+def test_one_template_on_two_ranks(tmp_path):
+    """`fite template a --nproc 2`: both ranks train the one template (DDP); rank 0 writes it once, the
+    loss falls, and two such runs give the same template (each rank's draws are seeded per step)."""
+    import os
+    import subprocess
+    import sys
+
+    import numpy as np
+
+    from fite import testing
+    from fite.data import Subject
+
+    body = testing.tiny_body()
+    cfg = testing.write_config(tmp_path / "t.yaml", "template", testing.template_config(steps=12, batch_size=2,
+                                                                                         checkpoint_every=6))
+    paths = []
+    for name in ("a", "a2"):
+        subj = testing.write_template_subject(tmp_path / name, body)
+        res = subprocess.run([sys.executable, "-m", "fite", "template", str(subj), "--config", cfg, "--no-progress",
+                              "--nproc", "2"], capture_output=True, text=True, timeout=300,
+                             env={**os.environ, "OMP_NUM_THREADS": "1"})
+        assert res.returncode == 0, res.stderr[-2000:]
+        assert "one template on 2 ranks (gloo)" in res.stdout and res.stdout.count("vertices") == 1
+        paths.append(Subject(subj))
+    log = [json.loads(line) for line in (paths[0].template_run_dir / "log.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in log][-1] == 12 and log[-1]["occ"] < log[0]["occ"]
+    z1, z2 = np.load(paths[0].template_path), np.load(paths[1].template_path)
     np.testing.assert_array_equal(z1["verts_downsampled"], z2["verts_downsampled"])

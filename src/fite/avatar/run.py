@@ -184,7 +184,7 @@ def train_run(run: RunFolder, cfg: C.AvatarConfig, facts: dict, *, resume: bool 
               evaluate: int = 0, progress: bool = True, echo=print, dist_ctx=None) -> dict:
     """Train (or, with ``resume``, continue) the avatar of ``run`` on ``facts["subjects"]``; writes the
     run's config, checkpoints, log, loss curves and ``report/train.json``; returns that report. With
-    ``dist_ctx`` (several ranks, :mod:`fite.avatar.distributed`) rank 0 alone holds the folder and writes."""
+    ``dist_ctx`` (several ranks, :mod:`fite._util.distributed`) rank 0 alone holds the folder and writes."""
     main = dist_ctx is None or dist_ctx.is_main
     holding = owned_folder(run.root, RUN_KIND, legacy_marker="config.yaml", fresh=fresh) if main \
         else contextlib.nullcontext()

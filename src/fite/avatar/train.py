@@ -21,11 +21,11 @@ import torch
 from torch import Tensor
 
 from fite._util.checkpoints import restore_train_state, rows_tensor, train_state
+from fite._util.distributed import DistContext, local_slice, mean_across
 from fite._util.io import append_log_line, truncate_log
 from fite._util.plots import loss_figure
 from fite.avatar import io
 from fite.avatar.config import AvatarConfig
-from fite.avatar.distributed import DistContext, local_slice, mean_across
 from fite.avatar.losses import avatar_losses
 from fite.avatar.methods import feature_shape, make_model
 from fite.avatar.model import GeomFeatures, SubjectData, prepare_inputs
@@ -103,7 +103,7 @@ def new_state(cfg: AvatarConfig, num_subjects: int, *, seed: int = 0, cross_rank
     torch.manual_seed(seed)
     model = make_model(cfg)
     if cross_rank_bn:
-        from fite.avatar.distributed import convert_batchnorm
+        from fite._util.distributed import convert_batchnorm
 
         convert_batchnorm(model)
     gen = torch.Generator().manual_seed(seed + 1)
@@ -164,7 +164,7 @@ def train_avatar(
         progress: show a tqdm bar with ETA and the loss.
         stop_after: stop (without saving) after this global step — simulates a kill in tests.
         preview: called as ``preview(step, output, batch_frames)`` every ``cfg.preview_every`` steps.
-        dist_ctx: the process group when several ranks train (:mod:`fite.avatar.distributed`): each takes
+        dist_ctx: the process group when several ranks train (:mod:`fite._util.distributed`): each takes
             its share of every global batch, DDP averages the gradients, rank 0 alone writes.
 
     Returns:
@@ -243,7 +243,7 @@ def _forward(state: TrainState, cfg: AvatarConfig, dist_ctx: DistContext | None)
             return state.model(posmaps, grid, g, p, M), g
 
         return forward
-    from fite.avatar.distributed import wrap_networks
+    from fite._util.distributed import wrap_networks
 
     return wrap_networks(state.model, state.features, dist_ctx, unused=cfg.unet_wiring == "published"
                          or (cfg.method == "fite" and not cfg.predeform))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import logging
 from dataclasses import dataclass
@@ -12,6 +13,7 @@ import torch
 from torch import Tensor
 
 from fite._util.checkpoints import latest_checkpoint
+from fite._util.distributed import local_slice, mean_across
 from fite._util.io import append_log_line, truncate_log
 from fite.body import SkinnedBody, axis_angle_to_matrix, geodesic_angle
 from fite.data import ScanFrame
@@ -89,7 +91,8 @@ def build_template(
     generator: torch.Generator,
     progress: bool = False,
     resume: bool = True,
-) -> TemplateResult:
+    dist_ctx=None,
+) -> TemplateResult | None:
     """Train the occupancy network through the fixed field and extract the template (method §3).
 
     Args:
@@ -100,6 +103,10 @@ def build_template(
         generator: seeds everything random (pool, steps, hands, init).
         progress: tqdm bar.
         resume: continue from the latest checkpoint in ``out_dir`` if there is one.
+        dist_ctx: the process group when several ranks train this one template
+            (:mod:`fite._util.distributed`): each takes its share of the step's frames with its own
+            seeded draw, DDP averages the gradients, rank 0 alone writes and extracts (the others
+            return None).
     """
     from tqdm import tqdm
 
@@ -118,13 +125,16 @@ def build_template(
     model = OccupancyNetwork(body.num_joints, cfg, centre=field.centre.float(), side=field.side)
     stats["train_precision"] = resolve_precision(cfg.train_precision)
     optimiser = make_optimiser(model, cfg)
+    main = dist_ctx is None or dist_ctx.is_main
+    logits = _logit_fn(model, dist_ctx)
     state = tr.TrainState(model, optimiser, torch.Generator().manual_seed(base_seed + 1),
                           base_seed=base_seed, losses=[])
     ckpt = latest_checkpoint(out_dir) if resume else None
     if ckpt is not None:
         tr.load_checkpoint(ckpt, state)
         log.info("resumed from %s (step %d)", ckpt, state.step)
-    truncate_log(Path(out_dir) / "log.jsonl", state.step if ckpt is not None else -1)  # lines after it
+    if main:
+        truncate_log(Path(out_dir) / "log.jsonl", state.step if ckpt is not None else -1)  # lines after it
     hs = None
     if hands is not None:
         hs = hand_samples(body, cp, hands, cfg,
@@ -134,7 +144,7 @@ def build_template(
     pools, pool_round = None, -1
     stats["pool_build_s"] = 0.0
     model.hidden_bf16 = stats["train_precision"] == "bfloat16"
-    bar = tqdm(total=cfg.steps, initial=state.step, disable=not progress, desc="template")
+    bar = tqdm(total=cfg.steps, initial=state.step, disable=not (progress and main), desc="template")
     t_train = tr.timer()
     while state.step < cfg.steps:
         step = state.step
@@ -149,16 +159,22 @@ def build_template(
                     [float(p.valid.sum()) / len(p.label) for p in pools]))
                 pool_round = rnd
         items = tr.frame_order(len(tf), cfg.batch_size, step, state.base_seed)
+        gen = state.generator
+        if dist_ctx is not None:  # this rank's share, drawn from a stream of its own per step (resumable)
+            items = local_slice(items, dist_ctx)
+            gen = torch.Generator().manual_seed((state.base_seed * 1_000_003 + step) * 1009 + dist_ctx.rank)
         if cfg.correspondences == "pool":
-            batch = draw_batch(pools, items, cfg, state.generator)
+            batch = draw_batch(pools, items, cfg, gen)
         else:
-            batch = per_step_batch(tf, items, sampler, init_idx, hands, cfg, state.generator)
+            batch = per_step_batch(tf, items, sampler, init_idx, hands, cfg, gen)
         hx = hl = None
         if hs is not None and len(hs.x_c):
-            pick = torch.randint(len(hs.x_c), (len(items) * cfg.hand_points,),
-                                 generator=state.generator)
+            pick = torch.randint(len(hs.x_c), (len(items) * cfg.hand_points,), generator=gen)
             hx, hl = hs.x_c[pick], hs.label[pick]
-        loss, parts = tr.step_loss(model, batch, cond_all[items], hx, hl, cfg)
+        loss, parts = tr.step_loss(logits, batch, cond_all[items], hx, hl, cfg, one_forward=dist_ctx is not None)
+        if dist_ctx is not None:
+            parts = dict(zip(parts, map(float, mean_across(torch.tensor(list(parts.values())), dist_ctx)),
+                             strict=True))
         optimiser.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
@@ -168,14 +184,16 @@ def build_template(
         state.step += 1
         state.losses.append([state.step, parts["loss"], parts["occ"], parts.get("hand", 0.0)])
         bar.update(1)
-        if state.step % cfg.log_every == 0 or state.step == cfg.steps:
+        if main and (state.step % cfg.log_every == 0 or state.step == cfg.steps):
             bar.set_postfix(loss=f"{parts['loss']:.4f}")
             append_log_line(out_dir / "log.jsonl", {"step": state.step, **parts})
-        if state.step % cfg.checkpoint_every == 0 or state.step == cfg.steps:
+        if main and (state.step % cfg.checkpoint_every == 0 or state.step == cfg.steps):
             tr.save_checkpoint(out_dir, state, dataclasses.asdict(cfg))
     bar.close()
     model.hidden_bf16 = False  # extraction and every later caller: float32
     stats["train_s"] = tr.timer() - t_train
+    if not main:
+        return None
     tr.save_loss_curve(out_dir / "loss.png", state.losses)
     t_ex = tr.timer()
     k = least_posed(torch.stack([f.pose for f in tf]), cp)
@@ -194,6 +212,28 @@ def build_template(
         verts_downsampled=mesh.v[idx].astype(np.float32), normals_downsampled=normals[idx],
         weights_downsampled=w[idx], extraction_frame=tf[k].name, model=model, stats=stats,
     )
+
+
+class _Logits(torch.nn.Module):
+    """``model.flat`` as a module's forward, so DDP sees one forward per step."""
+
+    def __init__(self, model: OccupancyNetwork) -> None:
+        super().__init__()
+        self.model = model
+
+    def forward(self, x_c: Tensor, cond: Tensor, frame: Tensor) -> Tensor:
+        return self.model.flat(x_c, cond, frame)
+
+
+def _logit_fn(model: OccupancyNetwork, dist_ctx):
+    """``flat(x_c, cond, frame)`` logits: the model's own, or under DDP one wrapped forward per step
+    (the near-hand points join the scan points' forward: DDP allows one forward before backward)."""
+    if dist_ctx is None:
+        return model.flat
+    from torch.nn.parallel import DistributedDataParallel
+
+    ddp = DistributedDataParallel(_Logits(model), forward_sync_buffers=False)
+    return ddp
 
 
 def extract_template_mesh(model: OccupancyNetwork, field: SkinningField, cond: Tensor,
@@ -220,7 +260,7 @@ RUN_KIND = "template run"
 
 
 def run_template(subject, cfg: TemplateConfig, *, preset: str = "", seed: int = 0, resume: bool = False,
-                 fresh: bool = False, progress: bool = True) -> TemplateResult:
+                 fresh: bool = False, progress: bool = True, dist_ctx=None) -> TemplateResult | None:
     """Stage 1 on a subject folder: train and extract its template from ``fite/skinning.npz`` and the
     training scans, then write ``fite/template.npz`` (published keys + provenance), ``template.ply`` and
     ``template.png``; checkpoints and the log go to ``fite/template_run/``."""
@@ -239,9 +279,19 @@ def run_template(subject, cfg: TemplateConfig, *, preset: str = "", seed: int = 
     if not frames:
         raise DataError(f"{subject.root / 'train'}: no training frames")
     run_dir = subject.template_run_dir
-    with owned_folder(run_dir, RUN_KIND, legacy_marker="log.jsonl", fresh=fresh):
+    main = dist_ctx is None or dist_ctx.is_main
+    holding = owned_folder(run_dir, RUN_KIND, legacy_marker="log.jsonl", fresh=fresh) if main \
+        else contextlib.nullcontext()
+    with holding:
+        if dist_ctx is not None:
+            import torch.distributed as dist
+
+            dist.barrier()  # rank 0 has cleared (--fresh) and locked the folder
         res = build_template(body, field, frames, cfg, out_dir=run_dir,
-                             generator=torch.Generator().manual_seed(seed), progress=progress, resume=resume)
+                             generator=torch.Generator().manual_seed(seed), progress=progress, resume=resume,
+                             dist_ctx=dist_ctx)
+    if res is None:
+        return None
     out = subject.template_path
     io.save_template(out, res, body_hash=body.hash, field_header=read_field_header(field_path),
                      settings={"preset": preset, **dataclasses.asdict(cfg)})

@@ -22,7 +22,8 @@ from fite._util import stage_args
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("subjects", nargs="+", metavar="subject",
                    help="subject folder(s) with body.npz, train/ and fite/skinning.npz; several are spread "
-                        "over the ranks of `torchrun -m fite template` (or --nproc), one at a time per rank")
+                        "over the ranks of `torchrun -m fite template` (or --nproc), one at a time per rank; one "
+                        "subject on several ranks is trained by all of them together (DDP)")
     stage_args.add_config_arguments(p, "template")
     p.add_argument("--steps", type=int, help="optimiser steps (the same as --set steps=N)")
     p.add_argument("--correspondences", choices=("pool", "per-step"),
@@ -65,6 +66,11 @@ def run(args: argparse.Namespace) -> int:
         return launch("template", args.nproc, args.threads)
     runtime.setup(num_threads=args.threads if args.threads is not None else default_threads())
     subjects = [Subject(p) for p in args.subjects]  # every folder checked on every rank before any work
+    if world > 1 and len(subjects) == 1:  # one template on every rank: DDP inside it
+        return _one_template_on_ranks(subjects[0], resolved, args)
+    if world > 1 and len(subjects) < world:
+        raise ConfigError(f"{len(subjects)} subjects on {world} ranks: give one subject (DDP inside its "
+                          "template) or at least as many subjects as ranks")
     for subject in subjects[rank::world]:
         run_dir = subject.template_run_dir
         stage_args.refuse_silent_rerun(latest_checkpoint(run_dir) is not None, args, run_dir)
@@ -78,4 +84,26 @@ def run(args: argparse.Namespace) -> int:
               f"{s['pool_build_s']:.1f} s, train {s['train_s']:.1f} s, extract {s['extract_s']:.1f} s, FPS "
               f"{s['fps_s']:.1f} s, total {s['total_s']:.1f} s; conditioning of frame {res.extraction_frame}",
               flush=True)
+    return 0
+
+
+def _one_template_on_ranks(subject, resolved, args: argparse.Namespace) -> int:
+    """One subject's template trained by every rank together (DDP; rank 0 extracts and writes)."""
+    import torch.distributed as dist
+
+    from fite._util.checkpoints import latest_checkpoint
+    from fite._util.distributed import from_env
+    from fite.template.build import run_template
+
+    ctx = from_env(args.device)
+    run_dir = subject.template_run_dir
+    stage_args.refuse_silent_rerun(latest_checkpoint(run_dir) is not None, args, run_dir)
+    if ctx.is_main:
+        print(f"fite template: settings {resolved.source}; one template on {ctx.world} ranks ({ctx.backend})")
+    res = run_template(subject, resolved.cfg, preset=resolved.preset, seed=args.seed, resume=args.resume,
+                       fresh=args.fresh, progress=not args.no_progress, dist_ctx=ctx)
+    if res is not None:
+        print(f"fite template: {subject.template_path}: {len(res.verts_mesh)} vertices, {res.stats['steps']} steps, "
+              f"train {res.stats['train_s']:.1f} s", flush=True)
+    dist.destroy_process_group()
     return 0

@@ -60,19 +60,29 @@ def max_logits(logit: Tensor, owner: Tensor, valid: Tensor, num_points: int) -> 
     return out.scatter_reduce(0, owner, masked, reduce="amax")
 
 
-def step_loss(model: OccupancyNetwork, batch: Batch, cond: Tensor, hand_x: Tensor | None,
-              hand_label: Tensor | None, cfg: TemplateConfig) -> tuple[Tensor, dict]:
-    """Occupancy BCE on the aggregated logits + near-hand BCE (method §3.7)."""
-    logit = model.flat(batch.x_c, cond, batch.frame)
+def step_loss(flat, batch: Batch, cond: Tensor, hand_x: Tensor | None,
+              hand_label: Tensor | None, cfg: TemplateConfig, *, one_forward: bool = False) -> tuple[Tensor, dict]:
+    """Occupancy BCE on the aggregated logits + near-hand BCE (method §3.7).
+
+    ``flat(x_c, cond, frame)`` gives the logits (``OccupancyNetwork.flat``, or a DDP module of it);
+    ``one_forward`` sends the scan and near-hand points through one call, as DDP needs (one forward per
+    backward).
+    """
+    hand = hand_x is not None and len(hand_x)
+    if hand:
+        B = cond.shape[0]
+        hand_frame = torch.arange(B).repeat_interleave(hand_x.shape[0] // B)
+    if hand and one_forward:
+        both = flat(torch.cat([batch.x_c, hand_x]), cond, torch.cat([batch.frame, hand_frame]))
+        logit, hl = both[:len(batch.x_c)], both[len(batch.x_c):]
+    else:
+        logit = flat(batch.x_c, cond, batch.frame)
+        hl = flat(hand_x, cond, hand_frame) if hand else None
     agg = aggregate_logits(logit, batch.owner, batch.valid, batch.num_points, cfg.soft_blend)
     occ = F.binary_cross_entropy_with_logits(agg, batch.label)
     parts = {"occ": float(occ.detach())}
     loss = occ
-    if hand_x is not None and len(hand_x):
-        B = cond.shape[0]
-        n = hand_x.shape[0] // B
-        frame = torch.arange(B).repeat_interleave(n)
-        hl = model.flat(hand_x, cond, frame)
+    if hand:
         hand = F.binary_cross_entropy_with_logits(hl, hand_label)
         parts["hand"] = float(hand.detach())
         loss = loss + hand

@@ -31,9 +31,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from fite._util.distributed import from_env
     from fite._util.ranks import launch, rank_and_world
     from fite.avatar import config as C
-    from fite.avatar.distributed import from_env
     from fite.avatar.run import RunFolder, run_facts, train_run
     from fite.errors import ConfigError
 

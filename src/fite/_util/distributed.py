@@ -1,4 +1,4 @@
-"""Stage 2 on several processes with PyTorch's DistributedDataParallel (``torchrun … -m fite train``).
+"""Training on several processes with PyTorch's DistributedDataParallel (``torchrun … -m fite train|template``).
 
 Every rank holds the whole model and every subject's features, takes its slice of each global batch
 (the single-process batch order, split evenly), and DDP averages the gradients, so the update equals
