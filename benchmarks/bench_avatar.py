@@ -21,6 +21,7 @@ import sys
 from pathlib import Path
 
 import torch
+from torch import Tensor
 
 sys.path.insert(0, str(Path(__file__).parent))
 from _common import print_header, row, time_median  # noqa: E402
@@ -40,20 +41,9 @@ def _subject(body, cfg):
     return subject_data("bench", body, standin_template(body, cfg.num_points), cfg)
 
 
-def bench_preset(name: str, repeats: int, body) -> list[str]:
-    cfg = preset(name)
-    rows = []
-    sd = _subject(body, cfg)
-    state = new_state(cfg, 1, seed=0)
-    B = cfg.batch_size
-    poses = random_pose(body.num_joints, batch=B, scale=0.5).float()
-    ids = torch.zeros(B, dtype=torch.long)
-    scan_n = cfg.scan_points or 40_000
-    scans = []
-    for _ in range(B):
-        x = sd.points[torch.randint(cfg.num_points, (scan_n,))] + 0.01 * torch.randn(scan_n, 3)
-        scans.append((x, sd.normals[:scan_n] if scan_n <= cfg.num_points else
-                      torch.nn.functional.normalize(torch.randn(scan_n, 3), dim=-1)))
+def _train_step_seconds(cfg, sd, state, poses, scans, repeats: int) -> float:
+    """Median seconds of one training step (posmaps, forward, losses, backward, Adam) on one subject."""
+    ids = torch.zeros(len(poses), dtype=torch.long)
 
     def step():
         posmaps, grid, p, M = prepare_inputs([sd], ids.tolist(), poses)
@@ -65,27 +55,50 @@ def bench_preset(name: str, repeats: int, body) -> list[str]:
         state.optimiser.step()
 
     state.model.train()
-    s = time_median(step, repeats=repeats)
-    size = f"{cfg.posmap_size}²/{cfg.num_points // 1000}k"
-    rows.append(row("avatar", f"{name}: train step (B={B})", size, "cpu", s, B, "-"))
+    return time_median(step, repeats=repeats)
 
-    cfg50 = dataclasses.replace(cfg, num_points=INFER_POINTS)
-    sd50 = _subject(body, cfg50)
-    g = torch.randn(1, cfg.c_geom, INFER_POINTS) * 0.01
-    model = state.model.eval()
+
+def _infer_rows(label: str, size: str, model, sd, g, poses, repeats: int) -> list[str]:
+    """Eval-mode forward of 4 poses, one at a time (naive) and as one batch; ``g`` is (1, C, ...)."""
+    model.eval()
 
     @torch.no_grad()
     def infer(batch):
         for i in range(0, 4, batch):
-            posmaps, grid, p, M = prepare_inputs([sd50], [0] * batch, poses[i:i + batch])
-            model(posmaps, grid, g.expand(batch, -1, -1), p, M)
+            posmaps, grid, p, M = prepare_inputs([sd], [0] * batch, poses[i:i + batch])
+            model(posmaps, grid, g.expand(batch, *g.shape[1:]), p, M)
 
     naive = time_median(lambda: infer(1), repeats=repeats)
     fast = time_median(lambda: infer(4), repeats=repeats)
-    size = f"{cfg.posmap_size}²/50k"
-    rows.append(row("avatar", f"{name}: infer per-frame", size, "cpu", naive, 4, None))
-    rows.append(row("avatar", f"{name}: infer batched (B=4)", size, "cpu", fast, 4, naive))
-    return rows
+    return [row("avatar", f"{label}: infer per-frame", size, "cpu", naive, 4, None),
+            row("avatar", f"{label}: infer batched (B=4)", size, "cpu", fast, 4, naive)]
+
+
+def _noisy_scans(points: Tensor, normals: Tensor | None, batch: int, scan_n: int) -> list[tuple[Tensor, Tensor]]:
+    """``batch`` scans of ``scan_n`` points drawn from ``points`` plus 1 cm noise (random normals where
+    ``normals`` is None or too short)."""
+    scans = []
+    for _ in range(batch):
+        x = points[torch.randint(len(points), (scan_n,))] + 0.01 * torch.randn(scan_n, 3)
+        n = normals[:scan_n] if normals is not None and scan_n <= len(normals) else \
+            torch.nn.functional.normalize(torch.randn(scan_n, 3), dim=-1)
+        scans.append((x, n))
+    return scans
+
+
+def bench_preset(name: str, repeats: int, body) -> list[str]:
+    cfg = preset(name)
+    sd = _subject(body, cfg)
+    state = new_state(cfg, 1, seed=0)
+    B = cfg.batch_size
+    poses = random_pose(body.num_joints, batch=B, scale=0.5).float()
+    scans = _noisy_scans(sd.points, sd.normals, B, cfg.scan_points or 40_000)
+    s = _train_step_seconds(cfg, sd, state, poses, scans, repeats)
+    rows = [row("avatar", f"{name}: train step (B={B})", f"{cfg.posmap_size}²/{cfg.num_points // 1000}k", "cpu",
+                s, B, "-")]
+    sd50 = _subject(body, dataclasses.replace(cfg, num_points=INFER_POINTS))
+    g = torch.randn(1, cfg.c_geom, INFER_POINTS) * 0.01
+    return rows + _infer_rows(name, f"{cfg.posmap_size}²/50k", state.model, sd50, g, poses, repeats)
 
 
 def bench_pop(name: str, repeats: int, body) -> list[str]:
@@ -95,42 +108,15 @@ def bench_pop(name: str, repeats: int, body) -> list[str]:
 
     cfg = with_method(preset(name), "pop")
     sd = build_pop_subject("bench", body, cfg)
-    N = sd.uv.num_points
     state = new_state(cfg, 1, seed=0)
     B = cfg.batch_size
     poses = random_pose(body.num_joints, batch=B, scale=0.5).float()
-    ids = torch.zeros(B, dtype=torch.long)
-    scan_n = cfg.scan_points or 40_000
-    x0 = sd.points
-    scans = [(x0[torch.randint(N, (scan_n,))] + 0.01 * torch.randn(scan_n, 3),
-              torch.nn.functional.normalize(torch.randn(scan_n, 3), dim=-1)) for _ in range(B)]
-
-    def step():
-        posmaps, grid, p, M = prepare_inputs([sd], ids.tolist(), poses)
-        g = state.features(ids)
-        out = state.model(posmaps, grid, g, p, M)
-        t = avatar_losses(out, g, scans, cfg, 0)
-        state.optimiser.zero_grad()
-        t.total.backward()
-        state.optimiser.step()
-
-    state.model.train()
-    size = f"{cfg.uv_size}²→{cfg.uv_query_size}²/{N / 1000:.1f}k"
-    rows = [row("avatar", f"pop {name}: train step (B={B})", size, "cpu", time_median(step, repeats=repeats), B, "-")]
-    model = state.model.eval()
+    scans = _noisy_scans(sd.points, None, B, cfg.scan_points or 40_000)
+    size = f"{cfg.uv_size}²→{cfg.uv_query_size}²/{sd.uv.num_points / 1000:.1f}k"
+    s = _train_step_seconds(cfg, sd, state, poses, scans, repeats)
+    rows = [row("avatar", f"pop {name}: train step (B={B})", size, "cpu", s, B, "-")]
     g = state.features(torch.zeros(1, dtype=torch.long)).detach()
-
-    @torch.no_grad()
-    def infer(batch):
-        for i in range(0, 4, batch):
-            posmaps, grid, p, M = prepare_inputs([sd], [0] * batch, poses[i:i + batch])
-            model(posmaps, grid, g.expand(batch, *g.shape[1:]), p, M)
-
-    naive = time_median(lambda: infer(1), repeats=repeats)
-    rows.append(row("avatar", f"pop {name}: infer per-frame", size, "cpu", naive, 4, None))
-    rows.append(row("avatar", f"pop {name}: infer batched (B=4)", size, "cpu", time_median(lambda: infer(4), repeats=repeats),
-                    4, naive))
-    return rows
+    return rows + _infer_rows(f"pop {name}", size, state.model, sd, g, poses, repeats)
 
 
 def bench_nn(repeats: int) -> list[str]:
