@@ -151,4 +151,5 @@ def test_cli_nproc_launches_torchrun(tmp_path, tiny_subjects):
     assert len((run / "log.jsonl").read_text().splitlines()) == 4
     bad = subprocess.run([*base, "--set", "batch_size=3", "--fresh"], capture_output=True, text=True, env=env,
                          timeout=240)
-    assert bad.returncode != 0 and "not divisible by the 2 ranks" in bad.stderr
+    assert bad.returncode == 2 and "not divisible by the 2 ranks" in bad.stderr  # refused before torchrun
+    assert len(bad.stderr.strip().splitlines()) == 1 and io.latest_checkpoint(run).name == "step-000000004.pt"

@@ -63,14 +63,13 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--nproc {args.nproc}: expected at least 1")
     rank, world = rank_and_world()
     if args.nproc and args.nproc > 1 and world <= 1:
+        _check_ranks(len(args.subjects), args.nproc)  # one line here, not one per rank
         return launch("template", args.nproc, args.threads)
     runtime.setup(num_threads=args.threads if args.threads is not None else default_threads())
     subjects = [Subject(p) for p in args.subjects]  # every folder checked on every rank before any work
     if world > 1 and len(subjects) == 1:  # one template on every rank: DDP inside it
         return _one_template_on_ranks(subjects[0], resolved, args)
-    if world > 1 and len(subjects) < world:
-        raise ConfigError(f"{len(subjects)} subjects on {world} ranks: give one subject (DDP inside its "
-                          "template) or at least as many subjects as ranks")
+    _check_ranks(len(subjects), world)
     for subject in subjects[rank::world]:
         run_dir = subject.template_run_dir
         stage_args.refuse_silent_rerun(latest_checkpoint(run_dir) is not None, args, run_dir)
@@ -85,6 +84,15 @@ def run(args: argparse.Namespace) -> int:
               f"{s['fps_s']:.1f} s, total {s['total_s']:.1f} s; conditioning of frame {res.extraction_frame}",
               flush=True)
     return 0
+
+
+def _check_ranks(num_subjects: int, world: int) -> None:
+    """One subject (DDP inside its template) or at least as many subjects as ranks."""
+    from fite.errors import ConfigError
+
+    if world > 1 and 1 < num_subjects < world:
+        raise ConfigError(f"{num_subjects} subjects on {world} ranks: give one subject (DDP inside its "
+                          "template) or at least as many subjects as ranks")
 
 
 def _one_template_on_ranks(subject, resolved, args: argparse.Namespace) -> int:

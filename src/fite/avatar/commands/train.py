@@ -31,7 +31,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from fite._util.distributed import from_env
+    from fite._util.distributed import DistContext, from_env, local_slice
     from fite._util.ranks import launch, rank_and_world
     from fite.avatar import config as C
     from fite.avatar.run import RunFolder, run_facts, train_run
@@ -39,8 +39,6 @@ def run(args: argparse.Namespace) -> int:
 
     if args.nproc is not None and args.nproc < 1:
         raise ConfigError(f"--nproc {args.nproc}: expected at least 1")
-    if args.nproc and args.nproc > 1 and rank_and_world()[1] <= 1:
-        return launch("train", args.nproc, args.threads)
     dist_ctx = from_env(args.device)
     if args.threads:
         from fite import runtime
@@ -83,6 +81,9 @@ def run(args: argparse.Namespace) -> int:
 
         return print_run_config(cfg, facts)
     stage_args.refuse_silent_rerun(run_folder.has_checkpoints(), args, run_folder.root)
+    if args.nproc and args.nproc > 1 and rank_and_world()[1] <= 1:  # settings checked here, once, first
+        local_slice(list(range(cfg.batch_size)), DistContext(0, args.nproc, 0, "gloo"))
+        return launch("train", args.nproc, args.threads)
     main = dist_ctx is None or dist_ctx.is_main
     if main:
         print(f"fite train: settings {source}")
