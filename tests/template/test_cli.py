@@ -83,6 +83,7 @@ def test_default_threads_is_every_core(monkeypatch):
     assert default_threads() == 1
 
 
+@pytest.mark.slow  # three template runs in four processes
 def test_several_subjects_over_two_ranks(tmp_path):
     """`fite template a b --nproc 2`: each torchrun rank builds every 2nd subject; the templates equal
     those of one process building each subject alone."""
