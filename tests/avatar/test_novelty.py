@@ -63,6 +63,18 @@ def test_gated_outputs_fallbacks():
     torch.testing.assert_close(ng, ref.normal[0:1])
     rg, _, _, _ = gated_outputs(r, n, far, ref, low=1.0, high=2.0, fallback="mean")
     torch.testing.assert_close(rg, torch.tensor([[[2.0, 0, 0]]]))
+    # range: each component clamped to [min, max] over the training frames at that point
+    r = torch.tensor([[[7.0, -1.0, 0.0]]])
+    n = torch.tensor([[[0.0, 0.5, -2.0]]])
+    rg, ng, _, _ = gated_outputs(r, n, far, ref, low=1.0, high=2.0, fallback="range")
+    torch.testing.assert_close(rg, torch.tensor([[[3.0, 0.0, 0.0]]]))
+    torch.testing.assert_close(ng, torch.tensor([[[0.0, 0.5, 0.0]]]))
+    inside = torch.tensor([[[2.5, 0.0, 0.0]]])  # inside the range: kept even with the gate closed
+    torch.testing.assert_close(gated_outputs(inside, n, far, ref, low=1.0, high=2.0, fallback="range")[0], inside)
+    half = torch.tensor([[[8.5]]])  # novelty 1.5 from the frame at 10: gamma 0.5, halfway to the clamp
+    rg, _, _, gamma = gated_outputs(r, n, half, ref, low=1.0, high=2.0, fallback="range")
+    assert float(gamma) == 0.5
+    torch.testing.assert_close(rg, torch.tensor([[[5.0, -0.5, 0.0]]]))
     near = torch.tensor([[[10.0]]])
     rg, ng, _, _ = gated_outputs(r, n, near, ref, low=1.0, high=2.0)
     torch.testing.assert_close(rg, r) and torch.testing.assert_close(ng, n)

@@ -21,7 +21,7 @@ UP_MODES = ("upconv", "upsample")
 FIT_INITS = ("nearest", "zeros", "mean")
 METHODS = ("fite", "pop")
 """``method``: FITE's template point avatar, or the POP baseline on UV posmaps of the body (§7.2)."""
-NOVELTY_FALLBACKS = ("nearest", "mean")
+NOVELTY_FALLBACKS = ("nearest", "mean", "range")
 INFERENCE_KEYS = ("novelty_gate", "novelty_low", "novelty_high", "novelty_fallback", "novelty_frames")
 """Settings a trained run may change at inference (``fite evaluate|animate|fit --set``)."""
 FIT_KEYS = ("fit_iterations", "fit_lr", "fit_init")
@@ -83,7 +83,8 @@ class AvatarConfig:
     novelty_high: float = 4.0
     """Pose novelty where the gate is closed (only the fallback remains)."""
     novelty_fallback: str = "mean"
-    """What a closed gate keeps: the training frames' ``mean`` outputs at that point, or the ``nearest`` frame's."""
+    """What a closed gate keeps: the training frames' ``mean`` outputs at that point, the ``nearest``
+    frame's, or the outputs clamped to the ``range`` the training frames spanned there."""
     novelty_frames: int = 64
     """Training poses per subject kept in the reference (farthest-point sampled)."""
     # ---------------------------------------------------------------- losses (§4.6)

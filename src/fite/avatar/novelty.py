@@ -11,8 +11,11 @@ novelty is
 
 so ρ ≈ 1 is as new as one training frame is to the others. The gate γ falls smoothly from 1 at
 ρ ≤ ``low`` to 0 at ρ ≥ ``high``, and the outputs become fallback + γ·(output − fallback), where the
-fallback is the nearest training frame's output at that point (``nearest``) or the mean over training
-frames (``mean``). Inside the training distribution (γ = 1) the model is unchanged.
+fallback is the nearest training frame's output at that point (``nearest``), the mean over training
+frames (``mean``), or the output itself clamped, per point and local-frame component, to the range
+the training frames spanned there (``range``: a new pose keeps its pose-dependent output where
+training saw such values and loses only what lies beyond them). Inside the training distribution
+(γ = 1) the model is unchanged.
 """
 
 from __future__ import annotations
@@ -28,7 +31,7 @@ from fite.errors import ConfigError
 __all__ = ["NoveltyReference", "FALLBACKS", "build_reference", "select_frames", "gate_weights",
            "gated_outputs"]
 
-FALLBACKS = ("nearest", "mean")
+FALLBACKS = ("nearest", "mean", "range")
 
 
 @dataclass(frozen=True)
@@ -146,7 +149,10 @@ def gated_outputs(r: Tensor, n: Tensor, z: Tensor, ref: NoveltyReference, *, low
     if fallback == "nearest":
         cols = torch.arange(z.shape[1], device=z.device).expand_as(nearest)
         r_fb, n_fb = ref.residual[nearest, cols], ref.normal[nearest, cols]
-    else:
+    elif fallback == "mean":
         r_fb, n_fb = ref.residual.mean(0).expand_as(r), ref.normal.mean(0).expand_as(n)
+    else:
+        r_fb = torch.maximum(torch.minimum(r, ref.residual.amax(0)), ref.residual.amin(0))
+        n_fb = torch.maximum(torch.minimum(n, ref.normal.amax(0)), ref.normal.amin(0))
     w = gamma[..., None]
     return r_fb + w * (r - r_fb), n_fb + w * (n - n_fb), rho, gamma
