@@ -102,23 +102,25 @@ def _dist(x: np.ndarray, tree: KDTree) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------------- evaluation
-def paper_rows(variants: dict, subjects, split_frames, poisson, samples) -> dict:
+def paper_rows(variants: dict, subjects, split_frames, poisson, samples, *, base_normals: bool = False) -> dict:
     """Per variant and subject: per-frame chamfer / cos of the avatar, its base and the naked body.
 
     ``variants`` maps a label to (model, feats, datas) of one run; the ground-truth, base and naked-body
     meshes of a frame are made once and shared by every variant (the base is the template's LBS pose,
-    the same for every variant of a run).
+    the same for every variant of a run). With ``base_normals`` each variant also gets a row
+    "<label>, base normals": its points meshed with the base's normals instead of the normal head's.
     """
     from fite.avatar.animate import predict
     from fite.errors import MeshError
     from fite.eval import paper_metrics
     from fite.geometry.poisson import closed_poisson_mesh
 
-    out = {label: {} for label in variants}
+    labels = list(variants) + ([f"{label}, base normals" for label in variants] if base_normals else [])
+    out = {label: {} for label in labels}
     first = next(iter(variants.values()))
     for i, s in enumerate(subjects):
         accs = {label: {k: [] for k in ("frames", "chamfer", "cos", "chamfer_base", "cos_base",
-                                        "chamfer_minimal", "cos_minimal")} for label in variants}
+                                        "chamfer_minimal", "cos_minimal")} for label in labels}
         sd0 = first[2][i]
         faces = sd0.body.faces.cpu().numpy()
         for fr in split_frames[i]:
@@ -135,6 +137,9 @@ def paper_rows(variants: dict, subjects, split_frames, poisson, samples) -> dict
                     pr = predict(model, feats[i], datas[i], pose, transl)
                     ms[label] = paper_metrics(*gt, *closed_poisson_mesh(pr.x[0].numpy(), pr.n[0].numpy(),
                                                                         poisson), **kw)
+                    if base_normals:
+                        ms[f"{label}, base normals"] = paper_metrics(
+                            *gt, *closed_poisson_mesh(pr.x[0].numpy(), pb.n[0].numpy(), poisson), **kw)
             except MeshError as e:
                 print(f"{s.name} {fr.name}: not evaluated ({e})")
                 continue
@@ -145,7 +150,7 @@ def paper_rows(variants: dict, subjects, split_frames, poisson, samples) -> dict
                                ("cos_base", mb.cos_sim), ("chamfer_minimal", mm.chamfer),
                                ("cos_minimal", mm.cos_sim)):
                     acc[k].append(float(val))
-        for label in variants:
+        for label in labels:
             out[label][s.name] = accs[label]
     return out
 
@@ -343,6 +348,8 @@ def main() -> int:
     p.add_argument("--poisson-depth", type=int, default=8)
     p.add_argument("--samples", type=int, default=100_000)
     p.add_argument("--diagnose", action="store_true")
+    p.add_argument("--base-normals", action="store_true",
+                   help="also mesh each variant's points with the base's normals (isolates the normal head)")
     p.add_argument("--out", type=Path, default=Path("docs/img"), help="folder of the figures")
     p.add_argument("--json", type=Path)
     p.add_argument("--variant", action="append", metavar="KEY=VALUE[,KEY=VALUE]",
@@ -377,10 +384,10 @@ def main() -> int:
         interp_root = (lambda s: Subject(a.interp_scans / s.name)) if a.interp_scans else (lambda s: s)
         interp = [spaced_frames(load_frames(interp_root(s), i, gt_cfg, split="test"), a.interp_frames)
                   for i, s in enumerate(subjects)]
-        u = paper_rows(variants, subjects, unseen, poisson, a.samples)
-        it = paper_rows(variants, subjects, interp, poisson, a.samples)
+        u = paper_rows(variants, subjects, unseen, poisson, a.samples, base_normals=a.base_normals)
+        it = paper_rows(variants, subjects, interp, poisson, a.samples, base_normals=a.base_normals)
         blob[str(run)] = {}
-        for label in variants:
+        for label in u:
             rows = summary(u[label], it[label])
             print_summary(f"{run} [{label}] on {a.scans} ({time.perf_counter() - t0:.0f} s)", rows)
             blob[str(run)][label] = {"unseen": u[label], "interp": it[label], "summary": rows}

@@ -133,6 +133,17 @@ def build_template(
     if ckpt is not None:
         tr.load_checkpoint(ckpt, state)
         log.info("resumed from %s (step %d)", ckpt, state.step)
+    elif cfg.init == "body" and cfg.init_steps:
+        from fite.template.body_init import body_samples, fit_body
+
+        tb = tr.timer()
+        lower = (field.centre - field.side / 2).numpy()
+        samples = body_samples(body, cp, lower, field.side, cfg, seed=base_seed + 3)
+        cond_frames = pose_condition(torch.stack([f.pose for f in tf])).float()
+        stats["init_bce"] = fit_body(model, samples, cond_frames, cfg,
+                                     generator=torch.Generator().manual_seed(base_seed + 4))
+        stats["init_s"] = tr.timer() - tb
+        log.info("network fitted to the canonical body in %.1f s (BCE %.4f)", stats["init_s"], stats["init_bce"])
     if main:
         truncate_log(Path(out_dir) / "log.jsonl", state.step if ckpt is not None else -1)  # lines after it
     hs = None
@@ -158,6 +169,8 @@ def build_template(
                 stats["pool_candidates_per_point"] = float(np.mean(
                     [float(p.valid.sum()) / len(p.label) for p in pools]))
                 pool_round = rnd
+        if cfg.fourier_anneal > 0:
+            model.fourier_progress = min(1.0, step / (cfg.fourier_anneal * cfg.steps))
         items = tr.frame_order(len(tf), cfg.batch_size, step, state.base_seed)
         gen = state.generator
         if dist_ctx is not None:  # this rank's share, drawn from a stream of its own per step (resumable)
@@ -191,6 +204,7 @@ def build_template(
             tr.save_checkpoint(out_dir, state, dataclasses.asdict(cfg))
     bar.close()
     model.hidden_bf16 = False  # extraction and every later caller: float32
+    model.fourier_progress = 1.0
     stats["train_s"] = tr.timer() - t_train
     if not main:
         return None

@@ -49,6 +49,11 @@ class TemplateConfig:
     """Input of the first layer: ``none`` (xyz, published) or ``grid`` (xyz and the features of a
     multi-resolution dense grid over the canonical cube, :mod:`fite.template.grid`; an option that
     fits a body in far fewer CPU steps, compared with the published MLP in docs/templates.md)."""
+    fourier_octaves: int = 6
+    """Octaves of the sine/cosine encoding (``encoding="fourier"``): L frequencies 2^k π / side."""
+    fourier_anneal: float = 0.0
+    """Share of the training steps over which the octaves fade in, coarse to fine (0: all from the
+    start): the fine octaves then fit detail after the coarse shape has settled."""
     grid_levels: int = 4
     """Grid levels (``encoding="grid"``)."""
     grid_features: int = 2
@@ -59,6 +64,16 @@ class TemplateConfig:
     """Grid points per axis of the finest level (128 over a ~2 m cube: ~16 mm spacing)."""
     grid_lr: float = 1e-2
     """Adam learning rate of the grid features (the MLP keeps ``lr``): each feature sees few points."""
+    init: str = "sphere"
+    """Start of the network: ``sphere`` (geometric initialisation, published) or ``body`` (then fitted
+    to the canonical minimal body's occupancy for ``init_steps`` steps, :mod:`fite.template.body_init`;
+    an option, so that a short run only has to learn where the clothing leaves the body)."""
+    init_steps: int = 300
+    """Steps of the body fit (``init="body"``)."""
+    init_points: int = 4096
+    """Labelled body points per step of the body fit."""
+    init_pool: int = 90_000
+    """Labelled body points drawn once for the body fit (8 of 9 near the surface)."""
     logit_scale: float = 1.0
     """Fixed factor on the output logit (1 = published). Geometric init gives a logit of about one
     per metre, so telling the ±5 mm near-hand points apart (logit ≈ ±5) needs a ~1000× sharper
@@ -185,14 +200,21 @@ class TemplateConfig:
         if not 0 <= self.hand_box_fraction <= 1:
             raise ConfigError(f"template.hand_box_fraction {self.hand_box_fraction}: expected a "
                               "fraction in [0, 1]")
-        if self.encoding not in ("none", "grid"):
-            raise ConfigError(f"template.encoding {self.encoding!r}: expected 'none' or 'grid'")
+        if self.encoding not in ("none", "grid", "fourier") or not 1 <= self.fourier_octaves <= 16 \
+                or not 0 <= self.fourier_anneal <= 1:
+            raise ConfigError(f"template.encoding {self.encoding!r} / fourier_octaves {self.fourier_octaves}: "
+                              "expected 'none', 'grid' or 'fourier', 1..16 octaves and an anneal share in [0, 1]")
         if self.encoding == "grid" and not (
                 1 <= self.grid_levels <= 16 and 1 <= self.grid_features <= 64
                 and 2 <= self.grid_base_resolution <= self.grid_max_resolution <= 512 and self.grid_lr > 0):
             raise ConfigError(f"template grid: levels {self.grid_levels}, features {self.grid_features}, "
                               f"resolutions {self.grid_base_resolution}..{self.grid_max_resolution}, lr "
                               f"{self.grid_lr}; expected 1..16, 1..64, 2 ≤ base ≤ max ≤ 512 and lr > 0")
+        if self.init not in ("sphere", "body") or self.init_steps < 0 or self.init_points < 1 \
+                or self.init_pool < 9:
+            raise ConfigError(f"template.init {self.init!r} / init_steps {self.init_steps} / init_points "
+                              f"{self.init_points} / init_pool {self.init_pool}: expected 'sphere' or "
+                              "'body', steps ≥ 0, points ≥ 1 and a pool ≥ 9")
         if self.broyden_backend not in ("auto", "numba", "torch"):
             raise ConfigError(f"template.broyden_backend {self.broyden_backend!r}: expected 'auto', "
                               "'numba' or 'torch'")

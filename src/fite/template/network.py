@@ -54,7 +54,12 @@ class OccupancyNetwork(nn.Module):
         if cfg.encoding == "grid":
             self.grid = GridEncoding(cfg.grid_levels, cfg.grid_features, cfg.grid_base_resolution,
                                      cfg.grid_max_resolution, side)
-        d_first = d_in + (self.grid.out_dim if self.grid is not None else 0)
+        if cfg.encoding == "fourier":  # frequencies 2^k π / side: wavelengths 2·side down to 2·side / 2^(L−1)
+            self.register_buffer("fourier", (2.0 ** torch.arange(cfg.fourier_octaves)) * math.pi / side)
+        else:
+            self.fourier = None
+        d_first = d_in + (self.grid.out_dim if self.grid is not None else 0) + (
+            6 * cfg.fourier_octaves if cfg.encoding == "fourier" else 0)
         dims_in = [d_first] + [w] * cfg.depth
         dims_out = [w] * cfg.depth + [1]
         dims_out[self.skip - 1] = w - d_in  # the skip adds xyz back
@@ -69,6 +74,9 @@ class OccupancyNetwork(nn.Module):
             else:
                 nn.init.normal_(lin.weight, 0.0, math.sqrt(2) / math.sqrt(b))
                 nn.init.zeros_(lin.bias)
+                if k == 0 and self.fourier is not None:
+                    with torch.no_grad():  # the sines start unused, so the initial field is the sphere
+                        lin.weight[:, d_in:] = 0.0
                 if k == self.skip:
                     # Deviation (method §3.4): the embedding's columns start at zero, so the initial
                     # sphere is the same for every pose.
@@ -78,8 +86,17 @@ class OccupancyNetwork(nn.Module):
         self.layers = nn.ModuleList(layers)
         self.act = nn.Softplus(beta=float(cfg.softplus_beta))
         self.logit_scale = float(cfg.logit_scale)
+        self.fourier_progress = 1.0
+        """Share of the sine/cosine octaves switched on (training sets it from ``fourier_anneal``)."""
         self.hidden_bf16 = False
         """Hidden 256→256 products in bfloat16 (autocast); see ``TemplateConfig.train_precision``."""
+
+    def octave_weights(self) -> Tensor:
+        """(L,) weights of the sine/cosine octaves: all 1 once ``fourier_progress`` reaches 1; before,
+        octave k fades in as L·progress passes from k to k + 1 (a cosine ramp), coarse before fine."""
+        L = len(self.fourier)
+        t = (self.fourier_progress * L - torch.arange(L, dtype=torch.float32)).clamp(0.0, 1.0)
+        return 0.5 * (1 - torch.cos(math.pi * t)).to(self.fourier.device)
 
     def forward(self, x_c: Tensor, cond: Tensor) -> Tensor:
         """Occupancy logits.
@@ -111,6 +128,10 @@ class OccupancyNetwork(nn.Module):
         h, last = x, len(self.layers) - 1
         if self.grid is not None:
             h = torch.cat([x.float(), self.grid(x)], dim=-1)
+        elif self.fourier is not None:
+            a = x.float()[..., :, None] * self.fourier  # (..., 3, L)
+            w = self.octave_weights()
+            h = torch.cat([x.float(), (torch.sin(a) * w).flatten(-2), (torch.cos(a) * w).flatten(-2)], dim=-1)
         for k, lin in enumerate(self.layers):
             if k == self.skip:
                 h = torch.cat([h.float(), z, x], dim=-1) / math.sqrt(2)
