@@ -46,9 +46,10 @@ class TemplateConfig:
     init_radius: float = 1.0
     """Geometric init: the initial occupied sphere's radius scale (last-layer bias), metres."""
     encoding: str = "none"
-    """Input of the first layer: ``none`` (xyz, published) or ``grid`` (xyz and the features of a
-    multi-resolution dense grid over the canonical cube, :mod:`fite.template.grid`; an option that
-    fits a body in far fewer CPU steps, compared with the published MLP in docs/templates.md)."""
+    """Input of the first layer: ``none`` (xyz, published), ``grid`` (xyz and the features of a
+    multi-resolution dense grid over the canonical cube, :mod:`fite.template.grid`) or ``fourier`` (xyz
+    and its sines and cosines over ``fourier_octaves`` octaves). The options fit a body in fewer CPU
+    steps but fill the region under loose garments with blobs (docs/templates.md); no preset uses them."""
     fourier_octaves: int = 6
     """Octaves of the sine/cosine encoding (``encoding="fourier"``): L frequencies 2^k π / side."""
     fourier_anneal: float = 0.0
