@@ -158,3 +158,26 @@ def test_cli_gate_switch_and_refused_overrides(tmp_path, tiny_subjects, subject_
     assert run(animate_command, [str(r), "--subject", "c", "--out", str(tmp_path / "c"), "--no-progress",
                                  "--no-gif"]) == 0
     assert (tmp_path / "c" / "frame-00000.ply").is_file()
+
+
+def test_template_output_normals_keep_the_points_and_take_the_base_normals(tiny_subjects, tiny_cfg):
+    """``output_normals="template"``: the same predicted points, and the template's normals posed by
+    each point's LBS rotation (the base's) instead of the normal head's."""
+    from fite.avatar.animate import predict
+    from fite.avatar.model import base_output
+
+    torch.manual_seed(0)
+    model = AvatarModel(tiny_cfg).eval()
+    sd = _subject(tiny_subjects, tiny_cfg)
+    g = torch.randn(tiny_cfg.c_geom, tiny_cfg.num_points) * 0.1
+    J = sd.body.num_joints
+    poses = sd.body.tpose.float() + random_pose(J, batch=3, scale=0.4, rng=np.random.default_rng(5)).float()
+    transl = torch.tensor([[0.0, 0.1, 0.0]]).expand(3, 3)
+    head = predict(model, g, sd, poses, transl)
+    model.cfg = dataclasses.replace(tiny_cfg, output_normals="template")
+    tpl = predict(model, g, sd, poses, transl)
+    torch.testing.assert_close(tpl.x, head.x)
+    torch.testing.assert_close(tpl.n, base_output(sd, poses)[1])
+    assert not torch.allclose(tpl.n, head.n, atol=1e-2)
+    with pytest.raises(ConfigError, match="output_normals"):
+        dataclasses.replace(tiny_cfg, output_normals="mesh").validate()

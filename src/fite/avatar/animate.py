@@ -55,7 +55,8 @@ def predict(model: AvatarNetworks, g: Tensor, sd: MethodSubject, poses: Tensor, 
         base: return the LBS-posed template instead (no corrector, no residual).
 
     With ``model.cfg.novelty_gate`` the subject's ``novelty`` reference gates the outputs (a subject
-    without one runs ungated).
+    without one runs ungated). With ``model.cfg.output_normals == "template"`` the normals are the
+    base's (the template's, posed by LBS) instead of the normal head's.
     """
     model.eval()
     xs, ns = [], []
@@ -69,6 +70,8 @@ def predict(model: AvatarNetworks, g: Tensor, sd: MethodSubject, poses: Tensor, 
             ref = sd.novelty if model.cfg.novelty_gate else None
             out = model(posmaps, grid, g[None].expand(len(pose), *g.shape), p, M, reference=ref)
             x, n = out.x, out.n
+            if model.cfg.output_normals == "template":
+                n = base_output(sd, pose)[1]
         xs.append(x + transl[i:i + batch_size, None].float())
         ns.append(n)
     return Prediction(torch.cat(xs), torch.cat(ns))

@@ -22,7 +22,9 @@ FIT_INITS = ("nearest", "zeros", "mean")
 METHODS = ("fite", "pop")
 """``method``: FITE's template point avatar, or the POP baseline on UV posmaps of the body (§7.2)."""
 NOVELTY_FALLBACKS = ("nearest", "mean", "range")
-INFERENCE_KEYS = ("novelty_gate", "novelty_low", "novelty_high", "novelty_fallback", "novelty_frames")
+NORMAL_SOURCES = ("decoder", "template")
+INFERENCE_KEYS = ("novelty_gate", "novelty_low", "novelty_high", "novelty_fallback", "novelty_frames",
+                  "output_normals")
 """Settings a trained run may change at inference (``fite evaluate|animate|fit --set``)."""
 FIT_KEYS = ("fit_iterations", "fit_lr", "fit_init")
 """Settings ``fite fit`` may change besides the inference ones."""
@@ -87,6 +89,11 @@ class AvatarConfig:
     frame's, or the outputs clamped to the ``range`` the training frames spanned there."""
     novelty_frames: int = 64
     """Training poses per subject kept in the reference (farthest-point sampled)."""
+    output_normals: str = "decoder"
+    """Normals of the predicted points at inference: the decoder's normal head (``decoder``, published)
+    or the template's normals posed by each point's LBS rotation (``template``; not in the paper: a
+    short run's normal head extrapolates worse than the template, docs/unseen-motions.md). Training
+    always fits the normal head."""
     # ---------------------------------------------------------------- losses (§4.6)
     w_s2m: float = 1e4
     """Weight of the scan-to-model Chamfer term."""
@@ -143,6 +150,7 @@ class AvatarConfig:
             (0 < self.novelty_low < self.novelty_high, "novelty_low/novelty_high", "0 < low < high"),
             (self.novelty_fallback in NOVELTY_FALLBACKS, "novelty_fallback", f"one of {NOVELTY_FALLBACKS}"),
             (self.novelty_frames >= 2, "novelty_frames", "≥ 2"),
+            (self.output_normals in NORMAL_SOURCES, "output_normals", f"one of {NORMAL_SOURCES}"),
             (self.batch_size > 0 and self.epochs >= 0, "batch_size/epochs", "positive"),
             (self.checkpoint_every > 0 and self.log_every > 0, "checkpoint_every/log_every",
              "positive"),
@@ -169,6 +177,7 @@ class AvatarConfig:
                  "'corrected' for UV posmaps below 128²"),
                 (not self.predeform, "predeform", "false (POP has no template corrector)"),
                 (not self.novelty_gate, "novelty_gate", "false (the gate is a fite option)"),
+                (self.output_normals == "decoder", "output_normals", "'decoder' (POP has no template)"),
                 (self.fit_init != "nearest", "fit_init", "'mean' (POP's) or 'zeros'"),
             ]
         for ok, name, expected in checks:
@@ -234,7 +243,7 @@ def with_method(cfg: AvatarConfig, method: str) -> AvatarConfig:
         raise ConfigError("avatar settings of method pop cannot be turned back into fite's; start from a "
                           "fite preset or config")
     return dataclasses.replace(cfg, method="pop", residual_scaling=0.02, predeform=False, novelty_gate=False,
-                               fit_init="mean", nf=2 * cfg.nf)
+                               output_normals="decoder", fit_init="mean", nf=2 * cfg.nf)
 
 
 def method_adjust(method: str | None):
