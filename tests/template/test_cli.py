@@ -139,3 +139,22 @@ def test_one_template_on_two_ranks(tmp_path):
     assert [r["step"] for r in log][-1] == 12 and log[-1]["occ"] < log[0]["occ"]
     z1, z2 = np.load(paths[0].template_path), np.load(paths[1].template_path)
     np.testing.assert_array_equal(z1["verts_downsampled"], z2["verts_downsampled"])
+
+
+def test_body_start_and_fourier_encoding_end_to_end_and_resume(tiny_subject):
+    """``--set init=body encoding=fourier``: the template is written with those settings, and a resumed
+    run continues from its checkpoint without fitting the body again (the same final weights)."""
+    argv = [str(tiny_subject), "--config", testing.config_file("template"), "--set", "init=body", "--set",
+            "init_steps=20", "--set", "encoding=fourier"]
+    assert _main(argv) == 0
+    z = np.load(tiny_subject / "fite" / "template.npz")
+    settings = json.loads(str(z["settings"])) if "settings" in z else {}
+    assert settings.get("init") == "body" and settings.get("encoding") == "fourier"
+    ckpts = sorted((tiny_subject / "fite" / "template_run" / "checkpoints").glob("step-*.pt"))
+    full = torch.load(ckpts[-1], weights_only=True)["model"]
+    assert "fourier" in full
+    ckpts[-1].unlink()
+    assert _main(argv + ["--resume"]) == 0
+    again = torch.load(ckpts[-1], weights_only=True)["model"]
+    for k in full:
+        torch.testing.assert_close(again[k], full[k], rtol=0, atol=0)

@@ -126,7 +126,7 @@ def build_template(
     stats["train_precision"] = resolve_precision(cfg.train_precision)
     optimiser = make_optimiser(model, cfg)
     main = dist_ctx is None or dist_ctx.is_main
-    logits = _logit_fn(model, dist_ctx)
+    cond_all = pose_condition(torch.stack([f.pose for f in tf])).float()  # (F, 3(J-1))
     state = tr.TrainState(model, optimiser, torch.Generator().manual_seed(base_seed + 1),
                           base_seed=base_seed, losses=[])
     ckpt = latest_checkpoint(out_dir) if resume else None
@@ -139,11 +139,11 @@ def build_template(
         tb = tr.timer()
         lower = (field.centre - field.side / 2).numpy()
         samples = body_samples(body, cp, lower, field.side, cfg, seed=base_seed + 3)
-        cond_frames = pose_condition(torch.stack([f.pose for f in tf])).float()
-        stats["init_bce"] = fit_body(model, samples, cond_frames, cfg,
+        stats["init_bce"] = fit_body(model, samples, cond_all, cfg,
                                      generator=torch.Generator().manual_seed(base_seed + 4))
         stats["init_s"] = tr.timer() - tb
         log.info("network fitted to the canonical body in %.1f s (BCE %.4f)", stats["init_s"], stats["init_bce"])
+    logits = _logit_fn(model, dist_ctx)  # after the body fit: DDP starts every rank from rank 0's weights
     if main:
         truncate_log(Path(out_dir) / "log.jsonl", state.step if ckpt is not None else -1)  # lines after it
     hs = None
@@ -151,7 +151,6 @@ def build_template(
         hs = hand_samples(body, cp, hands, cfg,
                           generator=torch.Generator().manual_seed(state.base_seed + 2))
     stats["setup_s"] = tr.timer() - t0
-    cond_all = pose_condition(torch.stack([f.pose for f in tf])).float()  # (F, 3(J-1))
     pools, pool_round = None, -1
     stats["pool_build_s"] = 0.0
     model.hidden_bf16 = stats["train_precision"] == "bfloat16"
