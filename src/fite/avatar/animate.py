@@ -55,8 +55,8 @@ def predict(model: AvatarNetworks, g: Tensor, sd: MethodSubject, poses: Tensor, 
         base: return the LBS-posed template instead (no corrector, no residual).
 
     With ``model.cfg.novelty_gate`` the subject's ``novelty`` reference gates the outputs (a subject
-    without one runs ungated). With ``model.cfg.output_normals == "template"`` the normals are the
-    base's (the template's, posed by LBS) instead of the normal head's.
+    without one runs ungated). With ``model.cfg.output_normals`` ``template`` the normals are the
+    base's (the template's, posed by LBS) instead of the normal head's; with ``blend`` their bisector.
     """
     model.eval()
     xs, ns = [], []
@@ -72,6 +72,8 @@ def predict(model: AvatarNetworks, g: Tensor, sd: MethodSubject, poses: Tensor, 
             x, n = out.x, out.n
             if model.cfg.output_normals == "template":
                 n = base_output(sd, pose)[1]
+            elif model.cfg.output_normals == "blend":
+                n = torch.nn.functional.normalize(n + base_output(sd, pose)[1], dim=-1)
         xs.append(x + transl[i:i + batch_size, None].float())
         ns.append(n)
     return Prediction(torch.cat(xs), torch.cat(ns))

@@ -22,7 +22,7 @@ FIT_INITS = ("nearest", "zeros", "mean")
 METHODS = ("fite", "pop")
 """``method``: FITE's template point avatar, or the POP baseline on UV posmaps of the body (§7.2)."""
 NOVELTY_FALLBACKS = ("nearest", "mean", "range")
-NORMAL_SOURCES = ("decoder", "template")
+NORMAL_SOURCES = ("decoder", "template", "blend")
 INFERENCE_KEYS = ("novelty_gate", "novelty_low", "novelty_high", "novelty_fallback", "novelty_frames",
                   "output_normals")
 """Settings a trained run may change at inference (``fite evaluate|animate|fit --set``)."""
@@ -90,10 +90,10 @@ class AvatarConfig:
     novelty_frames: int = 64
     """Training poses per subject kept in the reference (farthest-point sampled)."""
     output_normals: str = "decoder"
-    """Normals of the predicted points at inference: the decoder's normal head (``decoder``, published)
-    or the template's normals posed by each point's LBS rotation (``template``; not in the paper: a
-    short run's normal head extrapolates worse than the template, docs/unseen-motions.md). Training
-    always fits the normal head."""
+    """Normals of the predicted points at inference: the decoder's normal head (``decoder``, published),
+    the template's normals posed by each point's LBS rotation (``template``; not in the paper: a
+    short run's normal head extrapolates worse than the template, docs/unseen-motions.md), or the
+    normalised mean of the two unit normals (``blend``). Training always fits the normal head."""
     # ---------------------------------------------------------------- losses (§4.6)
     w_s2m: float = 1e4
     """Weight of the scan-to-model Chamfer term."""
