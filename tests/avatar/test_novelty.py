@@ -162,7 +162,7 @@ def test_cli_gate_switch_and_refused_overrides(tmp_path, tiny_subjects, subject_
 
 def test_template_output_normals_keep_the_points_and_take_the_base_normals(tiny_subjects, tiny_cfg):
     """``output_normals="template"``: the same predicted points, and the template's normals posed by
-    each point's LBS rotation (the base's) instead of the normal head's."""
+    each point's LBS rotation (the base's) instead of the normal head's; ``blend``: their bisector."""
     from fite.avatar.animate import predict
     from fite.avatar.model import base_output
 
@@ -179,5 +179,11 @@ def test_template_output_normals_keep_the_points_and_take_the_base_normals(tiny_
     torch.testing.assert_close(tpl.x, head.x)
     torch.testing.assert_close(tpl.n, base_output(sd, poses)[1])
     assert not torch.allclose(tpl.n, head.n, atol=1e-2)
+    model.cfg = dataclasses.replace(tiny_cfg, output_normals="blend")
+    mid = predict(model, g, sd, poses, transl)
+    torch.testing.assert_close(mid.x, head.x)
+    torch.testing.assert_close(mid.n.norm(dim=-1), torch.ones(mid.n.shape[:2]))
+    # the bisector: equal angles to both unit normals
+    torch.testing.assert_close((mid.n * head.n).sum(-1), (mid.n * tpl.n).sum(-1), atol=1e-5, rtol=0)
     with pytest.raises(ConfigError, match="output_normals"):
         dataclasses.replace(tiny_cfg, output_normals="mesh").validate()

@@ -208,10 +208,11 @@ def cpu_small() -> AvatarConfig:
 
 def demo() -> AvatarConfig:
     """``fite demo``: 64² posmaps, 10k points, cpu-small widths, a few minutes for 3 subjects; the
-    novelty gate is on (what it does on unseen motions: docs/unseen-motions.md)."""
+    novelty gate is on and the output normals blend the normal head's with the template's (what each
+    does on unseen motions: docs/unseen-motions.md)."""
     return dataclasses.replace(cpu_small(), posmap_size=64, scan_points=5000, epochs=40,
                                normal_start_epoch=24, decay_start=24, checkpoint_every=100,
-                               preview_every=0, novelty_gate=True)
+                               preview_every=0, novelty_gate=True, output_normals="blend")
 
 
 def tiny() -> AvatarConfig:
