@@ -71,9 +71,9 @@ def predict(model: AvatarNetworks, g: Tensor, sd: MethodSubject, poses: Tensor, 
             out = model(posmaps, grid, g[None].expand(len(pose), *g.shape), p, M, reference=ref)
             x, n = out.x, out.n
             if model.cfg.output_normals == "template":
-                n = base_output(sd, pose)[1]
+                n = sd.posed_normals(M)
             elif model.cfg.output_normals == "blend":
-                n = torch.nn.functional.normalize(n + base_output(sd, pose)[1], dim=-1)
+                n = torch.nn.functional.normalize(n + sd.posed_normals(M), dim=-1)
         xs.append(x + transl[i:i + batch_size, None].float())
         ns.append(n)
     return Prediction(torch.cat(xs), torch.cat(ns))

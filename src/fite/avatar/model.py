@@ -66,9 +66,12 @@ class SubjectData:
         Returns points (B, N, 3) and unit normals normalize(R · normals_downsampled) (B, N, 3).
         """
         M = local_transforms(self, pose)
-        R = M[..., :3, :3]
-        x = (R @ self.points[..., None])[..., 0] + M[..., :3, 3]
-        return x, F.normalize((R @ self.normals[..., None])[..., 0], dim=-1)
+        x = (M[..., :3, :3] @ self.points[..., None])[..., 0] + M[..., :3, 3]
+        return x, self.posed_normals(M)
+
+    def posed_normals(self, M: Tensor) -> Tensor:
+        """Unit template normals rotated by the local transforms M (B, N, 4, 4) → (B, N, 3)."""
+        return F.normalize((M[..., :3, :3] @ self.normals[..., None])[..., 0], dim=-1)
 
 
 def build_subject_data(name: str, body: SkinnedBody, verts_mesh: Tensor, faces_mesh: Tensor,
