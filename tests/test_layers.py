@@ -40,7 +40,8 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("fite.template",),
     ("fite.avatar",),
     ("fite.synth",),
-    ("fite.cli", "fite.config", "fite.demo", "fite.testing", "fite.machine", "fite.__main__"),
+    ("fite.cli", "fite.config", "fite.demo", "fite.testing", "fite.machine", "fite.__main__",
+     "fite.viewer"),
 )
 TOP = len(LAYERS) - 1
 
@@ -93,6 +94,18 @@ def _targets(node: ast.AST, module: str, is_package: bool, known: set[str]) -> l
     return list(dict.fromkeys(names))
 
 
+def lazy_imports(tree: ast.Module) -> list[tuple[str, int]]:
+    """The modules a package's lazy export table (``_LAZY = {name: "fite.x.y"}``, ``fite._util.lazy``)
+    names: each is imported on first use, so it counts as an import of the package."""
+    out = []
+    for node in tree.body:
+        if (isinstance(node, ast.Assign) and any(getattr(t, "id", None) == "_LAZY" for t in node.targets)
+                and isinstance(node.value, ast.Dict)):
+            out += [(v.value, v.lineno) for v in node.value.values
+                    if isinstance(v, ast.Constant) and isinstance(v.value, str)]
+    return out
+
+
 def collect_imports(src: Path = SRC) -> dict[str, list[tuple[str, int]]]:
     """``{module: [(imported fite module, line), ...]}`` for every module of ``src/fite``."""
     files = sorted((src / "fite").rglob("*.py"))
@@ -101,10 +114,12 @@ def collect_imports(src: Path = SRC) -> dict[str, list[tuple[str, int]]]:
     for path in files:
         module = module_name(path, src)
         found: list[tuple[str, int]] = []
-        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"), str(path))):
+        tree = ast.parse(path.read_text(encoding="utf-8"), str(path))
+        for node in ast.walk(tree):
             if isinstance(node, ast.Import | ast.ImportFrom):
                 targets = _targets(node, module, path.name == "__init__.py", known)
                 found += [(t, node.lineno) for t in targets if t == "fite" or t.startswith("fite.")]
+        found += lazy_imports(tree)
         table[module] = found
     return table
 
@@ -170,3 +185,14 @@ def test_collect_imports_reads_function_level_and_relative_imports(tmp_path: Pat
     assert table["fite.geometry.mesh"] == [("fite.avatar.model", 2)]
     assert table["fite.avatar.model"] == [("fite.geometry.mesh", 1)]
     assert violations(table) == ["fite.geometry.mesh:2 imports fite.avatar.model (layer 2 -> 9)"]
+
+
+def test_collect_imports_reads_lazy_export_tables(tmp_path: Path) -> None:
+    """A package's ``_LAZY`` table counts as imports of the modules it names."""
+    pkg = tmp_path / "fite" / "geometry"
+    pkg.mkdir(parents=True)
+    (tmp_path / "fite" / "__init__.py").write_text("")
+    (pkg / "__init__.py").write_text('_LAZY = {\n    "Model": "fite.avatar.model",\n}\n')
+    table = collect_imports(tmp_path)
+    assert table["fite.geometry"] == [("fite.avatar.model", 2)]
+    assert violations(table) == ["fite.geometry:2 imports fite.avatar.model (layer 2 -> 9)"]

@@ -26,6 +26,7 @@ import torch
 from torch import Tensor
 
 from fite._util.deps import require
+from fite.body.phenotypes import PHENOTYPE_NAMES, PHENOTYPE_RANGES  # noqa: F401 (re-exported)
 from fite.body.rotations import axis_angle_to_matrix, matrix_to_axis_angle, rotation_between
 from fite.body.skinned_body import SMPL_JOINT_NAMES, SMPL_PARENTS, SkinnedBody
 from fite.errors import BodyModelError
@@ -48,12 +49,6 @@ SMPL_FROM_MB = (
     "LeftArm", "RightArm", "LeftForeArm", "RightForeArm", "LeftHand", "RightHand", "LeftFingerBase",
     "RightFingerBase",
 )
-PHENOTYPE_NAMES = (
-    "gender", "age", "muscle", "weight", "height", "proportions", "cupsize", "firmness",
-    "african", "asian", "caucasian",
-)
-# Phenotype value ranges (anny's interpolation anchors; age: newborn −1/3 … young 2/3 … old 1).
-PHENOTYPE_RANGES = {name: (0.0, 1.0) for name in PHENOTYPE_NAMES} | {"age": (-1 / 3, 1.0)}
 AXIS_CHANGE = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])  # p_fite = C p_anny
 # T-pose targets (canonical frame): (joint, child whose direction is aligned, target direction).
 _TPOSE_CHAINS = (

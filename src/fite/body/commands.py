@@ -18,7 +18,7 @@ log = logging.getLogger(__name__)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from fite.body.anny_rig import PHENOTYPE_NAMES
+    from fite.body.phenotypes import PHENOTYPE_NAMES
 
     parser.add_argument("--out", required=True, type=Path, help="output body.npz")
     anny = parser.add_argument_group("embedded Anny body (default)")

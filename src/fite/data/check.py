@@ -15,7 +15,7 @@ import numpy as np
 
 from fite._util.io import load_npz
 from fite.data.frame import POSE_FIELDS, SCAN_MESH_FIELDS, SCAN_POINT_FIELDS
-from fite.data.subject import SPLITS
+from fite.data.layout import SPLITS
 from fite.errors import FiteError
 from fite.geometry.mesh import boundary_edge_count
 

@@ -7,15 +7,14 @@ from __future__ import annotations
 
 import argparse
 
-from fite.data.check import REQUIRED, check_subject
-from fite.data.resample import resample_points
+from fite.data.layout import USES
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("subject", help="subject folder data/<subject> (body.npz, train/, test/)")
     p.add_argument(
         "--needs",
-        choices=sorted(REQUIRED),
+        choices=USES,
         default="all",
         help="what the data must support (default all: stages 1 and 2 on train, poses on test)",
     )
@@ -28,6 +27,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from fite.data.check import check_subject
+    from fite.data.resample import resample_points
+
     if args.resample_points is not None:
         n = resample_points(
             args.subject, args.resample_points, seed=args.seed, progress=not args.no_progress

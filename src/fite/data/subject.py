@@ -15,11 +15,9 @@ from pathlib import Path
 from fite._util.io import atomic_write
 from fite.body import SkinnedBody
 from fite.data.frame import POSE_FIELDS, ScanFrame, read_frame
+from fite.data.layout import SPLITS
 from fite.errors import DataError
 
-SPLITS = ("train", "test", "extrapolation")
-"""Frame folders: ``extrapolation`` holds optional test frames of another motion than ``train``'s (a
-subject with an interpolation split can carry both kinds of test)."""
 INFO_FILE = "subject.json"
 
 

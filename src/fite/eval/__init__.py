@@ -6,15 +6,20 @@ stage may measure itself with it, as ``viz`` may draw for any stage.
 
 from __future__ import annotations
 
-from fite.eval.metrics import (
-    MAX_DIST_FRAC,
-    PaperMetrics,
-    PointMetrics,
-    fast_chamfer,
-    paper_metrics,
-    paper_metrics_points,
-    point_metrics,
-)
+from fite._util.lazy import lazy_exports
+
+_LAZY = {
+    "MAX_DIST_FRAC": "fite.eval.metrics",
+    "PaperMetrics": "fite.eval.metrics",
+    "PointMetrics": "fite.eval.metrics",
+    "fast_chamfer": "fite.eval.metrics",
+    "paper_metrics": "fite.eval.metrics",
+    "paper_metrics_points": "fite.eval.metrics",
+    "point_metrics": "fite.eval.metrics",
+}
+"""Exported name -> the module that defines it, imported on first use (``fite._util.lazy``)."""
+
+__getattr__, __dir__ = lazy_exports(__name__, _LAZY)
 
 __all__ = [
     "PaperMetrics",

@@ -2,19 +2,27 @@
 
 from __future__ import annotations
 
-from fite.motion.bvh import BvhMotion, read_bvh
-from fite.motion.procedural import list_procedural, procedural_motion, procedural_period
-from fite.motion.resolve import resolve_motion
-from fite.motion.retarget import (
-    BVH_VARIANTS,
-    CMU_UNIT,
-    RetargetMap,
-    build_retarget_map,
-    detect_variant,
-    resample_sequence,
-    retarget_bvh,
-)
-from fite.motion.sequence import MotionSequence
+from fite._util.lazy import lazy_exports
+
+_LAZY = {
+    "BvhMotion": "fite.motion.bvh",
+    "read_bvh": "fite.motion.bvh",
+    "list_procedural": "fite.motion.procedural",
+    "procedural_motion": "fite.motion.procedural",
+    "procedural_period": "fite.motion.procedural",
+    "resolve_motion": "fite.motion.resolve",
+    "BVH_VARIANTS": "fite.motion.retarget",
+    "CMU_UNIT": "fite.motion.units",
+    "RetargetMap": "fite.motion.retarget",
+    "build_retarget_map": "fite.motion.retarget",
+    "detect_variant": "fite.motion.retarget",
+    "resample_sequence": "fite.motion.retarget",
+    "retarget_bvh": "fite.motion.retarget",
+    "MotionSequence": "fite.motion.sequence",
+}
+"""Exported name -> the module that defines it, imported on first use (``fite._util.lazy``)."""
+
+__getattr__, __dir__ = lazy_exports(__name__, _LAZY)
 
 __all__ = [
     "MotionSequence", "BvhMotion", "read_bvh", "retarget_bvh", "build_retarget_map", "RetargetMap",

@@ -14,7 +14,7 @@ import sys
 from pathlib import Path
 
 from fite.errors import ConfigError, DataError
-from fite.motion.retarget import CMU_UNIT
+from fite.motion.units import CMU_UNIT
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -23,10 +23,10 @@ from fite.body.skinned_body import SkinnedBody
 from fite.errors import BodyModelError, DataError, NonFiniteError
 from fite.motion.bvh import BvhMotion
 from fite.motion.sequence import MotionSequence
+from fite.motion.units import CMU_UNIT
 
 log = logging.getLogger(__name__)
 
-CMU_UNIT = 0.05644  # metres per CMU BVH unit (1/0.45 inch)
 ZERO_BONE = 1e-6  # file units: a bone shorter than this has no direction (zero OFFSETs in CMU files)
 ZERO_BODY_BONE = 1e-9  # metres: the same for the body's rest joints
 FOOT_JOINTS = ("left_ankle", "right_ankle", "left_foot", "right_foot")

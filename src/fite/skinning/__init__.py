@@ -2,10 +2,21 @@
 
 from __future__ import annotations
 
-from fite.skinning.config import SkinningConfig
-from fite.skinning.field import SkinningField
-from fite.skinning.io import load_skinning_field, read_field_header, save_skinning_field
-from fite.skinning.solver import SkinningResult, SolveStats, solve_skinning_field
+from fite._util.lazy import lazy_exports
+
+_LAZY = {
+    "SkinningConfig": "fite.skinning.config",
+    "SkinningField": "fite.skinning.field",
+    "load_skinning_field": "fite.skinning.io",
+    "read_field_header": "fite.skinning.io",
+    "save_skinning_field": "fite.skinning.io",
+    "SkinningResult": "fite.skinning.solver",
+    "SolveStats": "fite.skinning.solver",
+    "solve_skinning_field": "fite.skinning.solver",
+}
+"""Exported name -> the module that defines it, imported on first use (``fite._util.lazy``)."""
+
+__getattr__, __dir__ = lazy_exports(__name__, _LAZY)
 
 __all__ = [
     "SkinningConfig",

@@ -16,7 +16,7 @@ from fite._util import stage_args
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from fite.skinning.surface import ESTIMATORS
+    from fite.skinning.config import ESTIMATORS
 
     p.add_argument("subject", type=Path, help="subject folder holding body.npz")
     stage_args.add_config_arguments(p, "skinning")

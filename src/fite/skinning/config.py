@@ -11,7 +11,9 @@ import dataclasses
 from dataclasses import dataclass
 
 from fite.errors import ConfigError
-from fite.skinning.surface import ESTIMATORS
+
+ESTIMATORS = ("lstsq", "fite")
+"""Surface-gradient estimators of the skinning solve (``fite.skinning.surface``)."""
 
 __all__ = ["SkinningConfig", "PRESETS", "preset"]
 

@@ -16,8 +16,8 @@ import numpy as np
 from fite.errors import ConfigError
 from fite.geometry.mesh import mesh_edges, vertex_normals
 from fite.geometry.sampling import sample_surface
+from fite.skinning.config import ESTIMATORS
 
-ESTIMATORS = ("lstsq", "fite")
 FRAME_EPS = 1e-8  # method §2.2: below this |n × z| the frame falls back to t_x = (1, 0, 0)
 LSTSQ_RIDGE = 1e-12  # relative ridge on the 2×2 normal matrix; only matters for degenerate rings
 

@@ -4,9 +4,26 @@ error colours, contact sheets, PNG and GIF files. Draws plain arrays; imports on
 
 from __future__ import annotations
 
-from fite.viz.camera import NAMED_VIEWS, Framing, View, frame_views, parse_views, project
-from fite.viz.image import contact_sheet, save_gif, save_png
-from fite.viz.render import error_colors, rasterize, render_mesh, render_points
+from fite._util.lazy import lazy_exports
+
+_LAZY = {
+    "NAMED_VIEWS": "fite.viz.camera",
+    "Framing": "fite.viz.camera",
+    "View": "fite.viz.camera",
+    "frame_views": "fite.viz.camera",
+    "parse_views": "fite.viz.camera",
+    "project": "fite.viz.camera",
+    "contact_sheet": "fite.viz.image",
+    "save_gif": "fite.viz.image",
+    "save_png": "fite.viz.image",
+    "error_colors": "fite.viz.render",
+    "rasterize": "fite.viz.render",
+    "render_mesh": "fite.viz.render",
+    "render_points": "fite.viz.render",
+}
+"""Exported name -> the module that defines it, imported on first use (``fite._util.lazy``)."""
+
+__getattr__, __dir__ = lazy_exports(__name__, _LAZY)
 
 __all__ = [
     "NAMED_VIEWS",

@@ -13,17 +13,15 @@ import argparse
 import logging
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import torch
-from tqdm import tqdm
 
-from fite._util.io import load_npz
-from fite.body.skinned_body import SkinnedBody
 from fite.errors import ConfigError, DataError, FiteError, MeshError
-from fite.viz.camera import View, frame_views, parse_views
-from fite.viz.image import contact_sheet, save_gif, save_png
-from fite.viz.render import render_mesh, render_points
+
+if TYPE_CHECKING:  # the rendering stack (torch, numba) loads in run(), not for --help
+    from fite.body.skinned_body import SkinnedBody
+    from fite.viz.camera import View
 
 log = logging.getLogger(__name__)
 
@@ -94,11 +92,16 @@ def parse_frames(spec: str | None, num_frames: int, *, where: str = "--frames") 
 
 
 def _is_body_npz(path: Path) -> bool:
+    from fite._util.io import load_npz
+
     return path.suffix == ".npz" and "weights" in load_npz(path)
 
 
 def load_item(path: Path) -> Item:
     """A mesh or point cloud from a file (trimesh, ``process=False``), a scan npz or a body.npz."""
+    from fite._util.io import load_npz
+    from fite.body.skinned_body import SkinnedBody
+
     if not path.is_file():
         raise DataError(f"{path}: file not found")
     if path.suffix == ".npz":
@@ -138,6 +141,8 @@ def load_item(path: Path) -> Item:
 
 
 def _draw(item: Item, view: View, framing, args: argparse.Namespace) -> np.ndarray:
+    from fite.viz.render import render_mesh, render_points
+
     if item.faces is not None:
         return render_mesh(item.vertices, item.faces, view, size=args.size, framing=framing,
                            smooth=not args.flat, supersample=args.supersample)
@@ -147,6 +152,11 @@ def _draw(item: Item, view: View, framing, args: argparse.Namespace) -> np.ndarr
 
 def _sheet(items: list[Item], views: list[View], args, title: str, progress: bool) -> np.ndarray:
     """One row per view, one column per item, one framing for all (or one per item)."""
+    from tqdm import tqdm
+
+    from fite.viz.camera import frame_views
+    from fite.viz.image import contact_sheet
+
     shared = frame_views([it.vertices for it in items], views, args.size)
     own = [frame_views(it.vertices, views, args.size) for it in items] if args.own_framing else None
     tiles, labels = [], []
@@ -162,6 +172,11 @@ def _sheet(items: list[Item], views: list[View], args, title: str, progress: boo
 
 
 def _turntable(items: list[Item], args) -> tuple[list[np.ndarray], float]:
+    from tqdm import tqdm
+
+    from fite.viz.camera import View, frame_views
+    from fite.viz.image import contact_sheet
+
     views = [View(360.0 * s / TURNTABLE_STEPS, 0.0, 0.0, "") for s in range(TURNTABLE_STEPS)]
     framing = frame_views([it.vertices for it in items], views, args.size)
     frames = [contact_sheet([_draw(it, v, framing, args) for it in items], ncols=len(items))
@@ -170,6 +185,8 @@ def _turntable(items: list[Item], args) -> tuple[list[np.ndarray], float]:
 
 
 def _body_items(body: SkinnedBody) -> list[Item]:
+    import torch
+
     faces = body.faces.numpy()
     poses = [("rest", body.zero_pose())]
     if float(body.tpose.abs().max()) > 0:
@@ -183,6 +200,9 @@ def _body_items(body: SkinnedBody) -> list[Item]:
 
 
 def _motion_items(body: SkinnedBody, path: Path, spec: str | None, progress: bool) -> tuple[list[Item], float, str]:
+    import torch
+    from tqdm import tqdm
+
     from fite.motion.sequence import MotionSequence
 
     seq = MotionSequence.load(path, body=body)
@@ -200,6 +220,12 @@ def _motion_items(body: SkinnedBody, path: Path, spec: str | None, progress: boo
 
 
 def run(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from fite.body.skinned_body import SkinnedBody
+    from fite.viz.camera import frame_views, parse_views
+    from fite.viz.image import contact_sheet, save_gif, save_png
+
     progress = not getattr(args, "no_progress", False)
     args.no_progress = not progress
     if args.size < 8 or args.supersample < 1:

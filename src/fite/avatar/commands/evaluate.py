@@ -7,7 +7,7 @@ import time
 from pathlib import Path
 
 from fite.avatar.commands._common import add_run_settings_arguments
-from fite.data.subject import SPLITS
+from fite.data.layout import SPLITS
 
 __all__ = ["add_arguments", "run"]
 
