@@ -15,7 +15,8 @@ packages of one layer are independent and may not import each other, except in t
 9. ``fite.avatar`` (stage 2)
 10. ``fite.synth``: the synthetic-data generator (bodies, motions, garments, scanner, pictures)
 11. top: ``fite.cli``, ``fite.config``, ``fite.demo``, ``fite.testing``, ``fite.machine``,
-    ``fite.__main__`` and every CLI module (``*.commands`` and ``*.commands.*``); they may import anything.
+    ``fite.__main__``, ``fite.api`` (re-exported lazily by the package root) and every CLI module
+    (``*.commands`` and ``*.commands.*``); they may import anything.
 
 Imports are read with ``ast`` (nothing is imported); imports inside functions count too.
 """
@@ -41,7 +42,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("fite.avatar",),
     ("fite.synth",),
     ("fite.cli", "fite.config", "fite.demo", "fite.testing", "fite.machine", "fite.__main__",
-     "fite.viewer"),
+     "fite.viewer", "fite.api"),
 )
 TOP = len(LAYERS) - 1
 
@@ -124,9 +125,14 @@ def collect_imports(src: Path = SRC) -> dict[str, list[tuple[str, int]]]:
     return table
 
 
+ROOT_MAY_IMPORT = ("fite.api", "fite._util.lazy")
+"""What the package root may name beyond its layer: its lazy table (``fite._util.lazy``) re-exports the
+Python API (``fite.load_run``), which loads only when read."""
+
+
 def is_upward(source: str, target: str) -> bool:
     """True when ``source`` may not import ``target``: a higher layer, or a sibling package of its layer."""
-    if package_of(source) == package_of(target):
+    if package_of(source) == package_of(target) or (source == "fite" and target in ROOT_MAY_IMPORT):
         return False
     low, high = layer_of(source), layer_of(target)
     return high > low or (high == low and low != TOP)

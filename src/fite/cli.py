@@ -29,6 +29,7 @@ COMMANDS: dict[str, str] = {
     "fit": "fite.avatar.commands.fit",
     "evaluate": "fite.avatar.commands.evaluate",
     "render": "fite.viz.commands",
+    "view": "fite.viewer.commands",
     "demo": "fite.demo.commands",
 }
 """Command name -> the module with ``add_arguments(parser)`` and ``run(args)``; the first line of the
