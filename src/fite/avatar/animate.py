@@ -17,16 +17,17 @@ import torch
 from torch import Tensor
 
 from fite._util.spacing import evenly_spaced
-from fite.avatar.io import write_points_ply
+from fite.avatar.io import MESH_FORMATS, write_mesh, write_points_ply
 from fite.avatar.methods import AvatarNetworks, MethodSubject
 from fite.avatar.model import base_output, prepare_inputs
 from fite.avatar.train import TrainFrame
-from fite.errors import MeshError
+from fite.errors import ConfigError, MeshError
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Prediction", "predict", "animate_sequence", "evaluate_frames", "frame_jobs", "measure_frame",
-           "measure_frames", "collect_metrics", "render_pair", "spaced_frames"]
+__all__ = ["Prediction", "predict", "animate_sequence", "AnimationFiles", "POINT_FORMATS", "parse_formats",
+           "parse_mesh_formats", "evaluate_frames", "frame_jobs", "measure_frame", "measure_frames",
+           "collect_metrics", "render_pair", "spaced_frames"]
 
 
 @dataclass(frozen=True)
@@ -94,29 +95,101 @@ def render_pair(pred: np.ndarray, pred_n: np.ndarray, gt: np.ndarray | None, gt_
     return imgs
 
 
+POINT_FORMATS = ("ply", "npz")
+"""Point-cloud outputs of :func:`animate_sequence`: a PLY per frame, or one npz of the whole sequence."""
+
+ANIMATION_NPZ = "animation.npz"
+
+
+@dataclass(frozen=True)
+class AnimationFiles:
+    """What :func:`animate_sequence` wrote; the outputs not asked for are empty or None.
+
+    Attributes:
+        num_frames: F, the frames animated.
+        points: F per-frame PLY point clouds ``frame-00000.ply`` (format ``ply``).
+        npz: the sequence's ``animation.npz`` (format ``npz``).
+        meshes: per-frame Poisson meshes ``frame-00000_poisson.<ply|obj|glb>``, frame by frame.
+        gif: ``animation.gif``.
+    """
+
+    num_frames: int
+    points: list[Path]
+    npz: Path | None
+    meshes: list[Path]
+    gif: Path | None
+
+
+def parse_formats(value: str | Sequence[str], allowed: Sequence[str], *, flag: str) -> tuple[str, ...]:
+    """The formats of ``"ply,npz"`` (or a sequence of names), each once, in the given order; a name not
+    in ``allowed``, or none at all, is a one-line ConfigError naming ``flag``."""
+    names = value.split(",") if isinstance(value, str) else [str(n) for n in value]
+    out = tuple(dict.fromkeys(n.strip().lower() for n in names if n.strip()))
+    if not out or any(n not in allowed for n in out):
+        given = value if isinstance(value, str) else ",".join(names)
+        raise ConfigError(f"{flag} {given!r}: expected one of {', '.join(allowed)}, or several separated by "
+                          f"commas ({','.join(allowed[:2])})")
+    return out
+
+
+def parse_mesh_formats(meshes: str | Sequence[str] | bool | None) -> tuple[str, ...]:
+    """``meshes`` as file types: True is ``ply`` (the flag's old meaning); False, None or an empty
+    sequence none (an empty string is an error: ``--meshes ''``)."""
+    if isinstance(meshes, bool) or meshes is None:
+        return ("ply",) if meshes else ()
+    if not isinstance(meshes, str) and len(meshes) == 0:
+        return ()
+    return parse_formats(meshes, MESH_FORMATS, flag="--meshes")
+
+
 def animate_sequence(model: AvatarNetworks, g: Tensor, sd: MethodSubject, poses: Tensor, transl: Tensor,
-                     out_dir: str | Path, *, meshes: bool = False, gif: bool = True, fps: float = 10.0,
-                     batch_size: int = 4, progress: bool = False) -> list[Path]:
-    """Write ``frame-00000.ply`` (points + normals, translation restored) per pose, and a GIF.
+                     out_dir: str | Path, *, formats: str | Sequence[str] = ("ply",),
+                     meshes: str | Sequence[str] | bool | None = None, gif: bool = True, fps: float = 10.0,
+                     motion_fps: float | None = None, frame_ids: Sequence[int] | np.ndarray | None = None,
+                     batch_size: int = 4, progress: bool = False) -> AnimationFiles:
+    """Pose the avatar by each pose and write its point clouds (translation restored), optional
+    Poisson meshes and a GIF; the CLI's ``fite animate`` and Python callers share this.
 
     Args:
         model, g, sd: the trained avatar, the subject's features (C, N), the subject.
-        poses: (T, J, 3) poses of ``sd.body``. transl: (T, 3).
+        poses: (F, J, 3) poses of ``sd.body``. transl: (F, 3).
         out_dir: output folder.
-        meshes: also write screened-Poisson meshes ``frame-00000_poisson.ply``.
+        formats: ``ply`` (``frame-00000.ply`` per frame, points + normals), ``npz`` (one
+            ``animation.npz``: ``points`` and ``normals`` (F, N, 3) float32, ``poses`` (F, J, 3),
+            ``transl`` (F, 3), ``fps``, ``frames`` (F,) int64 and ``subject``), or both.
+        meshes: also write screened-Poisson meshes ``frame-00000_poisson.<ply|obj|glb>`` in these
+            formats (``"obj"``, ``"ply,glb"``; True: ``ply``); each frame is meshed once.
         gif: write ``animation.gif`` (front view, one framing for the whole sequence).
         fps: GIF frame rate.
+        motion_fps: the motion's frame rate the npz records (default ``fps``).
+        frame_ids: (F,) index of each pose in its motion, for the npz (default 0..F-1).
 
     Returns:
-        the written PLY paths.
+        the written files.
+
+    Raises:
+        ConfigError: an unknown format. MeshError: a frame whose Poisson mesh fails.
     """
     from tqdm import tqdm
 
+    from fite._util.io import save_npz
+
+    kinds = parse_formats(formats, POINT_FORMATS, flag="--format")
+    mesh_fmts = parse_mesh_formats(meshes)
+    frame_ids = np.arange(len(poses)) if frame_ids is None else np.asarray(frame_ids, dtype=np.int64)
+    if frame_ids.shape != (len(poses),):
+        raise ValueError(f"animate_sequence: frame_ids {frame_ids.shape} for {len(poses)} poses; expected (F,)")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    paths, frames = [], []
+    paths, mesh_paths, frames = [], [], []
     pred_all = predict(model, g, sd, poses, transl, batch_size=batch_size)
     x_all, n_all = pred_all.x.numpy(), pred_all.n.numpy()
+    npz = None
+    if "npz" in kinds:
+        npz = out_dir / ANIMATION_NPZ
+        save_npz(npz, {"points": x_all, "normals": n_all, "poses": poses.float().cpu().numpy(),
+                       "transl": transl.float().cpu().numpy(), "fps": np.float64(motion_fps or fps),
+                       "frames": frame_ids, "subject": np.array(sd.name)}, compress=False)
     framing = None
     if gif:
         from fite.viz import render_points
@@ -125,22 +198,26 @@ def animate_sequence(model: AvatarNetworks, g: Tensor, sd: MethodSubject, poses:
         view = parse_views("front")[0]
         framing = frame_views(x_all[:, ::10].reshape(-1, 3), [view], 256)
     for t in tqdm(range(len(x_all)), disable=not progress, desc="fite animate", unit="frame"):
-        path = out_dir / f"frame-{t:05d}.ply"
-        write_points_ply(path, x_all[t], n_all[t])
-        paths.append(path)
-        if meshes:
+        if "ply" in kinds:
+            path = out_dir / f"frame-{t:05d}.ply"
+            write_points_ply(path, x_all[t], n_all[t])
+            paths.append(path)
+        if mesh_fmts:
             from fite.geometry.poisson import poisson_mesh
-            from fite.template.io import save_ply
 
             v, f = poisson_mesh(x_all[t], n_all[t])
-            save_ply(out_dir / f"frame-{t:05d}_poisson.ply", v, f)
+            for fmt in mesh_fmts:
+                mesh_paths.append(out_dir / f"frame-{t:05d}_poisson.{fmt}")
+                write_mesh(mesh_paths[-1], v, f, file_type=fmt)
         if gif:
             frames.append(render_points(x_all[t], n_all[t], view=view, size=256, framing=framing))
+    gif_path = None
     if gif and frames:
         from fite.viz import save_gif
 
-        save_gif(out_dir / "animation.gif", frames, fps)
-    return paths
+        gif_path = out_dir / "animation.gif"
+        save_gif(gif_path, frames, fps)
+    return AnimationFiles(len(x_all), paths, npz, mesh_paths, gif_path)
 
 
 def spaced_frames(frames: Sequence[TrainFrame], max_frames: int | None) -> list[TrainFrame]:
@@ -169,8 +246,6 @@ def frame_jobs(model: AvatarNetworks, g: Tensor, sd: MethodSubject, frames: Sequ
         return []
     avatars = {key: (model, g, sd), **(others or {})}
     if {"base", "minimal"} & set(avatars):
-        from fite.errors import ConfigError
-
         raise ConfigError(f"avatar keys {sorted(avatars)}: 'base' and 'minimal' name the reference rows")
     poses = torch.stack([f.pose for f in frames])
     transl = torch.stack([f.transl for f in frames])

@@ -1,4 +1,4 @@
-"""Files of stage 2: subject templates (or stand-ins), checkpoints and PLY point clouds.
+"""Files of stage 2: subject templates (or stand-ins), checkpoints, PLY point clouds and meshes.
 
 Templates come from stage 1 (``data/<subject>/fite/template.npz``, read by ``fite.template.io``) and
 are refused when their body hash or canonical leg angle does not match. A *stand-in* template (the
@@ -35,7 +35,8 @@ from fite.geometry.sampling import sample_surface
 log = logging.getLogger(__name__)
 
 __all__ = ["standin_template", "load_subject_template", "subject_data", "save_checkpoint",
-           "load_checkpoint", "latest_checkpoint", "checkpoint_path", "write_points_ply"]
+           "load_checkpoint", "latest_checkpoint", "checkpoint_path", "write_points_ply", "write_mesh",
+           "MESH_FORMATS"]
 
 STANDIN = "stand-in"
 
@@ -183,3 +184,21 @@ def read_points_ply(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
     count = int(next(line.split()[2] for line in head if line.startswith("element vertex")))
     arr = np.frombuffer(data[end:], dtype="<f4", count=count * 6).reshape(count, 6)
     return arr[:, :3].copy(), arr[:, 3:].copy()
+
+
+MESH_FORMATS = ("ply", "obj", "glb")
+"""Triangle-mesh file types :func:`write_mesh` writes (trimesh's exporters)."""
+
+
+def write_mesh(path: str | os.PathLike, v: np.ndarray, f: np.ndarray, *, file_type: str = "ply") -> None:
+    """A triangle mesh, (V, 3) vertices and (F, 3) faces, as binary PLY, OBJ or binary glTF, atomically.
+
+    The vertices are written in their order and none are merged, so every format holds the same V.
+    """
+    import trimesh
+
+    if file_type not in MESH_FORMATS:
+        raise ValueError(f"write_mesh: file type {file_type!r}; expected one of {', '.join(MESH_FORMATS)}")
+    data = trimesh.Trimesh(np.asarray(v), np.asarray(f), process=False).export(file_type=file_type)
+    with atomic_write(path) as fh:
+        fh.write(data.encode("utf-8") if isinstance(data, str) else data)

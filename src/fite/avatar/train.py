@@ -24,6 +24,7 @@ from fite._util.checkpoints import restore_train_state, rows_tensor, train_state
 from fite._util.distributed import DistContext, local_slice, mean_across
 from fite._util.io import append_log_line, truncate_log
 from fite._util.plots import loss_figure
+from fite._util.tensorboard import ScalarLog
 from fite.avatar import io
 from fite.avatar.config import AvatarConfig
 from fite.avatar.losses import avatar_losses
@@ -151,6 +152,8 @@ def train_avatar(
     stop_after: int | None = None,
     preview: Callable[[int, object, list], None] | None = None,
     dist_ctx: DistContext | None = None,
+    tensorboard: str | Path | None = None,
+    on_checkpoint: Callable[[TrainState], None] | None = None,
 ) -> TrainState:
     """Stage 2 entry: train (or resume) the shared avatar; writes checkpoints and ``log.jsonl``.
 
@@ -166,6 +169,10 @@ def train_avatar(
         preview: called as ``preview(step, output, batch_frames)`` every ``cfg.preview_every`` steps.
         dist_ctx: the process group when several ranks train (:mod:`fite._util.distributed`): each takes
             its share of every global batch, DDP averages the gradients, rank 0 alone writes.
+        tensorboard: also write every ``log.jsonl`` line as TensorBoard scalars into this folder
+            (needs the ``tensorboard`` package; :class:`fite._util.tensorboard.ScalarLog`).
+        on_checkpoint: called as ``on_checkpoint(state)`` after each checkpoint is written (the run's
+            loss curves are redrawn there, so a long run shows its progress).
 
     Returns:
         the final TrainState.
@@ -200,6 +207,7 @@ def train_avatar(
         log_path.unlink()
     state.model.train()
     forward = _forward(state, cfg, dist_ctx)
+    scalars = ScalarLog(tensorboard, first_step=state.step + 1) if main and tensorboard is not None else None
     bar = tqdm(total=total, initial=state.step, disable=not (progress and main), desc="fite train",
                unit="step", dynamic_ncols=True)
     t0 = time.perf_counter()
@@ -222,17 +230,31 @@ def train_avatar(
         bar.update(1)
         bar.set_postfix(loss=f"{vals['total']:.4g}", s2m=f"{vals['s2m']:.2e}")
         if main and (state.step % cfg.log_every == 0 or state.step == total):
-            line = {"step": state.step, "epoch": epoch, **vals,
+            line = {"step": state.step, "epoch": epoch, **vals, **_learning_rates(state.optimiser),
                     "elapsed_s": round(time.perf_counter() - t0, 3)}
             append_log_line(log_path, line)
+            if scalars is not None:
+                scalars.add(line)
         if main and preview is not None and cfg.preview_every and state.step % cfg.preview_every == 0:
             preview(state.step, out, batch)
         if stop_after is not None and state.step >= stop_after:
             break
         if main and (state.step % cfg.checkpoint_every == 0 or state.step == total):
             io.save_checkpoint(run_dir, state_blob(state, order, names, cfg_json))
+            if scalars is not None:
+                scalars.flush()
+            if on_checkpoint is not None:
+                on_checkpoint(state)
     bar.close()
+    if scalars is not None:
+        scalars.close()  # events after the last checkpoint's flush are lost on a crash, as a resume drops them
     return state
+
+
+def _learning_rates(optimiser: torch.optim.Optimizer) -> dict[str, float]:
+    """The networks' and the features' Adam learning rates, as ``log.jsonl`` records them."""
+    groups = optimiser.param_groups
+    return {"lr": float(groups[0]["lr"]), "lr_geomfeat": float(groups[1]["lr"])}
 
 
 def _forward(state: TrainState, cfg: AvatarConfig, dist_ctx: DistContext | None):

@@ -15,6 +15,7 @@ from torch import Tensor
 from fite._util.checkpoints import latest_checkpoint
 from fite._util.distributed import local_slice, mean_across
 from fite._util.io import append_log_line, truncate_log
+from fite._util.tensorboard import ScalarLog
 from fite.body import SkinnedBody, axis_angle_to_matrix, geodesic_angle
 from fite.data import ScanFrame
 from fite.geometry.mesh import vertex_normals
@@ -92,6 +93,7 @@ def build_template(
     progress: bool = False,
     resume: bool = True,
     dist_ctx=None,
+    tensorboard: str | Path | None = None,
 ) -> TemplateResult | None:
     """Train the occupancy network through the fixed field and extract the template (method §3).
 
@@ -99,7 +101,7 @@ def build_template(
         body: the subject's body; field: its skinning field (same body hash).
         frames: training frames with closed scan meshes (world space).
         cfg: stage settings.
-        out_dir: where checkpoints, ``log.jsonl`` and ``loss.png`` go.
+        out_dir: where checkpoints, ``log.jsonl`` and ``loss.png`` (redrawn at every checkpoint) go.
         generator: seeds everything random (pool, steps, hands, init).
         progress: tqdm bar.
         resume: continue from the latest checkpoint in ``out_dir`` if there is one.
@@ -107,6 +109,8 @@ def build_template(
             (:mod:`fite._util.distributed`): each takes its share of the step's frames with its own
             seeded draw, DDP averages the gradients, rank 0 alone writes and extracts (the others
             return None).
+        tensorboard: also write every ``log.jsonl`` line as TensorBoard scalars into this folder
+            (needs the ``tensorboard`` package; :class:`fite._util.tensorboard.ScalarLog`).
     """
     from tqdm import tqdm
 
@@ -154,6 +158,7 @@ def build_template(
     pools, pool_round = None, -1
     stats["pool_build_s"] = 0.0
     model.hidden_bf16 = stats["train_precision"] == "bfloat16"
+    scalars = ScalarLog(tensorboard, first_step=state.step + 1) if main and tensorboard is not None else None
     bar = tqdm(total=cfg.steps, initial=state.step, disable=not (progress and main), desc="template")
     t_train = tr.timer()
     while state.step < cfg.steps:
@@ -198,10 +203,18 @@ def build_template(
         bar.update(1)
         if main and (state.step % cfg.log_every == 0 or state.step == cfg.steps):
             bar.set_postfix(loss=f"{parts['loss']:.4f}")
-            append_log_line(out_dir / "log.jsonl", {"step": state.step, **parts})
+            line = {"step": state.step, **parts, "lr": tr.learning_rate(cfg, step)}
+            append_log_line(out_dir / "log.jsonl", line)
+            if scalars is not None:
+                scalars.add(line)
         if main and (state.step % cfg.checkpoint_every == 0 or state.step == cfg.steps):
             tr.save_checkpoint(out_dir, state, dataclasses.asdict(cfg))
+            tr.save_loss_curve(out_dir / "loss.png", state.losses)  # a long run shows its progress
+            if scalars is not None:
+                scalars.flush()
     bar.close()
+    if scalars is not None:
+        scalars.close()
     model.hidden_bf16 = False  # extraction and every later caller: float32
     model.fourier_progress = 1.0
     stats["train_s"] = tr.timer() - t_train
@@ -273,10 +286,12 @@ RUN_KIND = "template run"
 
 
 def run_template(subject, cfg: TemplateConfig, *, preset: str = "", seed: int = 0, resume: bool = False,
-                 fresh: bool = False, progress: bool = True, dist_ctx=None) -> TemplateResult | None:
+                 fresh: bool = False, progress: bool = True, dist_ctx=None,
+                 tensorboard: bool = False) -> TemplateResult | None:
     """Stage 1 on a subject folder: train and extract its template from ``fite/skinning.npz`` and the
     training scans, then write ``fite/template.npz`` (published keys + provenance), ``template.ply`` and
-    ``template.png``; checkpoints and the log go to ``fite/template_run/``."""
+    ``template.png``; checkpoints, the log and ``loss.png`` go to ``fite/template_run/`` (with
+    ``tensorboard``, the log's scalars also to ``fite/template_run/tensorboard/``)."""
     from fite._util.owned import owned_folder
     from fite.data import NEEDS
     from fite.errors import DataError
@@ -302,7 +317,7 @@ def run_template(subject, cfg: TemplateConfig, *, preset: str = "", seed: int = 
             dist.barrier()  # rank 0 has cleared (--fresh) and locked the folder
         res = build_template(body, field, frames, cfg, out_dir=run_dir,
                              generator=torch.Generator().manual_seed(seed), progress=progress, resume=resume,
-                             dist_ctx=dist_ctx)
+                             dist_ctx=dist_ctx, tensorboard=run_dir / "tensorboard" if tensorboard else None)
     if res is None:
         return None
     out = subject.template_path

@@ -4,11 +4,12 @@
 
     fite template data/<subject> [data/<subject2> ...] [--nproc N] [--preset auto|tiny|demo|cpu-small|paper] [--config FILE]
                   [--set KEY=VALUE ...] [--steps N] [--correspondences pool|per-step] [--threads N]
-                  [--resume | --fresh] [--print-config]
+                  [--resume | --fresh] [--tensorboard] [--print-config]
 
 Reads ``body.npz``, ``fite/skinning.npz`` (refused if made for another body) and the training scans;
 writes ``fite/template.npz`` (published keys + provenance), ``fite/template.ply``, ``fite/template.png``
-and, under ``fite/template_run/``, checkpoints, ``log.jsonl`` and ``loss.png``.
+and, under ``fite/template_run/``, checkpoints, ``log.jsonl``, ``loss.png`` (redrawn at every checkpoint)
+and, with ``--tensorboard``, ``tensorboard/`` (the log's scalars).
 """
 
 from __future__ import annotations
@@ -36,6 +37,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--nproc", type=int, metavar="N",
                    help="build the subjects' templates in N local processes (launches torchrun; each "
                         "process takes every N-th subject, with cores / N threads)")
+    p.add_argument("--tensorboard", action="store_true",
+                   help="also write the log's losses and learning rate as TensorBoard scalars to "
+                        "<subject>/fite/template_run/tensorboard/ (needs `pip install tensorboard`)")
 
 
 def default_threads() -> int:
@@ -61,6 +65,10 @@ def run(args: argparse.Namespace) -> int:
         return 0
     if args.nproc is not None and args.nproc < 1:
         raise ConfigError(f"--nproc {args.nproc}: expected at least 1")
+    if args.tensorboard:
+        from fite._util.tensorboard import require_tensorboard
+
+        require_tensorboard()  # before any data is read
     rank, world = rank_and_world()
     if args.nproc and args.nproc > 1 and world <= 1:
         _check_ranks(len(args.subjects), args.nproc)  # one line here, not one per rank
@@ -76,7 +84,8 @@ def run(args: argparse.Namespace) -> int:
     print(f"fite template: settings {resolved.source}" + (f" (rank {rank} of {world})" if world > 1 else ""))
     for subject in subjects[rank::world]:
         res = run_template(subject, resolved.cfg, preset=resolved.preset, seed=args.seed, resume=args.resume,
-                           fresh=args.fresh, progress=not args.no_progress and world <= 1)
+                           fresh=args.fresh, progress=not args.no_progress and world <= 1,
+                           tensorboard=args.tensorboard)
         s = res.stats
         print(f"fite template: {subject.template_path}: {len(res.verts_mesh)} vertices, "
               f"{len(res.faces_mesh)} faces, {len(res.verts_downsampled)} points; steps {s['steps']}, pool "
@@ -109,7 +118,7 @@ def _one_template_on_ranks(subject, resolved, args: argparse.Namespace) -> int:
     if ctx.is_main:
         print(f"fite template: settings {resolved.source}; one template on {ctx.world} ranks ({ctx.backend})")
     res = run_template(subject, resolved.cfg, preset=resolved.preset, seed=args.seed, resume=args.resume,
-                       fresh=args.fresh, progress=not args.no_progress, dist_ctx=ctx)
+                       fresh=args.fresh, progress=not args.no_progress, dist_ctx=ctx, tensorboard=args.tensorboard)
     if res is not None:
         print(f"fite template: {subject.template_path}: {len(res.verts_mesh)} vertices, {res.stats['steps']} steps, "
               f"train {res.stats['train_s']:.1f} s", flush=True)

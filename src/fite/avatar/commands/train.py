@@ -25,6 +25,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--evaluate", type=int, default=0, metavar="N",
                    help="after training, `fite evaluate` on N test frames per subject (report/ in the run)")
     p.add_argument("--threads", type=int, help="torch threads (fixed threads make resume bitwise); per rank")
+    p.add_argument("--tensorboard", action="store_true",
+                   help="also write the log's losses and learning rates as TensorBoard scalars to "
+                        "RUN/tensorboard/ (needs `pip install tensorboard`; not recorded in the run: "
+                        "pass it again with --resume)")
     p.add_argument("--nproc", type=int, metavar="N",
                    help="train on N processes of this machine (DDP; launches `torchrun --nproc-per-node N "
                         "-m fite train ...`; the global batch stays batch_size, each rank takes 1/N of it)")
@@ -39,6 +43,10 @@ def run(args: argparse.Namespace) -> int:
 
     if args.nproc is not None and args.nproc < 1:
         raise ConfigError(f"--nproc {args.nproc}: expected at least 1")
+    if args.tensorboard:
+        from fite._util.tensorboard import require_tensorboard
+
+        require_tensorboard()  # before any data is read
     dist_ctx = from_env(args.device)
     if args.threads:
         from fite import runtime
@@ -88,7 +96,8 @@ def run(args: argparse.Namespace) -> int:
     if main:
         print(f"fite train: settings {source}")
     train_run(run_folder, cfg, facts, resume=args.resume, fresh=args.fresh, evaluate=args.evaluate,
-              progress=not args.no_progress, echo=print if main else (lambda *_: None), dist_ctx=dist_ctx)
+              progress=not args.no_progress, echo=print if main else (lambda *_: None), dist_ctx=dist_ctx,
+              tensorboard=args.tensorboard)
     if dist_ctx is not None:
         import torch.distributed as dist
 
