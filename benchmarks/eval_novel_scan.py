@@ -1,11 +1,13 @@
 """Novel scan: fit a never-trained MakeHuman outfit from ONE scan into trained runs (fite and POP).
 
-Synthesises the outfit on the run's body (one training scan, test frames of the same motion), copies
-the run's skinning field (same body), builds its template from that one scan, freezes the networks and
-fits only its geometric features (``fite fit``; fite: nearest-neighbour init, POP: the mean of the
-trained feature maps), then compares its test Chamfer (paper protocol, Poisson depth 9) with the
-trained outfits' on the same number of test frames. Several runs (e.g. a fite run and a POP run of
-the same subjects) get the same synthesised outfit and the same scan.
+Synthesises the outfit on the run's body (one training scan, test frames of the same motion), then
+runs the one command ``fite fit RUN --scan <that scan> --evaluate N``: fite builds the outfit's subject
+folder ``RUN/fits/<outfit>`` itself (the body, the run's skinning field shared as the body is the
+run's, a stage-1 template from that one scan; POP needs none), freezes the networks and fits only its
+geometric features (fite: nearest-neighbour init, POP: the mean of the trained feature maps), and
+measures the synthesised test frames. Its test Chamfer (paper protocol, Poisson depth 9) is compared
+with the trained outfits' on the same number of test frames. Several runs (e.g. a fite run and a POP
+run of the same subjects) get the same synthesised outfit and the same scan.
 
     python benchmarks/eval_novel_scan.py RUN [RUN2 ...] [--data DIR] [--mhclo .../female_casualsuit02.mhclo]
         [--test-frames 4] [--template-preset demo] [--init nearest]
@@ -46,8 +48,6 @@ def main() -> int:
         return 0
     import yaml
 
-    cfg = yaml.safe_load((a.runs[0] / "config.yaml").read_text())
-    trained = [Path(s) for s in cfg["subjects"]]
     name = a.mhclo.stem
     subj = a.out or a.runs[0] / "novel" / name
     t0 = time.perf_counter()
@@ -56,26 +56,22 @@ def main() -> int:
                               "--frames", n, "--split", "interpolation", "--every", n, "--poisson-depth", "8",
                               "--points", "20000", "--no-progress"]]):
         return 1
-    (subj / "fite").mkdir(exist_ok=True)
-    for src in (trained[0] / "fite").glob("skinning*"):
-        shutil.copyfile(src, subj / "fite" / src.name)
     t_synth = time.perf_counter() - t0
     methods = [yaml.safe_load((r / "config.yaml").read_text())["avatar"].get("method", "fite") for r in a.runs]
-    t_tpl = 0.0
-    if any(m != "pop" for m in methods):  # POP needs no template
-        if fite(["template", str(subj), "--preset", a.template_preset, "--fresh", "--no-progress"]):
-            return 1
-        t_tpl = time.perf_counter() - t0 - t_synth
     scan = sorted((subj / "train").glob("*.npz"))[0]
-    print(f"# novel scan {name}: one scan; synth {t_synth:.0f} s, template {t_tpl:.0f} s")
+    print(f"# novel scan {name}: one scan; synth {t_synth:.0f} s")
     for run, method in zip(a.runs, methods, strict=True):
+        built = run / "fits" / name
+        if built.is_dir():  # an earlier benchmark's outfit: build it again, so its template is timed
+            shutil.rmtree(built)
         t1 = time.perf_counter()
         init = ["--init", a.init] if a.init else []
-        if fite(["fit", str(run), "--scan", str(scan), "--subject", str(subj), *init, "--evaluate",
-                 str(a.test_frames), "--no-progress"]):
+        if fite(["fit", str(run), "--scan", str(scan), "--name", name, "--template-preset", a.template_preset, *init,
+                 "--evaluate", str(a.test_frames), "--no-progress"]):
             return 1
         t_fit = time.perf_counter() - t1
-        fit = json.loads((run / "fits" / name / "fit.json").read_text())
+        fit = json.loads((built / "fit.json").read_text())
+        t_tpl = fit["prepared"]["seconds"].get("template", 0.0)
         if fite(["evaluate", str(run), "--split", "test", "--frames", str(a.test_frames), "--poisson-depth", "9",
                  "--out", str(run / "novel" / "trained_eval"), "--no-progress"]):
             return 1
@@ -84,7 +80,8 @@ def main() -> int:
         novel = fit["test"]["mean_chamfer"] * 1e5
         worst = max(trained_ch.values())
         mean = sum(trained_ch.values()) / len(trained_ch)
-        print(f"# {method} ({run}): fit {t_fit:.0f} s ({fit['iterations']} iterations, {fit['init']} init), "
+        print(f"# {method} ({run}): one command {t_fit:.0f} s (template {t_tpl:.0f} s, fit {fit['seconds']:.0f} s: "
+              f"{fit['iterations']} iterations, {fit['init']} init; skinning {fit['prepared']['skinning']}), "
               f"{args_frames(fit)} test frames")
         print(f"# {method} novel test Chamfer x1e5 {novel:.3f} (base {fit['test']['mean_chamfer_base'] * 1e5:.3f}); "
               "trained " + ", ".join(f"{k} {v:.3f}" for k, v in trained_ch.items())

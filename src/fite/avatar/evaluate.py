@@ -32,6 +32,12 @@ Files written to ``runs/<name>/report/`` (or ``out_dir``)::
 
 With several runs the files go to the first run's report folder (or ``out_dir``) as
 ``metrics_<split>_compare.*`` and ``errors_<split>_compare.png``, so a single-run report stays as it is.
+
+The frames come from a :class:`FrameSource`: by default a split of every trained subject; with
+``subject`` one subject of the runs (a trained one, or an outfit ``fite fit`` fitted), and with
+``scans`` a folder of new frame files of that subject instead of its split. Such a report is named
+after the folder, ``metrics_scans-<folder name>.*`` and ``errors_scans-<folder name>.png``, beside the
+split reports (:attr:`FrameSource.name`); the protocol is the same.
 """
 
 from __future__ import annotations
@@ -53,8 +59,8 @@ from fite._util.io import atomic_write
 from fite.avatar.animate import collect_metrics, frame_jobs, measure_frames, predict, spaced_frames
 from fite.avatar.config import AvatarConfig
 from fite.avatar.methods import AvatarNetworks, MethodSubject
-from fite.avatar.train import TrainFrame, load_frames
-from fite.data import Subject
+from fite.avatar.train import TrainFrame, to_train_frame
+from fite.data import NEEDS, Subject, read_frame
 from fite.data.subject import SPLITS
 from fite.errors import ConfigError, DataError, ShapeError
 from fite.geometry.knn import KDTree
@@ -62,7 +68,7 @@ from fite.geometry.knn import KDTree
 log = logging.getLogger(__name__)
 
 __all__ = [
-    "ERROR_VMAX_M", "ERROR_CMAP", "METHOD_LABELS", "TableRow", "SubjectMetrics", "EvaluationResult",
+    "ERROR_VMAX_M", "ERROR_CMAP", "METHOD_LABELS", "TableRow", "SubjectMetrics", "EvaluationResult", "FrameSource",
     "evaluate_run", "evaluate_runs", "distance_colors", "colorbar_strip", "metrics_table", "comparisons",
     "run_rows", "SINGLE_ROWS", "spaced_frames",
 ]
@@ -166,7 +172,7 @@ class EvaluationResult:
     """What :func:`evaluate_run` / :func:`evaluate_runs` measured and wrote.
 
     Attributes:
-        split: the evaluated split.
+        split: the evaluated split, or ``scans-<folder name>`` (:attr:`FrameSource.name`).
         subjects: one SubjectMetrics per subject of the run, in the run's order.
         table: the markdown table (also in ``paths["md"]``).
         paths: written files by kind: "csv", "md", "json", "png".
@@ -272,12 +278,13 @@ def _ratio_cells(subjects: Sequence[SubjectMetrics], num: TableRow, den: TableRo
 
 
 def metrics_table(subjects: Sequence[SubjectMetrics], *, split: str = "test",
-                  rows: Sequence[TableRow] | None = None) -> str:
+                  rows: Sequence[TableRow] | None = None, frames_from: str | None = None) -> str:
     """Markdown table in the paper's layout: method rows, per subject d_cham ×1e5 and S_cos, and a mean;
     then the ratio rows (:func:`comparisons`) and the frames where a run is worse than the base.
 
     The mean column is the mean over subjects of the per-subject means (each subject counts once).
-    ``rows`` defaults to the single-run rows the subjects measured (:func:`default_rows`).
+    ``rows`` defaults to the single-run rows the subjects measured (:func:`default_rows`); the caption
+    names the frames ``frames_from`` (default "the <split> split").
     """
     rows = list(rows) if rows is not None else default_rows(subjects)
     head = ["method"]
@@ -290,9 +297,9 @@ def metrics_table(subjects: Sequence[SubjectMetrics], *, split: str = "test",
     lines.insert(1, "|" + "|".join([":---"] + ["---:"] * (len(head) - 1)) + "|")
     counts = ", ".join(f"{s.name} {len(s.frames)}" + (f" (+{s.skipped} skipped)" if s.skipped else "")
                        for s in subjects)
-    caption = (f"Paper protocol (method §5) on the {split} split: Poisson meshes, bbox-normalised Chamfer "
-               f"d_cham ×10⁵ (lower is better) and normal consistency S_cos (higher is better); the mean "
-               f"is over subjects. Frames: {counts}.")
+    caption = (f"Paper protocol (method §5) on {frames_from or f'the {split} split'}: Poisson meshes, "
+               f"bbox-normalised Chamfer d_cham ×10⁵ (lower is better) and normal consistency S_cos (higher "
+               f"is better); the mean is over subjects. Frames: {counts}.")
     worse = "".join(worse_than_base(subjects, n, d) for n, d in comparisons(rows) if d.field == "base")
     return "\n".join(lines) + "\n\n" + caption + "\n" + worse
 
@@ -504,39 +511,147 @@ def _base_row(runs: Sequence[_Run], base: _Run) -> TableRow:
     return dataclasses.replace(SINGLE_ROWS["base"], label=f"base ({what} of {_run_name(base.path)})")
 
 
-def _select_frames(run: _Run, split: str, max_frames: int | None) -> tuple[list[Subject], list[list[TrainFrame]]]:
-    """The run's subjects and the frames of ``split`` measured for each (whole scans as ground truth).
+@dataclass(frozen=True)
+class FrameSource:
+    """Which frames an evaluation measures.
+
+    Attributes:
+        split: the split read from each subject folder (one of ``SPLITS``); unused with ``scans``.
+        subject: only this subject of the runs (trained, or fitted by ``fite fit``); None: every
+            trained subject. Required with ``scans``.
+        scans: a folder of frame files (``*.npz``, fite's frame format with pose, transl, scan_pc and
+            scan_n) of ``subject``, measured instead of its split; None for the split.
+    """
+
+    split: str = "test"
+    subject: str | None = None
+    scans: Path | None = None
+
+    def __post_init__(self) -> None:
+        if self.scans is not None:
+            object.__setattr__(self, "scans", Path(self.scans))
+            if self.subject is None:
+                raise ConfigError(f"--scans {self.scans}: give the subject the scans are of (--subject)")
+        elif self.split not in SPLITS:
+            raise ConfigError(f"split {self.split!r} is unknown; expected one of {', '.join(SPLITS)}")
+
+    @property
+    def name(self) -> str:
+        """The report files' part: the split, or ``scans-<folder name>`` (``scans-<parent>-<folder name>``
+        for a folder named like a split, e.g. another subject folder's ``test``, so two such reports
+        do not overwrite each other)."""
+        if self.scans is None:
+            return self.split
+        folder = self.scans.resolve()
+        return f"scans-{folder.parent.name}-{folder.name}" if folder.name in SPLITS else f"scans-{folder.name}"
+
+    @property
+    def description(self) -> str:
+        """How the table's caption names the frames."""
+        return f"the {self.split} split" if self.scans is None else f"the scans in {self.scans}"
+
+    def folder(self, subject: Subject) -> Path:
+        """The folder of ``subject``'s frames."""
+        return subject.root / self.split if self.scans is None else self.scans
+
+    def frame_paths(self, subject: Subject) -> list[Path]:
+        """``subject``'s frame files, sorted; refused when there are none (before any slow work).
+
+        Raises:
+            DataError: no frames in the split, or a scans folder that is missing or holds no ``*.npz``.
+        """
+        if self.scans is None:
+            paths = subject.frame_paths(self.split)
+            if not paths:
+                raise DataError(f"{subject.root / self.split}: no {self.split} frames of subject {subject.name}; "
+                                f"cannot evaluate split {self.split!r}")
+            return paths
+        if not self.scans.is_dir():
+            raise DataError(f"{self.scans}: folder not found; --scans needs a folder of frame files")
+        paths = sorted(self.scans.glob("*.npz"))
+        if not paths:
+            raise DataError(f"{self.scans}: no frame files (*.npz) of subject {subject.name}; --scans needs "
+                            "fite frames (pose, transl, scan_pc, scan_n)")
+        return paths
+
+
+@dataclass(frozen=True)
+class _Selected:
+    """One evaluated subject: its folder of frames, the frames and every run's avatar of it, in run order."""
+
+    subject: Subject
+    folder: Path
+    frames: list[TrainFrame]
+    avatars: list[Avatar]
+
+
+def _avatars_of(runs: Sequence[_Run], name: str) -> tuple[list[Avatar], Subject]:
+    """Every run's avatar of subject ``name`` (trained or fitted) and its subject folder."""
+    from fite.avatar.run import RunFolder, find_subject
+
+    avatars, subject = [], None
+    for r in runs:
+        sd, g, subj = find_subject(RunFolder(r.path), name, r.extra, r.datas, r.feats, r.cfg, r.model)
+        avatars.append((r.model, g, sd))
+        subject = subject or subj
+    return avatars, subject
+
+
+def _warn_other_body(scans: Path | None, subject: Subject) -> None:
+    """Warn when the scans lie in a subject folder of another body: their poses are relative to that
+    body's rest pose, so the avatar's body would be posed wrongly (frames name no body themselves)."""
+    theirs = scans.parent / "body.npz" if scans is not None else None
+    if theirs is None or not theirs.is_file() or theirs.resolve() == subject.body_path.resolve():
+        return
+    from fite.body import SkinnedBody
+
+    other = SkinnedBody.load(theirs).hash
+    if other != subject.body.hash:
+        log.warning("%s: body %s, but %s's body is %s; the scans' poses are read on %s's body",
+                    theirs, other, subject.name, subject.body.hash, subject.name)
+
+
+def _select(runs: Sequence[_Run], source: FrameSource, max_frames: int | None) -> list[_Selected]:
+    """The evaluated subjects with their frames (whole scans as ground truth) and avatars; every frame
+    file is listed and the chosen ones read before any slow work.
 
     Raises:
-        DataError: a subject without frames in the split.
+        DataError: no frames (:meth:`FrameSource.frame_paths`), an unknown subject, or a frame file that
+            lacks a field or cannot be read (naming the file).
     """
-    gt_cfg = dataclasses.replace(run.cfg, scan_points=0)  # the whole scan is the ground truth
-    subjects = [Subject(p) for p in run.extra["subjects"]]
-    for s in subjects:  # fail before any slow work
-        if not s.frame_paths(split):
-            raise DataError(f"{s.root / split}: no {split} frames of subject {s.name}; "
-                            f"cannot evaluate split {split!r}")
-    return subjects, [spaced_frames(load_frames(s, i, gt_cfg, split=split), max_frames)
-                      for i, s in enumerate(subjects)]
+    gt_cfg = dataclasses.replace(runs[0].cfg, scan_points=0)  # the whole scan is the ground truth
+    if source.subject is None:
+        subjects = [Subject(p) for p in runs[0].extra["subjects"]]
+        avatars = [[r.avatar(i) for r in runs] for i in range(len(subjects))]
+    else:
+        found, subject = _avatars_of(runs, source.subject)
+        subjects, avatars = [subject], [found]
+        _warn_other_body(source.scans, subject)
+    paths = [spaced_frames(source.frame_paths(s), max_frames) for s in subjects]
+    rng = np.random.default_rng(0)  # unused: scan_points=0 keeps every point
+    return [_Selected(s, source.folder(s),
+                      [to_train_frame(read_frame(p, needs=NEEDS["avatar"], num_joints=s.num_joints), 0, gt_cfg, rng)
+                       for p in ps], av)
+            for s, ps, av in zip(subjects, paths, avatars, strict=True)]
 
 
-def _subject_jobs(runs: Sequence[_Run], base: _Run, i: int, frames: Sequence[TrainFrame],
-                  minimal_body: bool) -> list[dict]:
-    """Frame jobs of subject ``i`` carrying every run's avatar (keys: the rows' fields)."""
-    first, *rest = runs
-    return frame_jobs(*first.avatar(i), frames, minimal_body=minimal_body, key=first.row.field,
-                      others={r.row.field: r.avatar(i) for r in rest}, base=base.row.field)
+def _subject_jobs(runs: Sequence[_Run], base: int, sel: _Selected, minimal_body: bool) -> list[dict]:
+    """Frame jobs of one subject carrying every run's avatar (keys: the rows' fields); ``base`` is the
+    position of the run whose base output is measured."""
+    (first, *rest), (a0, *others) = runs, sel.avatars
+    return frame_jobs(*a0, sel.frames, minimal_body=minimal_body, key=first.row.field,
+                      others={r.row.field: a for r, a in zip(rest, others, strict=True)},
+                      base=runs[base].row.field)
 
 
-def _subject_metrics(subject: Subject, split: str, frames: Sequence[TrainFrame], measured: list,
-                     rows: Sequence[TableRow]) -> SubjectMetrics:
+def _subject_metrics(sel: _Selected, measured: list, rows: Sequence[TableRow]) -> SubjectMetrics:
     """SubjectMetrics of one subject's rows from its measured frames (failed ones logged and counted)."""
     minimal = any(r.field == "minimal" for r in rows)
     acc = collect_metrics(measured, minimal_body=minimal, methods=[r.field for r in rows if r.run])
     arr = {k: np.asarray(acc[k], dtype=np.float64) for r in rows for k in r.keys}
     fields = {f.name for f in dataclasses.fields(SubjectMetrics)}
-    return SubjectMetrics(name=subject.name, folder=str(subject.root / split), frames=tuple(acc["frames"]),
-                          skipped=len(frames) - len(acc["frames"]),
+    return SubjectMetrics(name=sel.subject.name, folder=str(sel.folder), frames=tuple(acc["frames"]),
+                          skipped=len(sel.frames) - len(acc["frames"]),
                           **{k: v for k, v in arr.items() if k in fields},
                           more={k: v for k, v in arr.items() if k not in fields})
 
@@ -579,7 +694,8 @@ def evaluate_runs(run_dirs: Sequence[str | Path], *, split: str = "test", max_fr
                   seed: int = 0, render_frames: int = 1, views: Sequence[str] = ("front",),
                   render_size: int = 256, error_vmax: float = ERROR_VMAX_M, cmap: str = ERROR_CMAP,
                   minimal_body: bool = False, progress: bool = True,
-                  overrides: Sequence[str] | None = None, workers: int = 1) -> EvaluationResult:
+                  overrides: Sequence[str] | None = None, workers: int = 1, subject: str | None = None,
+                  scans: str | Path | None = None) -> EvaluationResult:
     """Evaluate one or more trained runs of the same subjects on one split (paper protocol), in one table.
 
     Args:
@@ -602,15 +718,20 @@ def evaluate_runs(run_dirs: Sequence[str | Path], *, split: str = "test", max_fr
         overrides: ``key=value`` settings applied to every run's config before loading (inference
             settings such as ``novelty_gate=false``).
         workers: processes that mesh and measure frames side by side (the numbers do not depend on it).
+        subject: evaluate only this subject of the runs, a trained one or an outfit ``fite fit`` fitted
+            (None: every trained subject).
+        scans: a folder of frame files of ``subject`` measured instead of its split; the files are
+            then ``metrics_scans-<folder name>.*`` (:class:`FrameSource`).
 
     Returns:
         EvaluationResult with the metrics, the table and the written paths; with several runs the
         SubjectMetrics' ``chamfer``/``cos`` are the first run's and ``more`` holds the others'.
 
     Raises:
-        ConfigError: for an unknown split, out-of-range settings or a run given twice.
-        DataError: when a run cannot be loaded, the runs' subjects differ, or a subject has no frames
-            in the split.
+        ConfigError: for an unknown split, out-of-range settings, a run given twice, or ``scans``
+            without ``subject``.
+        DataError: when a run cannot be loaded, the runs' subjects differ, a subject is unknown or has
+            no frames in the split (or the scans folder none), or a frame lacks a needed field.
     """
     from tqdm import tqdm
 
@@ -618,6 +739,7 @@ def evaluate_runs(run_dirs: Sequence[str | Path], *, split: str = "test", max_fr
     from fite.viz import parse_views, save_png
 
     _check_settings(split, max_frames, num_samples, poisson_depth, workers, render_frames, render_size)
+    source = FrameSource(split, subject, Path(scans) if scans is not None else None)
     view_list = parse_views(",".join(views))
     paths = [Path(r) for r in run_dirs]
     if not paths:
@@ -625,37 +747,41 @@ def evaluate_runs(run_dirs: Sequence[str | Path], *, split: str = "test", max_fr
     overrides = list(overrides or ())
     runs = _load_runs(paths, overrides)
     base = _base_run(runs)
+    base_at = next(k for k, r in enumerate(runs) if r is base)
     rows = ([SINGLE_ROWS["minimal"]] if minimal_body else []) + [_base_row(runs, base)] + [r.row for r in runs]
-    subjects, selected = _select_frames(runs[0], split, max_frames)
+    selected = _select(runs, source, max_frames)
     poisson = PoissonSettings(depth=poisson_depth, full_depth=min(PoissonSettings.full_depth, poisson_depth))
-    jobs = [_subject_jobs(runs, base, i, frames, minimal_body) for i, frames in enumerate(selected)]
-    bar = tqdm(total=sum(map(len, selected)), disable=not progress, desc="fite evaluate", unit="frame")
+    jobs = [_subject_jobs(runs, base_at, sel, minimal_body) for sel in selected]
+    bar = tqdm(total=sum(len(sel.frames) for sel in selected), disable=not progress, desc="fite evaluate",
+               unit="frame")
     flat = measure_frames([j for js in jobs for j in js], workers=workers, on_result=lambda: bar.update(1),
                           num_samples=num_samples, seed=seed, poisson=poisson)
     bar.close()
     results, renders, at = [], [], 0
     names = ["fite"] if len(runs) == 1 else [r.row.short for r in runs]
-    for i, (s, frames) in enumerate(zip(subjects, selected, strict=True)):
-        res = _subject_metrics(s, split, frames, flat[at:at + len(frames)], rows)
-        at += len(frames)
+    for sel in selected:
+        res = _subject_metrics(sel, flat[at:at + len(sel.frames)], rows)
+        at += len(sel.frames)
         results.append(res)
-        avatars = [(n, r.avatar(i)) for n, r in zip(names, runs, strict=True)]
-        renders += [_error_row(avatars, base.avatar(i), fr, view_list, render_size, error_vmax, cmap)
-                    for fr in _render_frames(frames, res, render_frames)]
+        avatars = list(zip(names, sel.avatars, strict=True))
+        renders += [_error_row(avatars, sel.avatars[base_at], fr, view_list, render_size, error_vmax, cmap)
+                    for fr in _render_frames(sel.frames, res, render_frames)]
     skipped = sum(r.skipped for r in results)
     if skipped:
-        log.warning("%d frame(s) of split %s not evaluated (Poisson mesh failed)", skipped, split)
-    table = metrics_table(results, split=split, rows=rows)
+        log.warning("%d frame(s) of %s not evaluated (Poisson mesh failed)", skipped, source.description)
+    table = metrics_table(results, split=split, rows=rows, frames_from=source.description)
     out = Path(out_dir) if out_dir is not None else paths[0] / "report"
-    files = _report_paths(out, split, len(runs) > 1)
+    files = _report_paths(out, source.name, len(runs) > 1)
     _write_csv(files["csv"], results, rows)
     with atomic_write(files["md"], "w") as f:
         f.write(table)
-    settings = _settings(runs, base, overrides, split=split, max_frames=max_frames,
+    where = {} if source.scans is None else {"scans": str(source.scans.resolve())}
+    where.update({"subject": subject} if subject is not None else {})
+    settings = _settings(runs, base, overrides, split=source.name, **where, max_frames=max_frames,
                          poisson_depth=poisson_depth, num_samples=num_samples, seed=seed,
                          minimal_body=minimal_body, ground_truth="whole scan", error_vmax_m=error_vmax,
                          cmap=cmap)
     _write_json(files["json"], results, settings, rows)
     ncols = (len(runs) + 2) * len(view_list)
-    save_png(files["png"], _error_sheet(renders, ncols, split, error_vmax, cmap))
-    return EvaluationResult(split, tuple(results), table, files, skipped, tuple(rows))
+    save_png(files["png"], _error_sheet(renders, ncols, source.name, error_vmax, cmap))
+    return EvaluationResult(source.name, tuple(results), table, files, skipped, tuple(rows))

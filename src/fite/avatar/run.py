@@ -2,7 +2,8 @@
 
 Layout of ``runs/<name>/``: ``config.yaml`` (the resolved avatar config, the preset, the subjects, the
 seed and whether stand-in templates were used, so ``animate`` and ``fit`` rebuild exactly what was
-trained), ``checkpoints/``, ``log.jsonl``, ``outputs/``, ``report/`` and ``fits/<subject>/``.
+trained), ``checkpoints/``, ``log.jsonl``, ``outputs/``, ``report/``, ``fits/<subject>/`` and, with
+``fite train --tensorboard``, ``tensorboard/``.
 :func:`train_run`, :func:`load_run`, :func:`find_subject` and :func:`fit_outfit` are what the
 ``fite train|animate|fit|evaluate`` commands call.
 """
@@ -64,8 +65,19 @@ class RunFolder:
     def report(self) -> Path:
         return self.root / "report"
 
+    @property
+    def loss_curves_path(self) -> Path:
+        """The loss curves PNG, redrawn from the training history at every checkpoint."""
+        return self.report / "loss_curves.png"
+
+    @property
+    def tensorboard(self) -> Path:
+        """TensorBoard event files of ``fite train --tensorboard``."""
+        return self.root / "tensorboard"
+
     def fit_dir(self, subject: str) -> Path:
-        """Where ``fite fit`` keeps a fitted outfit's features and record."""
+        """Where ``fite fit`` keeps a fitted outfit's features and record; also the outfit's subject
+        folder when ``fite fit`` built it from the scan (:mod:`fite.avatar.new_outfit`)."""
         return self.root / "fits" / subject
 
     def animation_dir(self, subject: str) -> Path:
@@ -181,10 +193,13 @@ def _save_uv_picture(run: RunFolder, sd) -> None:
 
 
 def train_run(run: RunFolder, cfg: C.AvatarConfig, facts: dict, *, resume: bool = False, fresh: bool = False,
-              evaluate: int = 0, progress: bool = True, echo=print, dist_ctx=None) -> dict:
+              evaluate: int = 0, progress: bool = True, echo=print, dist_ctx=None,
+              tensorboard: bool = False) -> dict:
     """Train (or, with ``resume``, continue) the avatar of ``run`` on ``facts["subjects"]``; writes the
-    run's config, checkpoints, log, loss curves and ``report/train.json``; returns that report. With
-    ``dist_ctx`` (several ranks, :mod:`fite._util.distributed`) rank 0 alone holds the folder and writes."""
+    run's config, checkpoints, log, loss curves (``report/loss_curves.png``, redrawn at every
+    checkpoint) and ``report/train.json``; returns that report. ``tensorboard`` also writes the log's
+    scalars to ``tensorboard/`` (needs the ``tensorboard`` package). With ``dist_ctx`` (several ranks,
+    :mod:`fite._util.distributed`) rank 0 alone holds the folder and writes."""
     main = dist_ctx is None or dist_ctx.is_main
     holding = owned_folder(run.root, RUN_KIND, legacy_marker="config.yaml", fresh=fresh) if main \
         else contextlib.nullcontext()
@@ -205,11 +220,13 @@ def train_run(run: RunFolder, cfg: C.AvatarConfig, facts: dict, *, resume: bool 
                 _save_uv_picture(run, datas[0])
         t0 = time.perf_counter()
         state = train_avatar(datas, frames, cfg, run_dir=run.root, seed=facts["seed"], resume=resume,
-                             progress=progress, preview=_preview(run, datas), dist_ctx=dist_ctx)
+                             progress=progress, preview=_preview(run, datas), dist_ctx=dist_ctx,
+                             tensorboard=run.tensorboard if tensorboard else None,
+                             on_checkpoint=lambda st: save_loss_curves(run.loss_curves_path, st.history))
         secs = time.perf_counter() - t0
         if not main:
             return {"steps": state.step, "train_seconds": round(secs, 1)}
-        save_loss_curves(run.report / "loss_curves.png", state.history)
+        save_loss_curves(run.loss_curves_path, state.history)
         report = {"steps": state.step, "train_seconds": round(secs, 1),
                   "final_loss": state.history[-1][2] if state.history else None}
         if evaluate:
@@ -298,13 +315,20 @@ class FittedOutfit:
 
 def fit_outfit(run: RunFolder, subject_path: Path, scan_path: Path, loaded, *, init: str | None = None,
                iterations: int | None = None, stand_in: bool = False, evaluate: int = 0,
-               progress: bool = True) -> FittedOutfit:
+               progress: bool = True, test_subject: Path | None = None,
+               prepared: dict | None = None) -> FittedOutfit:
     """Fit a new outfit's features to one scan with the run's networks frozen (method §7.2); writes
-    ``fits/<subject>/features.pt`` and ``fit.json``. ``loaded`` is :func:`load_run`'s result."""
+    ``fits/<subject>/features.pt`` and ``fit.json``. ``loaded`` is :func:`load_run`'s result; ``evaluate``
+    measures that many test frames of ``test_subject`` (default the subject itself); ``prepared`` (what
+    :func:`fite.avatar.new_outfit.prepare_outfit` made) goes into ``fit.json``."""
     cfg, extra, model, feats, datas = loaded
     subj = Subject(subject_path)
     if subj.name in [d.name for d in datas]:
         raise DataError(f"--subject {subj.name}: already trained in {run.root}; fit a new outfit")
+    tested = Subject(test_subject) if test_subject is not None else subj
+    if evaluate and not tested.frame_paths("test"):  # before the fitting, not after it
+        raise DataError(f"{tested.root / 'test'}: no test frames for --evaluate {evaluate}; score new scans "
+                        f"with `fite evaluate {run.root} --subject {subj.name} --scans DIR`")
     _, (sd,) = subject_datas([str(subject_path.resolve())], cfg, stand_in, 0)
     scan = to_train_frame(read_frame(scan_path, needs=NEEDS["avatar"], num_joints=subj.num_joints), 0, cfg,
                           np.random.default_rng(0))
@@ -325,8 +349,11 @@ def fit_outfit(run: RunFolder, subject_path: Path, scan_path: Path, loaded, *, i
             "stand_in": bool(stand_in), "iterations": len(res.losses),
             "seconds": round(time.perf_counter() - t0, 1), "loss_first": res.losses[0],
             "loss_last": res.losses[-1], "s2m_last": res.s2m[-1]}
+    if prepared is not None:
+        info["prepared"] = prepared
     if evaluate:
-        test = load_frames(subj, 0, cfg, split="test")
+        info["test_subject"] = str(tested.root.resolve())
+        test = load_frames(tested, 0, cfg, split="test")
         info["test"] = evaluate_frames(model, res.g, sd, test, max_frames=evaluate)
     with atomic_write(out / "fit.json", "w") as f:
         json.dump(info, f, indent=2)

@@ -1,4 +1,8 @@
-"""paper-protocol metrics of trained runs: per-frame CSV, markdown table (each run vs the LBS-posed template), error renders"""
+"""paper-protocol metrics of trained runs: per-frame CSV, markdown table (each run vs the LBS-posed template), error renders
+
+``--scans DIR --subject NAME`` measures a folder of new frame files of one outfit of the run (trained,
+or fitted by ``fite fit``) with the same protocol, into ``metrics_scans-<DIR name>.*``.
+"""
 
 from __future__ import annotations
 
@@ -18,8 +22,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="trained run folder(s) (runs/<name>); several runs of the same subjects are measured "
                         "on the same frames in one table, written as metrics_<split>_compare.* and "
                         "errors_<split>_compare.png so a run's own report stays")
-    p.add_argument("--split", choices=SPLITS, default="test",
+    p.add_argument("--split", choices=SPLITS,
                    help="frames to evaluate (default test)")
+    p.add_argument("--subject", metavar="NAME",
+                   help="only this outfit of the run: a trained subject or one `fite fit` fitted")
+    p.add_argument("--scans", type=Path, metavar="DIR",
+                   help="a folder of new frames (.npz: pose, transl, scan_pc, scan_n) of --subject, measured "
+                        "instead of a split; the report is metrics_scans-<DIR name>.* beside the split's "
+                        "(metrics_scans-<parent>-<DIR name>.* for a DIR named like a split)")
     p.add_argument("--frames", type=int, metavar="N",
                    help="at most N frames per subject, evenly spaced (default all)")
     p.add_argument("--poisson-depth", type=int, default=9,
@@ -48,24 +58,32 @@ def run(args: argparse.Namespace) -> int:
         from fite import runtime
 
         runtime.set_threads(args.threads)
+    from fite.errors import ConfigError
+
     overrides = run_overrides(args)
     if args.print_config:
         return _print_configs(args.runs, overrides)
+    if args.scans is not None and args.split is not None:
+        raise ConfigError(f"--split {args.split} and --scans {args.scans}: give one source of frames")
+    if args.scans is not None and args.subject is None:
+        raise ConfigError(f"--scans {args.scans}: give the outfit the scans are of (--subject NAME)")
     t0 = time.perf_counter()
     first = RunFolder(args.runs[0])  # the report goes there, so only that run is held
     with first.holding(args.out if args.out is not None else first.report):
-        res = evaluate_runs(args.runs, split=args.split, max_frames=args.frames,
+        res = evaluate_runs(args.runs, split=args.split or "test", max_frames=args.frames,
                             poisson_depth=args.poisson_depth, num_samples=args.samples, out_dir=args.out,
                             seed=args.seed, views=[v for v in args.views.split(",") if v.strip()],
                             minimal_body=args.minimal_body, progress=not args.no_progress,
-                            overrides=overrides, workers=args.workers)
+                            overrides=overrides, workers=args.workers, subject=args.subject,
+                            scans=args.scans)
     n = sum(len(s.frames) for s in res.subjects)
     skipped = f", {res.skipped} skipped (Poisson mesh failed)" if res.skipped else ""
     lines = [res.table]
     for num, den in res.comparisons:
         ratios = ", ".join(f"{s.name} {q:.2f}×" for s, q in zip(res.subjects, res.ratios(num, den), strict=True))
         lines.append(f"{num.short} / {den.short} Chamfer on {res.split}: {ratios}")
-    lines.append(f"fite evaluate: {n} frame(s) of {len(res.subjects)} subject(s) on split {res.split} in "
+    where = f"split {res.split}" if args.scans is None else f"the scans in {args.scans}"
+    lines.append(f"fite evaluate: {n} frame(s) of {len(res.subjects)} subject(s) on {where} in "
                  f"{time.perf_counter() - t0:.1f} s{skipped}")
     lines += [f"  wrote {path}" for path in res.paths.values()]
     # A command prints its result, as fite.*.commands do (pyproject allows print only there by name).
