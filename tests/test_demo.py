@@ -123,3 +123,26 @@ def test_demo_tiny_end_to_end(tmp_path):
     assert main(["demo", "--preset", "tiny", "--out", str(root), "--no-progress", "--baselines", "pop"]) == 0
     assert main(["demo", "--preset", "tiny", "--out", str(root), "--no-progress"]) == 2
     assert Path(rep / "pictures.png").is_file()
+    # The quickstart notebook runs on this run, cell by cell, with its parameters pointed at it.
+    ns = run_notebook(Path(__file__).parents[1] / "docs" / "quickstart.ipynb",
+                      RUN=str(root), SUBJECT="skirt", FRAMES=2, OUT=str(tmp_path / "nb"),
+                      EVAL=dict(frames=1, poisson_depth=7, samples=20_000))
+    assert ns["anim"].points.shape[:2] == (2, ns["run"].config.num_points)
+    with np.load(tmp_path / "nb" / "animation.npz", allow_pickle=False) as z:
+        np.testing.assert_allclose(z["points"], ns["anim"].points, atol=1e-6)
+    assert "skirt" in ns["res"].table
+
+
+def run_notebook(path: Path, **parameters) -> dict:
+    """Execute a notebook's code cells in order in one namespace, as a script (matplotlib headless); the
+    first code cell (its parameters) gets ``parameters`` assigned after it. Returns the namespace."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    cells = [c for c in json.loads(path.read_text(encoding="utf-8"))["cells"] if c["cell_type"] == "code"]
+    ns: dict = {"__name__": "__notebook__"}
+    for i, cell in enumerate(cells):
+        exec(compile("".join(cell["source"]), f"{path.name}[{i}]", "exec"), ns)  # noqa: S102
+        if i == 0:
+            ns.update(parameters)
+    return ns

@@ -1,4 +1,4 @@
-"""stage 2: posed point clouds (PLY + GIF, optional meshes) of a trained avatar for a motion"""
+"""stage 2: posed point clouds (PLY per frame or one NPZ, GIF, optional meshes) of a trained avatar for a motion"""
 
 from __future__ import annotations
 
@@ -17,7 +17,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="X.bvh (retargeted), X.npz motion or a procedural motion name; default: the test split")
     p.add_argument("--out", type=Path, help="output folder (default runs/<name>/outputs/animate-<subject>)")
     p.add_argument("--frames", type=int, help="N frames spread over the motion (default all)")
-    p.add_argument("--meshes", action="store_true", help="also write screened-Poisson meshes")
+    p.add_argument("--format", default="ply", metavar="ply|npz",
+                   help="point clouds as a PLY with normals per frame (ply, the default), one animation.npz "
+                        "of the whole sequence (npz), or both (ply,npz)")
+    p.add_argument("--meshes", nargs="?", const="ply", default=None, metavar="ply|obj|glb",
+                   help="also write a screened-Poisson mesh per frame, frame-00000_poisson.<ext>, in this "
+                        "format (--meshes alone: ply; several: obj,glb)")
     p.add_argument("--no-gif", action="store_true", help="skip animation.gif")
     add_run_settings_arguments(p, INFERENCE_KEYS)
 
@@ -25,30 +30,21 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import time
 
-    import numpy as np
-
-    from fite.avatar.animate import animate_sequence
+    from fite.api import Run
+    from fite.avatar.animate import POINT_FORMATS, parse_formats, parse_mesh_formats
     from fite.avatar.commands._common import print_run_config, run_overrides
-    from fite.avatar.run import RunFolder, find_subject, load_run, run_config, test_motion
-    from fite.motion import resolve_motion
+    from fite.avatar.run import RunFolder, run_config
 
-    run_folder = RunFolder(args.run)
+    formats = parse_formats(args.format, POINT_FORMATS, flag="--format")  # a typo costs no loading
+    mesh_formats = parse_mesh_formats(args.meshes)
     if args.print_config:
-        return print_run_config(*run_config(run_folder.root, overrides=run_overrides(args)))
-    cfg, extra, model, feats, datas = load_run(run_folder.root, overrides=run_overrides(args))
-    sd, g, subj = find_subject(run_folder, args.subject, extra, datas, feats, cfg, model)
-    if args.motion is None:
-        poses, transl, fps = test_motion(subj)
-    else:
-        seq = resolve_motion(args.motion, subj.body, fps=30.0)
-        poses, transl, fps = seq.poses.float(), seq.transl.float(), seq.fps
-    if args.frames:
-        idx = np.linspace(0, len(poses) - 1, min(args.frames, len(poses))).round().astype(int)
-        poses, transl = poses[idx], transl[idx]
-    out = args.out or run_folder.animation_dir(args.subject)
+        return print_run_config(*run_config(RunFolder(args.run).root, overrides=run_overrides(args)))
+    run = Run(args.run, settings=run_overrides(args))
+    out = args.out or run.folder.animation_dir(args.subject)
     t0 = time.perf_counter()
-    with run_folder.holding(out):
-        paths = animate_sequence(model, g, sd, poses, transl, out, meshes=args.meshes,
-                                 gif=not args.no_gif, fps=min(fps, 30.0), progress=not args.no_progress)
-    print(f"fite animate: {len(paths)} frames of {args.subject} in {time.perf_counter() - t0:.1f} s -> {out}")
+    files = run.export(args.subject, out, motion=args.motion, frames=args.frames, formats=formats,
+                       meshes=mesh_formats, gif=not args.no_gif, progress=not args.no_progress)
+    print(f"fite animate: {files.num_frames} frames of {args.subject} ({', '.join(formats)}"
+          f"{', meshes ' + ','.join(mesh_formats) if mesh_formats else ''}) in {time.perf_counter() - t0:.1f} s "
+          f"-> {out}")
     return 0
