@@ -22,19 +22,24 @@ def _run(mod, argv):
     return mod.run(p.parse_args(argv))
 
 
-@pytest.fixture
-def trained_run(tmp_path, tiny_subjects):
-    run = tmp_path / "runs" / "r"
-    a, b = (str(p) for p in tiny_subjects)
+@pytest.fixture(scope="module")
+def trained_run(tmp_path_factory, avatar_body):
+    """One tiny run for the module's tests (each writes only outside it, or into a copy)."""
+    from fite.testing import write_point_subject
+
+    root = tmp_path_factory.mktemp("api")
+    a, b = (str(write_point_subject(root / "data" / n, avatar_body, num_train=4, num_test=2, seed=s, offset=o))
+            for n, s, o in (("a", 1, 0.01), ("b", 2, 0.03)))
+    run = root / "runs" / "r"
     assert _run(train_command, [str(run), "--subjects", a, b, "--config", testing.config_file("avatar"),
                                 "--stand-in", "--no-progress", "--epochs", "1"]) == 0
     return run
 
 
-def test_run_animates_exports_and_evaluates_as_the_cli_does(tmp_path, trained_run, tiny_subjects):
+def test_run_animates_exports_and_evaluates_as_the_cli_does(tmp_path, trained_run):
     run = fite.load_run(trained_run)
     assert run.subjects == ["a", "b"] and run.method == "fite" and run.fitted == []
-    assert run.subject("a").root == tiny_subjects[0]
+    assert run.subject("a").root == trained_run.parents[1] / "data" / "a"
     anim = run.animate("a")  # the subject's test frames
     num_test = len(run.subject("a").frame_paths("test"))
     assert anim.points.shape == (num_test, run.config.num_points, 3) == anim.normals.shape
@@ -99,9 +104,9 @@ def test_run_settings_change_inference_only(trained_run):
         fite.load_run(trained_run).animate("zz")
 
 
-def test_load_body_and_subject(tmp_path, tiny_subjects):
+def test_load_body_and_subject(tmp_path, trained_run):
     assert fite.Subject is fite.data.Subject
-    body = fite.Subject(tiny_subjects[0]).body
+    body = fite.load_run(trained_run).subject("a").body
     path = tmp_path / "body.npz"
     body.save(path)
     loaded = fite.load_body(path)
@@ -110,8 +115,10 @@ def test_load_body_and_subject(tmp_path, tiny_subjects):
         fite.load_body(path, height=0.5)
 
 
-def test_run_fits_a_new_outfit_and_animates_it(tmp_path, trained_run, tiny_subjects, subject_factory):
-    run = fite.load_run(trained_run)
+def test_run_fits_a_new_outfit_and_animates_it(tmp_path, trained_run, subject_factory):
+    import shutil
+
+    run = fite.load_run(shutil.copytree(trained_run, tmp_path / "r"))  # fitting writes into the run
     new = subject_factory(tmp_path / "data" / "c", run.subject("a").body, seed=5, offset=0.02)
     res = run.fit(new / "train" / "0000.npz", subject=new, stand_in=True, iterations=3)
     assert res.info["iterations"] == 3 and run.fitted == ["c"]

@@ -353,7 +353,7 @@ def fit_outfit(run: RunFolder, subject_path: Path, scan_path: Path, loaded, *, i
         info["prepared"] = prepared
     if evaluate:
         info["test_subject"] = str(tested.root.resolve())
-        test = load_frames(tested, 0, cfg, split="test")
+        test = load_frames(tested, 0, dataclasses.replace(cfg, scan_points=0), split="test")  # whole scans, as fite evaluate
         info["test"] = evaluate_frames(model, res.g, sd, test, max_frames=evaluate)
     with atomic_write(out / "fit.json", "w") as f:
         json.dump(info, f, indent=2)
