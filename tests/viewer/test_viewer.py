@@ -442,3 +442,12 @@ def test_browser_moves_the_frame_slider(tiny_run, tmp_path) -> None:
                 driver.save_screenshot(os.environ["FITE_VIEWER_SCREENSHOT"])
     finally:
         driver.quit()
+
+
+def test_point_spacing_is_the_mean_nearest_neighbour_distance() -> None:
+    """A 1 cm grid: every point's nearest other point is 1 cm away."""
+    from fite.viewer.app import point_spacing
+
+    g = np.stack(np.meshgrid(*[np.arange(5) * 0.01] * 3, indexing="ij"), -1).reshape(-1, 3)
+    assert point_spacing(g) == pytest.approx(0.01)
+    assert point_spacing(g[:1]) == 0.0

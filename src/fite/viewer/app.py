@@ -21,7 +21,7 @@ from fite.viewer.scene import ViewerScene, frame_camera, scene_colors
 
 log = logging.getLogger(__name__)
 
-__all__ = ["ViewerApp", "LAYER_RGB"]
+__all__ = ["ViewerApp", "LAYER_RGB", "point_spacing"]
 
 LAYER_RGB = {  # one colour per fixed-colour layer, uint8 RGB
     "scan": (235, 120, 60),
@@ -29,10 +29,22 @@ LAYER_RGB = {  # one colour per fixed-colour layer, uint8 RGB
     "body": (200, 190, 170),
     "surface": (170, 200, 230),
 }
-POINT_SIZE_FRACTION = 1.0 / 300.0  # default point size, as a fraction of the body's largest extent
+POINT_SIZE_SPACINGS = 1.5  # default point size, in mean nearest-neighbour spacings of the first frame
 BODY_OPACITY = 0.55  # the naked body is drawn see-through so the points inside stay visible
 TEMPLATE_GAP = 0.25  # the canonical template stands this many extents beside the box of the frames
 MAX_FPS = 60.0
+
+
+def point_spacing(points: np.ndarray) -> float:
+    """Mean distance of each point to its nearest other point: what a splat must cover for the cloud
+    to look closed (the framed box's size cannot tell, as a walk's frames spread over metres)."""
+    from fite.geometry.knn import KDTree
+
+    pts = np.asarray(points, dtype=np.float64)
+    if len(pts) < 2:
+        return 0.0
+    dist, _ = KDTree(pts).query(pts, k=2)
+    return float(np.asarray(dist)[:, 1].mean())
 
 
 class ViewerApp:
@@ -182,7 +194,7 @@ class ViewerApp:
         server.initial_camera.position = tuple(cam.position)
         server.initial_camera.look_at = tuple(cam.look_at)
         server.initial_camera.up = tuple(cam.up)
-        size = max(cam.extent * POINT_SIZE_FRACTION, 1e-4)
+        size = max(POINT_SIZE_SPACINGS * point_spacing(s.points[0]), 1e-4)
         lo, hi = cam.box
         server.scene.add_grid("/floor", width=3 * cam.extent, height=3 * cam.extent, plane="xz",
                               cell_size=cam.extent / 10, section_size=cam.extent / 2,
