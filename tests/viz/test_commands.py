@@ -136,3 +136,19 @@ def test_cli_main(files, tmp_path):
     assert out.is_file()
     assert cli.main(["render", str(tmp_path / "nope.ply"), "--out", str(out)]) == 2
     assert issubclass(MeshError, FiteError)
+
+
+def test_load_item_reads_the_normals_of_a_binary_ply(tmp_path, rng):
+    """A binary PLY point cloud (what fite animate writes): trimesh holds its properties as a structured
+    array, and the normals come back equal to those written."""
+    from fite.avatar.io import read_points_ply, write_points_ply
+
+    x = rng.normal(size=(50, 3)).astype(np.float32)
+    n = rng.normal(size=(50, 3)).astype(np.float32)
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    write_points_ply(tmp_path / "p.ply", x, n)
+    assert read_points_ply(tmp_path / "p.ply")[0].shape == (50, 3)
+    item = commands.load_item(tmp_path / "p.ply")
+    assert item.faces is None
+    np.testing.assert_allclose(item.normals, n, atol=1e-6)
+    np.testing.assert_allclose(item.vertices, x, atol=1e-6)

@@ -165,23 +165,6 @@ def subject_scene(subject_dir: str | Path, *, frames: int | None = None) -> View
         body=_posed_body(subj.body, poses, transl)).validate()
 
 
-def _with_ply_normals(item, path: Path):
-    """``item`` with the normals of a PLY point cloud's ``nx ny nz`` properties, which trimesh keeps
-    as a structured array in a binary file (``load_item`` reads them only from a dict)."""
-    import dataclasses
-
-    import trimesh
-
-    if item.faces is not None or item.normals is not None:
-        return item
-    data = trimesh.load(path, process=False).metadata.get("_ply_raw", {}).get("vertex", {}).get("data")
-    names = getattr(getattr(data, "dtype", None), "names", None) or ()
-    if not {"nx", "ny", "nz"} <= set(names):
-        return item
-    n = np.stack([np.asarray(data[k], np.float64).reshape(-1) for k in ("nx", "ny", "nz")], 1)
-    return dataclasses.replace(item, normals=n) if n.shape == item.vertices.shape else item
-
-
 def ply_scene(folder: str | Path, *, frames: int | None = None) -> ViewerScene:
     """A folder of PLY point clouds or meshes, in name order, as a sequence: the points (a mesh's
     vertices, with its vertex normals) and, for meshes, the surface."""
@@ -193,7 +176,7 @@ def ply_scene(folder: str | Path, *, frames: int | None = None) -> ViewerScene:
     if not files:
         raise DataError(f"{folder}: no .ply files")
     files = [files[i] for i in spread_indices(len(files), frames)]
-    items = [_with_ply_normals(load_item(p), p) for p in files]
+    items = [load_item(p) for p in files]
     meshes = [it.faces is not None for it in items]
     if any(meshes) and not all(meshes):
         log.warning("%s: some PLY files are meshes and some point clouds; only the meshes get a surface",

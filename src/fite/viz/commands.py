@@ -134,8 +134,10 @@ def load_item(path: Path) -> Item:
     if len(f):
         return Item(path.name, v, f)
     data = geom.metadata.get("_ply_raw", {}).get("vertex", {}).get("data", {})
+    # trimesh keeps a PLY's vertex properties as a dict (ASCII files) or a structured array (binary)
+    names = set(data) if isinstance(data, dict) else set(getattr(getattr(data, "dtype", None), "names", None) or ())
     n = None
-    if isinstance(data, dict) and all(k in data for k in ("nx", "ny", "nz")):
+    if {"nx", "ny", "nz"} <= names:
         n = np.stack([np.asarray(data[k], np.float64).reshape(-1) for k in ("nx", "ny", "nz")], 1)
     return Item(path.name, v, None, n if n is not None and n.shape == v.shape else None)
 
