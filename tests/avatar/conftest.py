@@ -50,3 +50,24 @@ def _fixed_threads():
     yield
     torch.set_num_threads(n)
     numba.set_num_threads(m)
+
+
+@pytest.fixture
+def pushed_avatar(monkeypatch):
+    """``pushed_avatar(push=0.01)`` makes the avatar its base output pushed ``push`` metres along its
+    normals, in ``predict`` wherever evaluation calls it. Four training steps leave a tiny avatar's
+    normals random, so its Poisson meshes are open and every frame would be skipped; this stand-in is
+    measurable and, as the tiny scans are the body pushed out by 1 cm (a) and 3 cm (b), it beats the base."""
+    from fite.avatar import animate, evaluate
+
+    real = animate.predict
+
+    def push_by(push: float = 0.01) -> None:
+        def predict(model, g, sd, poses, transl, *, batch_size=4, base=False):
+            out = real(model, g, sd, poses, transl, batch_size=batch_size, base=True)
+            return out if base else animate.Prediction(out.x + push * out.n, out.n)
+
+        monkeypatch.setattr(animate, "predict", predict)
+        monkeypatch.setattr(evaluate, "predict", predict)
+
+    return push_by

@@ -64,21 +64,12 @@ def test_run_animates_exports_and_evaluates_as_the_cli_does(tmp_path, trained_ru
 
 
 
-def test_run_evaluate_equals_the_command(tmp_path, trained_run, monkeypatch):
+def test_run_evaluate_equals_the_command(tmp_path, trained_run, pushed_avatar):
     import json
 
-    from fite.avatar import animate, evaluate
     from fite.avatar.commands import evaluate as evaluate_command
 
-    real = animate.predict
-
-    def pushed(model, g, sd, poses, transl, *, batch_size=4, base=False):
-        """The base pushed 1 cm out: four training steps leave the tiny avatar's Poisson meshes open."""
-        out = real(model, g, sd, poses, transl, batch_size=batch_size, base=True)
-        return out if base else animate.Prediction(out.x + 0.01 * out.n, out.n)
-
-    monkeypatch.setattr(animate, "predict", pushed)
-    monkeypatch.setattr(evaluate, "predict", pushed)
+    pushed_avatar()
     res = fite.load_run(trained_run).evaluate("test", frames=1, poisson_depth=6, samples=5000,
                                               out=tmp_path / "api")
     assert [s.name for s in res.subjects] == ["a", "b"] and "| a" in res.table

@@ -42,29 +42,10 @@ def tiny_run(tmp_path, tiny_subjects):
     return _train_tiny(tmp_path / "runs" / "r", tiny_subjects)
 
 
-def _pushed_avatar(monkeypatch, push: float = 0.01) -> None:
-    """Make the avatar the base output pushed ``push`` metres along its normals.
-
-    Four training steps leave the tiny avatar's normals random, so its Poisson meshes are open and
-    every frame would be skipped; this stand-in avatar is measurable and, as the scans are the body
-    pushed out by 1 cm (a) and 3 cm (b), it must beat the base on both subjects.
-    """
-    from fite.avatar import animate, evaluate
-
-    real = animate.predict
-
-    def predict(model, g, sd, poses, transl, *, batch_size=4, base=False):
-        out = real(model, g, sd, poses, transl, batch_size=batch_size, base=True)
-        return out if base else animate.Prediction(out.x + push * out.n, out.n)
-
-    monkeypatch.setattr(animate, "predict", predict)
-    monkeypatch.setattr(evaluate, "predict", predict)
-
-
-def test_evaluate_end_to_end(tiny_run, tiny_subjects, monkeypatch, capsys):
+def test_evaluate_end_to_end(tiny_run, tiny_subjects, pushed_avatar, capsys):
     from PIL import Image
 
-    _pushed_avatar(monkeypatch)
+    pushed_avatar()
     broken = tiny_subjects[1] / "test" / "0001.npz"  # 10 scan points: too few for a Poisson mesh
     fr = read_frame(broken)
     write_frame(broken, ScanFrame(fr.pose, fr.transl, scan_pc=fr.scan_pc[:10], scan_n=fr.scan_n[:10]))
@@ -188,12 +169,12 @@ def _csv_rows(path):
         return list(csv.DictReader(f))
 
 
-def test_two_runs_in_one_table(tiny_run, tiny_subjects, monkeypatch, capsys):
+def test_two_runs_in_one_table(tiny_run, tiny_subjects, pushed_avatar, capsys):
     """Two runs of the same subjects: one table with both rows and the ratio rows, and each run's numbers
     those of evaluating it alone (the shared ground-truth mesh changes nothing)."""
     from PIL import Image
 
-    _pushed_avatar(monkeypatch)  # a second seed gives other stand-in template points, so other numbers
+    pushed_avatar()  # a second seed gives other stand-in template points, so other numbers
     other = _train_tiny(tiny_run.parent / "r2", tiny_subjects, "--seed", "1")
     fast = ["--frames", "1", "--minimal-body", "--workers", "1", *FAST]
     capsys.readouterr()

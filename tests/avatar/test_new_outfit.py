@@ -88,21 +88,6 @@ def _scan(path, body, seed: int):
     return path
 
 
-def _pushed_avatar(monkeypatch, push: float = 0.01) -> None:
-    """The avatar as its base output pushed ``push`` metres out: a tiny run's random normals would make
-    every Poisson mesh fail, so every frame would be skipped."""
-    from fite.avatar import animate, evaluate
-
-    real = animate.predict
-
-    def predict(model, g, sd, poses, transl, *, batch_size=4, base=False):
-        out = real(model, g, sd, poses, transl, batch_size=batch_size, base=True)
-        return out if base else animate.Prediction(out.x + push * out.n, out.n)
-
-    monkeypatch.setattr(animate, "predict", predict)
-    monkeypatch.setattr(evaluate, "predict", predict)
-
-
 def _rows(path) -> list[dict]:
     with open(path, newline="") as f:
         return list(csv.DictReader(f))
@@ -214,11 +199,11 @@ def test_fit_refuses_bad_scans_in_one_line(run_copy, trained, tmp_path, capsys):
 
 # ----------------------------------------------------------------------------------- fite evaluate --scans
 @pytest.mark.slow  # three evaluations, ~15 s
-def test_scans_folder_scores_as_the_split(run_copy, trained, tmp_path, capsys, monkeypatch):
+def test_scans_folder_scores_as_the_split(run_copy, trained, tmp_path, capsys, pushed_avatar):
     """A folder holding exactly subject a's test frames gives the split evaluation's numbers for a; a
     fitted outfit is measured on it the same way."""
     tiny_run, tiny_subjects = run_copy, trained[1]
-    _pushed_avatar(monkeypatch)
+    pushed_avatar()
     code, _, err = _main(capsys, "evaluate", tiny_run, "--minimal-body", *FAST)
     assert code == 0, err
     report = tiny_run / "report"
