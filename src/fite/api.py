@@ -117,8 +117,9 @@ class Run:
         fits = self.path / "fits"
         return sorted(p.name for p in fits.glob("*") if (p / "features.pt").is_file()) if fits.is_dir() else []
 
-    def _resolved(self, name: str):
-        """(SubjectData, features, Subject) of a trained or fitted subject, loaded once."""
+    def resolve(self, name: str) -> tuple:
+        """(SubjectData, features, Subject) of a trained or fitted subject, loaded once: what
+        ``fite.avatar.animate.predict`` takes with the run's ``model``."""
         from fite.avatar.run import find_subject
 
         if name not in self._subject_cache:
@@ -128,7 +129,7 @@ class Run:
 
     def subject(self, name: str) -> Subject:
         """The data folder of a trained or fitted subject."""
-        return self._resolved(name)[2]
+        return self.resolve(name)[2]
 
     def motion(self, subject: str, motion: Any = None, *, frames: int | None = None) -> Motion:
         """``motion`` on the subject's body: None (the subject's test frames), a procedural name, a BVH or
@@ -165,7 +166,7 @@ class Run:
         template instead (what the avatar corrects)."""
         from fite.avatar.animate import predict
 
-        sd, g, _ = self._resolved(subject)
+        sd, g, _ = self.resolve(subject)
         m = self.motion(subject, motion, frames=frames)
         pred = predict(self.model, g, sd, m.poses, m.transl, base=base)
         return Animation(subject, pred.x.numpy(), pred.n.numpy(), m.poses.numpy(), m.transl.numpy(), m.fps,
@@ -179,7 +180,7 @@ class Run:
         under the run's lock, as every command that writes into a run does."""
         from fite.avatar.animate import animate_sequence
 
-        sd, g, _ = self._resolved(subject)
+        sd, g, _ = self.resolve(subject)
         m = self.motion(subject, motion, frames=frames)
         with self.folder.holding(Path(out)):
             return animate_sequence(self.model, g, sd, m.poses, m.transl, Path(out), formats=formats,

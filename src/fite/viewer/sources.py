@@ -105,37 +105,33 @@ def run_scene(run_dir: str | Path, *, subject: str | None = None, motion: str | 
         motion: X.bvh, X.npz or a procedural motion name, as ``fite animate --motion``.
         frames: that many frames spread over the motion (default all).
     """
-    from fite.avatar.run import RunFolder, find_subject, load_run, test_motion
+    from fite.api import Run
     from fite.data import read_frame
-    from fite.motion import resolve_motion
 
-    run = RunFolder(Path(run_dir))
-    cfg, extra, model, feats, datas = load_run(run.root)
-    name = subject or datas[0].name
-    sd, g, subj = find_subject(run, name, extra, datas, feats, cfg, model)
+    if frames is not None and frames < 0:
+        spread_indices(0, frames)  # the one-line error for a negative count
+    run = Run(run_dir)
+    name = subject or run.subjects[0]
+    sd, g, subj = run.resolve(name)
+    m = run.motion(name, motion, frames=frames)  # what fite animate poses
+    model, idx, poses, transl = run.model, m.frames, m.poses, m.transl
     scans = None
     if motion is None:
-        poses, transl, fps = test_motion(subj)
         paths = subj.frame_paths("test")
-        idx = spread_indices(len(poses), frames)
         fr = [read_frame(paths[i], num_joints=subj.num_joints) for i in idx]
         scans = [_scan_points(f)[0] for f in fr]
         names = tuple(f"test/{f.name}" for f in fr)
         what = "test split"
     else:
-        seq = resolve_motion(motion, subj.body, fps=30.0)
-        poses, transl, fps = seq.poses.float(), seq.transl.float(), seq.fps
-        idx = spread_indices(len(poses), frames)
         names = tuple(f"frame {int(i)}" for i in idx)
-        what = seq.name or str(motion)
-    sel = torch.from_numpy(idx)
-    poses, transl = poses[sel], transl[sel]
+        what = Path(str(motion)).stem if Path(str(motion)).suffix else str(motion)
+    fps = m.fps
     if len(idx) > 1:
         fps = fps / max(1, int(np.median(np.diff(idx))))
     x, n = _predict_all(model, g, sd, poses, transl, batch_size=batch_size, base=False, progress=progress)
     bx, bn = _predict_all(model, g, sd, poses, transl, batch_size=batch_size, base=True, progress=progress)
     return ViewerScene(
-        title=f"{run.root.name}: {name}, {what}, {len(idx)} frames, {x.shape[1]} points",
+        title=f"{run.path.name}: {name}, {what}, {len(idx)} frames, {x.shape[1]} points",
         frame_names=names, fps=float(min(fps, 30.0)), points=list(x), normals=list(n), scans=scans,
         base=list(bx), base_normals=list(bn), template=sd.points.detach().cpu().numpy().astype(np.float32),
         body=_posed_body(sd.body, poses, transl)).validate()
