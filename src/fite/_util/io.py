@@ -129,6 +129,14 @@ def atomic_write(path: str | os.PathLike, mode: str = "wb") -> Iterator[io.IOBas
         raise
 
 
+def atomic_copy(src: str | os.PathLike, dst: str | os.PathLike) -> None:
+    """Copy ``src``'s bytes to ``dst`` through :func:`atomic_write`: a reader never sees half a copy."""
+    import shutil
+
+    with open(src, "rb") as f, atomic_write(dst) as out:
+        shutil.copyfileobj(f, out, length=1 << 20)
+
+
 def append_log_line(path: str | os.PathLike, record: dict) -> None:
     """Append ``record`` as one JSON line to a ``log.jsonl``."""
     with open(path, "a") as f:

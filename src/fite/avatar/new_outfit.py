@@ -15,14 +15,13 @@ from __future__ import annotations
 import dataclasses
 import filecmp
 import logging
-import shutil
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from fite._util.io import atomic_write, load_npz
+from fite._util.io import atomic_copy, load_npz
 from fite._util.stage_args import PRESET_NAMES
 from fite.data import Subject
 from fite.data.frame import (
@@ -131,12 +130,6 @@ def shared_field(body_hash: str, subjects: Sequence[Subject]) -> Path | None:
     return None
 
 
-def _copy(src: Path, dst: Path) -> None:
-    """Copy a file's bytes to ``dst`` atomically."""
-    with open(src, "rb") as f, atomic_write(dst) as out:
-        shutil.copyfileobj(f, out, length=1 << 20)
-
-
 def _recorded_hash(path: Path) -> str | None:
     """The ``body_hash`` a stage output records, or None when the file is absent."""
     if not path.is_file():
@@ -183,15 +176,14 @@ def _skinning(subject: Subject, trained: Sequence[Subject], cfg: SkinningConfig,
               echo: Callable[[str], None]) -> str:
     """Give ``subject`` a skinning field of its body: kept, shared from a trained subject, or solved."""
     from fite.skinning.build import run_skinning
+    from fite.skinning.io import copy_field
 
     body_hash = subject.body.hash
     if _recorded_hash(subject.skinning_path) == body_hash:
         return "kept"
     src = shared_field(body_hash, trained)
     if src is not None:
-        _copy(src, subject.skinning_path)
-        for png in src.parent.glob("skinning_*.png"):  # its slices, small
-            _copy(png, subject.artefact_dir / png.name)
+        copy_field(src, subject.artefact_dir)
         echo(f"fite fit: skinning field shared from {src} (same body {body_hash})")
         return f"shared from {src}"
     theirs = sorted({s.body.hash for s in trained if s.body_path.is_file()})
@@ -267,9 +259,9 @@ def _place_scan(folder: Path, build: bool, scan: Path, body_from: str, body_file
         raise DataError(f"{dst}: another scan than {scan} under its name; give the new outfit another "
                         f"--name or delete {folder}")
     if body_from != "kept":
-        _copy(body_file, folder / "body.npz")
+        atomic_copy(body_file, folder / "body.npz")
     if not dst.is_file():
-        _copy(scan, dst)
+        atomic_copy(scan, dst)
     return dst, origin
 
 

@@ -18,7 +18,6 @@ from __future__ import annotations
 import json
 import logging
 import os
-import shutil
 import subprocess
 import sys
 import time
@@ -143,6 +142,7 @@ def _run_stage(cmds: list[list[str]], env: dict) -> float:
 def _share_skinning(cfg: FiteConfig, root: Path) -> None:
     """Copy the first subject's skinning field to the others: one solve per body (same body hash)."""
     from fite.data import Subject
+    from fite.skinning.io import copy_field
 
     first = Subject(root / "data" / cfg.synth.outfits[0])
     for o in cfg.synth.outfits[1:]:
@@ -150,9 +150,7 @@ def _share_skinning(cfg: FiteConfig, root: Path) -> None:
         if other.body.hash != first.body.hash:
             raise ConfigError(f"{other.body_path}: body hash {other.body.hash} differs from "
                               f"{first.body_path} ({first.body.hash}); expected one body for every outfit")
-        other.artefact_dir.mkdir(parents=True, exist_ok=True)
-        for src in first.artefact_dir.glob("skinning*"):
-            shutil.copyfile(src, other.artefact_dir / src.name)
+        copy_field(first.skinning_path, other.artefact_dir)
 
 
 def _differences(old, new, prefix: str = "") -> list[str]:

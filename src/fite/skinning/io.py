@@ -19,7 +19,7 @@ import numpy as np
 import scipy.ndimage as ndi
 import torch
 
-from fite._util.io import load_npz, save_npz
+from fite._util.io import atomic_copy, load_npz, save_npz
 from fite.errors import DataError
 from fite.skinning.field import SkinningField, field_metadata
 
@@ -124,6 +124,18 @@ def save_skinning_field(
     nb = field.resolution // BRICK
     K = len(arrays["bricks"])
     return {"bricks": K, "brick_fraction": K / nb**3, "bytes": os.path.getsize(path)}
+
+
+def copy_field(src: str | os.PathLike, dst_dir: str | os.PathLike) -> list[Path]:
+    """Copy a solved field (``skinning.npz`` and the ``skinning_*.png`` slices beside it) into another
+    subject's artefact folder, atomically: subjects of one body share one solve. Returns the copies."""
+    src, dst_dir = Path(src), Path(dst_dir)
+    dst_dir.mkdir(parents=True, exist_ok=True)
+    out = []
+    for path in [src, *sorted(src.parent.glob("skinning_*.png"))]:
+        atomic_copy(path, dst_dir / path.name)
+        out.append(dst_dir / path.name)
+    return out
 
 
 def read_field_header(path: str | os.PathLike) -> dict:
