@@ -23,6 +23,7 @@ from fite.geometry.occupancy import OccupancyQuery
 from fite.skinning import SkinningField
 from fite.template import extract as ex
 from fite.template import train as tr
+from fite.template.body_prior import BodyPrior
 from fite.template.config import TemplateConfig
 from fite.template.correspondence import FieldSampler, bone_transforms, init_joint_indices
 from fite.template.hands import HandRegions, hand_regions, hand_samples
@@ -126,7 +127,14 @@ def build_template(
     hands = hand_regions(body, cp, cfg) if cfg.hand_handling else None
     base_seed = int(torch.randint(2**31 - 1, (1,), generator=generator))
     torch.manual_seed(base_seed)  # network init
-    model = OccupancyNetwork(body.num_joints, cfg, centre=field.centre.float(), side=field.side)
+    prior = None
+    if cfg.body_prior > 0:
+        tp = tr.timer()
+        prior = BodyPrior.of_body(body.posed_vertices(cp).detach().cpu().numpy(), body.faces.cpu().numpy(),
+                                  field.centre.float(), field.side, scale=cfg.body_prior,
+                                  band=cfg.body_prior_band, resolution=cfg.body_prior_resolution)
+        stats["body_prior_s"] = tr.timer() - tp
+    model = OccupancyNetwork(body.num_joints, cfg, centre=field.centre.float(), side=field.side, prior=prior)
     stats["train_precision"] = resolve_precision(cfg.train_precision)
     optimiser = make_optimiser(model, cfg)
     main = dist_ctx is None or dist_ctx.is_main

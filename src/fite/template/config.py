@@ -75,6 +75,14 @@ class TemplateConfig:
     """Labelled body points per step of the body fit."""
     init_pool: int = 90_000
     """Labelled body points drawn once for the body fit (8 of 9 near the surface)."""
+    body_prior: float = 0.0
+    """Logits per metre of the canonical minimal body's signed distance (positive inside, clamped to
+    ±``body_prior_band``) added to the network's logit; the network then starts at zero output, so the
+    initial template is the body (:mod:`fite.template.body_prior`). 0: off (the published field)."""
+    body_prior_band: float = 0.03
+    """Clamp of the prior's distance, metres: the prior pulls at most ``body_prior · band`` logits."""
+    body_prior_resolution: int = 128
+    """Cells per axis of the prior's distance grid over the skinning field's cube."""
     logit_scale: float = 1.0
     """Fixed factor on the output logit (1 = published). Geometric init gives a logit of about one
     per metre, so telling the ±5 mm near-hand points apart (logit ≈ ±5) needs a ~1000× sharper
@@ -211,6 +219,14 @@ class TemplateConfig:
             raise ConfigError(f"template grid: levels {self.grid_levels}, features {self.grid_features}, "
                               f"resolutions {self.grid_base_resolution}..{self.grid_max_resolution}, lr "
                               f"{self.grid_lr}; expected 1..16, 1..64, 2 ≤ base ≤ max ≤ 512 and lr > 0")
+        if self.body_prior < 0 or self.body_prior_band <= 0 or self.body_prior_resolution % 4 \
+                or self.body_prior_resolution < 8:
+            raise ConfigError(f"template.body_prior {self.body_prior} / body_prior_band {self.body_prior_band} / "
+                              f"body_prior_resolution {self.body_prior_resolution}: expected a prior ≥ 0, a "
+                              "band > 0 and a resolution that is a multiple of 4, at least 8")
+        if self.body_prior > 0 and self.init == "body":
+            raise ConfigError("template.body_prior with init='body': the prior already starts the field at "
+                              "the body; expected init='sphere'")
         if self.init not in ("sphere", "body") or self.init_steps < 0 or self.init_points < 1 \
                 or self.init_pool < 9:
             raise ConfigError(f"template.init {self.init!r} / init_steps {self.init_steps} / init_points "
@@ -266,10 +282,11 @@ def cpu_small() -> TemplateConfig:
 
 
 def demo() -> TemplateConfig:
-    """``fite demo``: the 6×128 network of :func:`_small_network`, 1800 steps (~26 ms each on 2 cores),
-    128³ extraction; about a minute per outfit."""
+    """``fite demo``: the 6×128 network of :func:`_small_network`, 1800 steps (~35 ms each on 2 cores),
+    128³ extraction, the body prior (400 logits per metre, ±3 cm) with the network's logit ×300; about a
+    minute per outfit (docs/templates.md)."""
     return dataclasses.replace(_small_network(), steps=1800, resolution=128, coarse_resolution=32,
-                               num_points=10_000, checkpoint_every=600)
+                               num_points=10_000, checkpoint_every=600, body_prior=400.0, logit_scale=300.0)
 
 
 def tiny() -> TemplateConfig:

@@ -6,7 +6,8 @@ output logit (positive inside). The pose condition is the non-root joint angles 
 root excluded whatever J is), embedded linearly to ``cond_embed_dim``. Geometric initialisation makes
 the initial field a sphere that is occupied inside. With ``encoding="grid"`` (an option, not the
 published network) the first layer also reads the features of a multi-resolution grid over the
-canonical cube (:class:`fite.template.grid.GridEncoding`).
+canonical cube (:class:`fite.template.grid.GridEncoding`). With a body prior (an option,
+:mod:`fite.template.body_prior`) the logit is the network's plus a fixed field of the minimal body.
 """
 
 from __future__ import annotations
@@ -38,7 +39,7 @@ class OccupancyNetwork(nn.Module):
     """
 
     def __init__(self, num_joints: int, cfg: TemplateConfig, centre: Tensor | None = None,
-                 side: float = 2.0) -> None:
+                 side: float = 2.0, prior: nn.Module | None = None) -> None:
         super().__init__()
         if num_joints < 2:
             raise ValueError(f"num_joints must be >= 2, got {num_joints}")
@@ -68,7 +69,10 @@ class OccupancyNetwork(nn.Module):
         for k, (a, b) in enumerate(zip(dims_in, dims_out, strict=True)):
             lin = nn.Linear(a, b)
             last = k == len(dims_in) - 1
-            if last:
+            if last and prior is not None:  # the prior is the initial field: the network starts at ~0
+                nn.init.normal_(lin.weight, 0.0, 1e-4)
+                nn.init.zeros_(lin.bias)
+            elif last:
                 nn.init.normal_(lin.weight, mean=-math.sqrt(math.pi) / math.sqrt(a), std=1e-4)
                 nn.init.constant_(lin.bias, float(cfg.init_radius))
             else:
@@ -84,6 +88,10 @@ class OccupancyNetwork(nn.Module):
                         lin.weight[:, w - d_in : w - d_in + e] = 0.0
             layers.append(weight_norm(lin))
         self.layers = nn.ModuleList(layers)
+        if cfg.body_prior > 0 and prior is None:
+            raise ValueError("cfg.body_prior > 0 needs the prior (fite.template.body_prior.BodyPrior)")
+        self.prior = prior
+        """Fixed logits added to the network's (``BodyPrior`` of centred points), or None."""
         self.act = nn.Softplus(beta=float(cfg.softplus_beta))
         self.logit_scale = float(cfg.logit_scale)
         self.fourier_progress = 1.0
@@ -140,7 +148,8 @@ class OccupancyNetwork(nn.Module):
                 h = lin(h if low else h.float())
             if k < last:
                 h = self.act(h)
-        return h[..., 0].float() * self.logit_scale
+        out = h[..., 0].float() * self.logit_scale
+        return out if self.prior is None else out + self.prior(x)
 
 
 def make_optimiser(model: OccupancyNetwork, cfg: TemplateConfig) -> torch.optim.Adam:
