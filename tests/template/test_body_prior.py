@@ -44,6 +44,21 @@ def test_distance_grid_equals_the_analytic_box_distance_at_every_grid_point():
     assert (g == band).sum() > 0 and (g == -band).sum() > 0  # both clamps are reached
 
 
+def test_an_open_mesh_gets_its_sign_from_the_winding_number():
+    """One face of the box removed: the mesh is open, and the winding number still gives every grid
+    point farther than 1 cm from the box the box's sign (the distance changes near the hole)."""
+    from fite.template.body_prior import _is_closed
+
+    v, f = _box()
+    assert _is_closed(f) and not _is_closed(f[1:])
+    lower, side, R, band = np.full(3, -0.5), 1.0, 16, 0.04
+    g = body_distance_grid(v, f[1:], lower, side, R, band).reshape(-1)
+    ax = np.arange(R + 1)
+    ref = _box_sdf(lower + np.stack(np.meshgrid(ax, ax, ax, indexing="ij"), -1).reshape(-1, 3) * (side / R))
+    far = np.abs(ref) > 0.01
+    assert far.sum() > 4000 and (np.sign(g[far]) == np.sign(ref[far])).all()
+
+
 def test_prior_reads_the_grid_at_its_points_and_interpolates_a_linear_field_exactly():
     """At grid points the prior is scale × the grid's value; between them, trilinear interpolation
     reproduces a linear field exactly (which pins the (x, y, z) → (W, H, D) axis order)."""

@@ -23,11 +23,21 @@ from torch.nn import functional as F
 __all__ = ["body_distance_grid", "BodyPrior"]
 
 
-def _signed_distance(q: np.ndarray, v: np.ndarray, f: np.ndarray) -> np.ndarray:
-    """Signed distances of (N, 3) points to a closed mesh, positive inside (exact distance, generalised winding-number sign: robust to the small holes of a body mesh)."""
+def _is_closed(f: np.ndarray) -> bool:
+    """Whether every edge of the faces is shared by exactly two of them (a closed mesh)."""
+    e = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
+    _, counts = np.unique(e, axis=0, return_counts=True)
+    return bool((counts == 2).all())
+
+
+def _signed_distance(q: np.ndarray, v: np.ndarray, f: np.ndarray, closed: bool) -> np.ndarray:
+    """Exact signed distances of (N, 3) points to a mesh, positive inside. The sign is the angle-weighted
+    pseudonormal's on a closed mesh, else the generalised winding number's (robust to small holes, 2.4×
+    slower)."""
     import igl
 
-    s, *_ = igl.signed_distance(q, v, f, sign_type=igl.SIGNED_DISTANCE_TYPE_WINDING_NUMBER)
+    kind = igl.SIGNED_DISTANCE_TYPE_PSEUDONORMAL if closed else igl.SIGNED_DISTANCE_TYPE_WINDING_NUMBER
+    s, *_ = igl.signed_distance(q, v, f, sign_type=kind)
     return -np.asarray(s, dtype=np.float64)
 
 
@@ -41,7 +51,7 @@ def body_distance_grid(v: np.ndarray, f: np.ndarray, lower: np.ndarray, side: fl
     point farther than ``band`` plus that diagonal from the surface keeps its sign.
 
     Args:
-        v: (V, 3) vertices, metres; f: (F, 3) faces of a closed, outward-oriented mesh.
+        v: (V, 3) vertices, metres; f: (F, 3) outward-oriented faces (closed, or with small holes).
         lower: (3,) cube corner; side: cube side, metres; resolution: R cells per axis (divisible by 4).
         band: clamp, metres.
 
@@ -59,12 +69,13 @@ def body_distance_grid(v: np.ndarray, f: np.ndarray, lower: np.ndarray, side: fl
     rc = resolution // 4
     ax = np.arange(rc + 1)
     idx_c = np.stack(np.meshgrid(ax, ax, ax, indexing="ij"), -1).reshape(-1, 3)
-    coarse = _signed_distance(points(rc, idx_c), v, f).reshape((rc + 1,) * 3)
+    closed = _is_closed(f)
+    coarse = _signed_distance(points(rc, idx_c), v, f, closed).reshape((rc + 1,) * 3)
     fine = F.interpolate(torch.from_numpy(coarse)[None, None], size=(resolution + 1,) * 3, mode="trilinear",
                          align_corners=True)[0, 0].numpy()
     near = np.abs(fine) < band + math.sqrt(3) * side / rc
     idx_f = np.argwhere(near)
-    fine[near] = _signed_distance(points(resolution, idx_f), v, f)
+    fine[near] = _signed_distance(points(resolution, idx_f), v, f, closed)
     return np.clip(fine, -band, band).astype(np.float32)
 
 
