@@ -78,6 +78,11 @@ def test_gated_outputs_fallbacks():
     near = torch.tensor([[[10.0]]])
     rg, ng, _, _ = gated_outputs(r, n, near, ref, low=1.0, high=2.0)
     torch.testing.assert_close(rg, r) and torch.testing.assert_close(ng, n)
+    rg, ng, _, _ = gated_outputs(r, n, far, ref, low=1.0, high=2.0, fallback="base")
+    torch.testing.assert_close(rg, torch.zeros(1, 1, 3))
+    torch.testing.assert_close(ng, torch.tensor([[[0.0, 0.5, 0.5]]]))
+    rg, _, _, _ = gated_outputs(r, n, half, ref, low=1.0, high=2.0, fallback="base")
+    torch.testing.assert_close(rg, 0.5 * r)
     with pytest.raises(ConfigError, match="fallback"):
         gated_outputs(r, n, near, ref, low=1.0, high=2.0, fallback="zero")
 

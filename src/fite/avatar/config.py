@@ -21,7 +21,7 @@ UP_MODES = ("upconv", "upsample")
 FIT_INITS = ("nearest", "zeros", "mean")
 METHODS = ("fite", "pop")
 """``method``: FITE's template point avatar, or the POP baseline on UV posmaps of the body (§7.2)."""
-NOVELTY_FALLBACKS = ("nearest", "mean", "range")
+NOVELTY_FALLBACKS = ("nearest", "mean", "range", "base")
 NORMAL_SOURCES = ("decoder", "template", "blend")
 INFERENCE_KEYS = ("novelty_gate", "novelty_low", "novelty_high", "novelty_fallback", "novelty_frames",
                   "output_normals")
@@ -86,7 +86,8 @@ class AvatarConfig:
     """Pose novelty where the gate is closed (only the fallback remains)."""
     novelty_fallback: str = "mean"
     """What a closed gate keeps: the training frames' ``mean`` outputs at that point, the ``nearest``
-    frame's, or the outputs clamped to the ``range`` the training frames spanned there."""
+    frame's, the outputs clamped to the ``range`` the training frames spanned there, or no residual
+    (``base``: the point stays on the corrected template; the normal as ``mean``)."""
     novelty_frames: int = 64
     """Training poses per subject kept in the reference (farthest-point sampled)."""
     output_normals: str = "decoder"

@@ -31,7 +31,7 @@ from fite.errors import ConfigError
 __all__ = ["NoveltyReference", "FALLBACKS", "build_reference", "select_frames", "gate_weights",
            "gated_outputs"]
 
-FALLBACKS = ("nearest", "mean", "range")
+FALLBACKS = ("nearest", "mean", "range", "base")
 
 
 @dataclass(frozen=True)
@@ -151,6 +151,8 @@ def gated_outputs(r: Tensor, n: Tensor, z: Tensor, ref: NoveltyReference, *, low
         r_fb, n_fb = ref.residual[nearest, cols], ref.normal[nearest, cols]
     elif fallback == "mean":
         r_fb, n_fb = ref.residual.mean(0).expand_as(r), ref.normal.mean(0).expand_as(n)
+    elif fallback == "base":  # no pose-dependent residual: the point stays on the (corrected) template
+        r_fb, n_fb = torch.zeros_like(r), ref.normal.mean(0).expand_as(n)
     else:
         r_fb = torch.maximum(torch.minimum(r, ref.residual.amax(0)), ref.residual.amin(0))
         n_fb = torch.maximum(torch.minimum(n, ref.normal.amax(0)), ref.normal.amin(0))
