@@ -20,14 +20,14 @@ import torch
 from torch import Tensor, nn
 from torch.nn import functional as F
 
+from fite.geometry.mesh import edge_counts
+
 __all__ = ["body_distance_grid", "BodyPrior"]
 
 
 def _is_closed(f: np.ndarray) -> bool:
     """Whether every edge of the faces is shared by exactly two of them (a closed mesh)."""
-    e = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
-    _, counts = np.unique(e, axis=0, return_counts=True)
-    return bool((counts == 2).all())
+    return bool((edge_counts(f)[1] == 2).all())
 
 
 def _signed_distance(q: np.ndarray, v: np.ndarray, f: np.ndarray, closed: bool) -> np.ndarray:
