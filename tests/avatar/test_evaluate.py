@@ -42,7 +42,7 @@ def tiny_run(tmp_path, tiny_subjects):
     return _train_tiny(tmp_path / "runs" / "r", tiny_subjects)
 
 
-def test_evaluate_end_to_end(tiny_run, tiny_subjects, pushed_avatar, capsys):
+def test_evaluate_end_to_end(tiny_run, tiny_subjects, pushed_avatar, capsys, monkeypatch):
     from PIL import Image
 
     pushed_avatar()
@@ -107,6 +107,18 @@ def test_evaluate_end_to_end(tiny_run, tiny_subjects, pushed_avatar, capsys):
     single = tiny_run / "single"
     assert _run(evaluate_command, [str(tiny_run), "--minimal-body", "--workers", "1", "--out", str(single), *FAST]) == 0
     assert (single / "metrics_test.csv").read_text() == paths["csv"].read_text()
+    # Evaluated again into the same report, every measurement is read from report/measure_cache: only
+    # the broken frame's ground truth is meshed again (its failure is not stored); --no-cache meshes all.
+    from fite.geometry import poisson
+
+    calls, real = [], poisson.closed_poisson_mesh
+    monkeypatch.setattr(poisson, "closed_poisson_mesh", lambda *a, **k: calls.append(len(a[0])) or real(*a, **k))
+    again = ["--minimal-body", "--workers", "1", *FAST]
+    assert _run(evaluate_command, [str(tiny_run), *again]) == 0
+    assert paths["csv"].read_text() == (single / "metrics_test.csv").read_text() and calls == [10]
+    assert _run(evaluate_command, [str(tiny_run), *again, "--no-cache"]) == 0
+    measured = 3 * 3  # 3 frames: the truth, the avatar and the base
+    assert paths["csv"].read_text() == (single / "metrics_test.csv").read_text() and len(calls) == 2 + measured
 
 
 def test_real_avatar_library_call_and_missing_split(tiny_run, tmp_path, capsys):

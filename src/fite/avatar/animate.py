@@ -7,6 +7,7 @@ as they are poses of the subject's body (a BVH is retargeted to it first, ``fite
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -267,31 +268,46 @@ def frame_jobs(model: AvatarNetworks, g: Tensor, sd: MethodSubject, frames: Sequ
     return jobs
 
 
-def measure_frame(job: dict, *, num_samples: int = 200_000, seed: int = 0, poisson=None) -> dict | None:
+def measure_frame(job: dict, *, num_samples: int = 200_000, seed: int = 0, poisson=None,
+                  cache: str | None = None) -> dict | None:
     """Paper-protocol metrics of one :func:`frame_jobs` entry: the ground truth's Poisson mesh is built
     once and shared by every avatar, the base and the naked body's mesh; each avatar and the base are
     Poisson-meshed, then Chamfer and S_cos of each (``chamfer_<key>``, ``cos_<key>``; the base's and
     the body's end in ``_base`` and ``_minimal``). None when a mesh fails (logged), for every method
     alike, so all rows of a table measure the same frames: e.g. an untrained avatar whose Poisson mesh
-    is not watertight."""
-    from fite.eval import paper_metrics
+    is not watertight. With ``cache`` (a folder, :class:`fite.eval.MeasureCache`) a measurement of the
+    same arrays and settings is read instead of made, and the ground truth is meshed only when one is
+    missing."""
+    from fite.eval import MeasureCache, measure_key, paper_metrics
     from fite.geometry.poisson import PoissonSettings, closed_poisson_mesh
 
     poisson = poisson or PoissonSettings()
     kw = {"num_samples": num_samples, "rng": seed}
-    measured = {**job["methods"], "base": job["base"]}
+    inputs = {**{k: ("points", xn) for k, xn in job["methods"].items()}, "base": ("points", job["base"])}
+    if "minimal" in job:
+        inputs["minimal"] = ("mesh", job["minimal"])
+    store = MeasureCache(cache) if cache is not None else None
+    settings = {"poisson": dataclasses.asdict(poisson), **kw}
+    keys = {k: measure_key(kind, job["gt"], arrays, settings) for k, (kind, arrays) in inputs.items()} if store else {}
+    values = {k: store.get(key) for k, key in keys.items()} if store else {}
+    missing = [k for k in inputs if values.get(k) is None]
     try:
-        gt = closed_poisson_mesh(*job["gt"], poisson)
-        metrics = {k: paper_metrics(*gt, *closed_poisson_mesh(*xn, poisson), **kw) for k, xn in measured.items()}
-        if "minimal" in job:
-            metrics["minimal"] = paper_metrics(*gt, *job["minimal"], **kw)
+        if missing:
+            gt = closed_poisson_mesh(*job["gt"], poisson)
+        for k in missing:
+            kind, arrays = inputs[k]
+            mesh = closed_poisson_mesh(*arrays, poisson) if kind == "points" else arrays
+            m = paper_metrics(*gt, *mesh, **kw)
+            values[k] = (m.chamfer, m.cos_sim)
+            if store:
+                store.put(keys[k], m.chamfer, m.cos_sim)
     except MeshError as e:
         log.warning("%s: frame %s not evaluated (%s)", job["subject"], job["frame"], e)
         return None
     out: dict = {"frame": job["frame"]}
-    for k, m in metrics.items():
+    for k in inputs:
         sfx = f"_{k}" if k else ""
-        out.update({f"chamfer{sfx}": m.chamfer, f"cos{sfx}": m.cos_sim})
+        out.update({f"chamfer{sfx}": values[k][0], f"cos{sfx}": values[k][1]})
     return out
 
 

@@ -29,6 +29,8 @@ Files written to ``runs/<name>/report/`` (or ``out_dir``)::
     metrics_<split>.json  per-subject means and per-frame values (read by ``fite demo``)
     errors_<split>.png    Fig. 4-like renders: avatar and base coloured by the distance of each point to
                           the nearest scan point (0 → ``ERROR_VMAX_M``), beside the scan
+    measure_cache/        every measurement, keyed by a hash of its inputs (:mod:`fite.eval.measure_cache`):
+                          evaluating the run again beside a baseline meshes only the baseline's frames
 
 With several runs the files go to the first run's report folder (or ``out_dir``) as
 ``metrics_<split>_compare.*`` and ``errors_<split>_compare.png``, so a single-run report stays as it is.
@@ -695,7 +697,7 @@ def evaluate_runs(run_dirs: Sequence[str | Path], *, split: str = "test", max_fr
                   render_size: int = 256, error_vmax: float = ERROR_VMAX_M, cmap: str = ERROR_CMAP,
                   minimal_body: bool = False, progress: bool = True,
                   overrides: Sequence[str] | None = None, workers: int = 1, subject: str | None = None,
-                  scans: str | Path | None = None) -> EvaluationResult:
+                  scans: str | Path | None = None, cache: bool = True) -> EvaluationResult:
     """Evaluate one or more trained runs of the same subjects on one split (paper protocol), in one table.
 
     Args:
@@ -722,6 +724,9 @@ def evaluate_runs(run_dirs: Sequence[str | Path], *, split: str = "test", max_fr
             (None: every trained subject).
         scans: a folder of frame files of ``subject`` measured instead of its split; the files are
             then ``metrics_scans-<folder name>.*`` (:class:`FrameSource`).
+        cache: keep every measurement in ``<out_dir>/measure_cache`` (:class:`fite.eval.MeasureCache`)
+            and read those of the same arrays and settings from there, so evaluating a run again beside
+            another re-meshes only the new run's frames.
 
     Returns:
         EvaluationResult with the metrics, the table and the written paths; with several runs the
@@ -752,10 +757,12 @@ def evaluate_runs(run_dirs: Sequence[str | Path], *, split: str = "test", max_fr
     selected = _select(runs, source, max_frames)
     poisson = PoissonSettings(depth=poisson_depth, full_depth=min(PoissonSettings.full_depth, poisson_depth))
     jobs = [_subject_jobs(runs, base_at, sel, minimal_body) for sel in selected]
+    out = Path(out_dir) if out_dir is not None else paths[0] / "report"
     bar = tqdm(total=sum(len(sel.frames) for sel in selected), disable=not progress, desc="fite evaluate",
                unit="frame")
     flat = measure_frames([j for js in jobs for j in js], workers=workers, on_result=lambda: bar.update(1),
-                          num_samples=num_samples, seed=seed, poisson=poisson)
+                          num_samples=num_samples, seed=seed, poisson=poisson,
+                          cache=str(out / "measure_cache") if cache else None)
     bar.close()
     results, renders, at = [], [], 0
     names = ["fite"] if len(runs) == 1 else [r.row.short for r in runs]
@@ -770,7 +777,6 @@ def evaluate_runs(run_dirs: Sequence[str | Path], *, split: str = "test", max_fr
     if skipped:
         log.warning("%d frame(s) of %s not evaluated (Poisson mesh failed)", skipped, source.description)
     table = metrics_table(results, split=split, rows=rows, frames_from=source.description)
-    out = Path(out_dir) if out_dir is not None else paths[0] / "report"
     files = _report_paths(out, source.name, len(runs) > 1)
     _write_csv(files["csv"], results, rows)
     with atomic_write(files["md"], "w") as f:

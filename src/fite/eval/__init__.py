@@ -10,6 +10,8 @@ from fite._util.lazy import lazy_exports
 
 _LAZY = {
     "MAX_DIST_FRAC": "fite.eval.metrics",
+    "MeasureCache": "fite.eval.measure_cache",
+    "measure_key": "fite.eval.measure_cache",
     "PaperMetrics": "fite.eval.metrics",
     "PointMetrics": "fite.eval.metrics",
     "fast_chamfer": "fite.eval.metrics",
@@ -22,6 +24,8 @@ _LAZY = {
 __getattr__, __dir__ = lazy_exports(__name__, _LAZY)
 
 __all__ = [
+    "MeasureCache",
+    "measure_key",
     "PaperMetrics",
     "PointMetrics",
     "paper_metrics",

@@ -41,6 +41,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="also measure the naked body posed by LBS (a table row of its own)")
     p.add_argument("--views", default="front", help="views of the error renders, e.g. front,side")
     p.add_argument("--threads", type=int, help="torch threads")
+    p.add_argument("--no-cache", action="store_true",
+                   help="measure every mesh again instead of reading the measurements of identical inputs "
+                        "from <report>/measure_cache")
     p.add_argument("--workers", type=int, default=2,
                    help="processes that mesh and measure frames side by side (default 2)")
     from fite.avatar.config import INFERENCE_KEYS
@@ -75,7 +78,7 @@ def run(args: argparse.Namespace) -> int:
                             seed=args.seed, views=[v for v in args.views.split(",") if v.strip()],
                             minimal_body=args.minimal_body, progress=not args.no_progress,
                             overrides=overrides, workers=args.workers, subject=args.subject,
-                            scans=args.scans)
+                            scans=args.scans, cache=not args.no_cache)
     n = sum(len(s.frames) for s in res.subjects)
     skipped = f", {res.skipped} skipped (Poisson mesh failed)" if res.skipped else ""
     lines = [res.table]
