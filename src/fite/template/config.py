@@ -282,10 +282,10 @@ def cpu_small() -> TemplateConfig:
 
 
 def demo() -> TemplateConfig:
-    """``fite demo``: the 6×128 network of :func:`_small_network`, 1200 steps (~35 ms each on 2 cores),
-    128³ extraction, the body prior (400 logits per metre, ±3 cm) with the network's logit ×300; under a
-    minute per outfit (docs/templates.md: 1200 steps from the body are as good as 1800)."""
-    return dataclasses.replace(_small_network(), steps=1200, resolution=128, coarse_resolution=32,
+    """``fite demo``: the 6×128 network of :func:`_small_network`, 1800 steps (~35 ms each on 2 cores),
+    128³ extraction, the body prior (400 logits per metre, ±3 cm) with the network's logit ×300; about a
+    minute per outfit (docs/templates.md)."""
+    return dataclasses.replace(_small_network(), steps=1800, resolution=128, coarse_resolution=32,
                                num_points=10_000, checkpoint_every=600, body_prior=400.0, logit_scale=300.0)
 
 
