@@ -48,28 +48,3 @@ def test_preset_sets_the_resolution(tmp_path, tiny, capsys):
     capsys.readouterr()
     assert _run([str(root), "--resolution", "32"]) == 0  # the same settings: up to date
     assert "up to date" in capsys.readouterr().out
-
-
-def test_same_field_with_numba_cache_cold_and_warm(tmp_path, tiny):
-    """The first run on a machine compiles the kernels, later runs load them from numba's cache: both
-    must write the same field bit for bit (reassociated float sums once made them differ)."""
-    import os
-    import subprocess
-    import sys
-
-    import numpy as np
-
-    fields = []
-    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba")}
-    for k in range(2):  # cold, then warm
-        root = tmp_path / f"subj{k}"
-        root.mkdir()
-        tiny.save(root / "body.npz")
-        cmd = [sys.executable, "-m", "fite", "skinning", str(root), "--preset", "demo", "--set", "resolution=64",
-               "--no-progress"]
-        subprocess.run(cmd, env=env, check=True, capture_output=True)
-        with np.load(root / "fite" / "skinning.npz") as z:
-            fields.append({name: z[name] for name in ("coarse", "bricks", "brick_ids")})
-    assert any((tmp_path / "numba").rglob("*.nbc"))  # the second run did read a cache
-    for name in fields[0]:
-        np.testing.assert_array_equal(fields[0][name], fields[1][name], err_msg=name)

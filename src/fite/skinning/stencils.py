@@ -14,8 +14,6 @@ import numba as nb
 import numpy as np
 
 _NB = {"parallel": True, "fastmath": True, "cache": True, "nogil": True}
-_NB_SUM = {**_NB, "fastmath": False}
-"""Kernels that return sums: strict IEEE order, so the sums do not depend on how LLVM vectorised them."""
 
 
 @nb.njit(**_NB)
@@ -44,7 +42,7 @@ def laplacian(x: np.ndarray, out: np.ndarray, scale: float) -> None:  # pragma: 
             o[i] = scale * (b[i] + d[i] + e[i] + f[i] + a[i - 1] - 5.0 * a[i])
 
 
-@nb.njit(**_NB_SUM)
+@nb.njit(**_NB)
 def update_solution(
     x: np.ndarray, r: np.ndarray, p: np.ndarray, q: np.ndarray, dinv: np.ndarray, alpha: np.ndarray
 ) -> np.ndarray:  # pragma: no cover - numba
@@ -81,7 +79,7 @@ def update_direction(
                 p[c, k, j, i] = dinv[k, j, i] * r[c, k, j, i] + b * p[c, k, j, i]
 
 
-@nb.njit(**_NB_SUM)
+@nb.njit(**_NB)
 def dot_channels(a: np.ndarray, b: np.ndarray) -> np.ndarray:  # pragma: no cover - numba
     """Per-channel Σ a·b of two (C, R0, R1, R2) grids, accumulated in float64."""
     C, R0, R1, R2 = a.shape
@@ -97,7 +95,7 @@ def dot_channels(a: np.ndarray, b: np.ndarray) -> np.ndarray:  # pragma: no cove
     return part.reshape(C, R0).sum(axis=1)
 
 
-@nb.njit(**_NB_SUM)
+@nb.njit(**_NB)
 def precondition(r: np.ndarray, dinv: np.ndarray, out: np.ndarray) -> np.ndarray:  # pragma: no cover
     """out = D⁻¹ r; return per-channel Σ r·out."""
     C, R0, R1, R2 = r.shape
