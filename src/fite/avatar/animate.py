@@ -288,8 +288,10 @@ def measure_frame(job: dict, *, num_samples: int = 200_000, seed: int = 0, poiss
         inputs["minimal"] = ("mesh", job["minimal"])
     store = MeasureCache(cache) if cache is not None else None
     settings = {"poisson": dataclasses.asdict(poisson), **kw}
-    keys = {k: measure_key(kind, job["gt"], arrays, settings) for k, (kind, arrays) in inputs.items()} if store else {}
-    values = {k: store.get(key) for k, key in keys.items()} if store else {}
+    keys, values = {}, {}
+    if store is not None:
+        keys = {k: measure_key(kind, job["gt"], arrays, settings) for k, (kind, arrays) in inputs.items()}
+        values = {k: store.get(key) for k, key in keys.items()}
     missing = [k for k in inputs if values.get(k) is None]
     try:
         if missing:
@@ -299,7 +301,7 @@ def measure_frame(job: dict, *, num_samples: int = 200_000, seed: int = 0, poiss
             mesh = closed_poisson_mesh(*arrays, poisson) if kind == "points" else arrays
             m = paper_metrics(*gt, *mesh, **kw)
             values[k] = (m.chamfer, m.cos_sim)
-            if store:
+            if store is not None:
                 store.put(keys[k], m.chamfer, m.cos_sim)
     except MeshError as e:
         log.warning("%s: frame %s not evaluated (%s)", job["subject"], job["frame"], e)
