@@ -69,6 +69,10 @@ class SynthSettings:
     views: int = 32
     pixel_mm: float = 4.0
     workers: int = 2
+    physics: bool = False
+    """Simulate the loose garments with newton (``fite synth --physics``; ``pip install fite[physics]``)."""
+    fabric: str = "cotton"
+    """The simulated cloth's material (``fite synth --fabric``), when ``physics`` is on."""
 
 
 @dataclass(frozen=True)

@@ -106,6 +106,7 @@ def stage_commands(cfg: FiteConfig, root: Path, *, seed: int = 0, progress: bool
                         "--poisson-depth", s.poisson_depth, "--points", s.points, "--views", s.views,
                         "--pixel-mm", s.pixel_mm, "--workers", s.workers,
                         "--calibration", s.calibration,
+                        *(["--physics", "--fabric", s.fabric] if s.physics else []),
                         *(["--test-keep", s.test_keep] if s.test_keep is not None else []), *common)
                   for o in s.outfits],
         "skinning": [_fite("skinning", subjects[0], "--config", config, "--resume", *common)],

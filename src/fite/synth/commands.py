@@ -6,7 +6,8 @@
                [--motion FILE.bvh|motion.npz | --procedural walk [--seconds S]] [--fps 30] [--frames N]
                [--split interpolation|extrapolation] [--every 2] [--test-motion ...]
                [--gender 1 --age 0.667 ...] [--poisson-depth 8] [--points 40000] [--body-surface full|visible]
-               [--calibration [N]] [--workers 2] [--fresh]
+               [--calibration [N]] [--physics [--substeps 10 --iterations 10 --fabric cotton]]
+               [--workers 2] [--fresh]
 """
 
 from __future__ import annotations
@@ -52,6 +53,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--body-surface", choices=("full", "visible"), default="full",
                    help="skin the scanner sees: full (skin inside the clothes is dropped, skin pushed out "
                         "through them stays) or visible (rest-pose hidden faces removed)")
+    ph = p.add_argument_group("physics", "simulate the loose garments with newton's VBD cloth solver "
+                                          "(pip install fite[physics])")
+    ph.add_argument("--physics", action="store_true",
+                    help="simulate the garments through the motion instead of deforming them procedurally")
+    ph.add_argument("--substeps", type=int, default=10, help="solver steps per frame (default 10)")
+    ph.add_argument("--iterations", type=int, default=10, help="VBD iterations per substep (default 10)")
+    ph.add_argument("--fabric", default="cotton", help="cloth material: cotton (default), silk, denim, jersey")
     p.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--fresh", action="store_true", help="delete the frames an earlier run wrote first")
@@ -78,12 +86,18 @@ def run(args: argparse.Namespace) -> int:
         num_views=args.views, pixel_m=args.pixel_mm / 1e3, num_points=args.points,
         poisson=dataclasses.replace(ScannerSettings().poisson, depth=args.poisson_depth),
     )
+    physics = None
+    if args.physics:
+        from fite.synth.physics import PhysicsSettings, require_engine
+
+        require_engine()
+        physics = PhysicsSettings(substeps=args.substeps, iterations=args.iterations, fabric=args.fabric).validate()
     report = generate_subject(
         args.out, phenotype=phenotype, outfit_spec=outfit, motion=args.motion or args.procedural or "walk",
         split=args.split, every=args.every, test_motion=args.test_motion, frames=args.frames,
         test_frames=args.test_frames, test_keep=args.test_keep, fps=args.fps, seconds=args.seconds, scanner=scanner,
         calibration=args.calibration, seed=args.seed,
-        workers=args.workers, body_surface=args.body_surface, fresh=args.fresh, progress=not args.no_progress,
+        workers=args.workers, body_surface=args.body_surface, physics=physics, fresh=args.fresh, progress=not args.no_progress,
     )
     for line in report.summary_lines():
         print(line)

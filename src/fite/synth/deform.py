@@ -58,7 +58,7 @@ from fite.geometry.mesh import mesh_edges, vertex_normals
 from fite.synth.garments import Outfit
 
 __all__ = ["DeformOptions", "FrameContext", "Deformer", "default_steps", "pose_outfit", "pose_body_visible",
-           "lbs_step", "hang_step", "drape_step", "fold_step", "collision_step", "FOLD_JOINTS", "bend_angles"]
+           "frame_context", "skin_points", "lbs_step", "hang_step", "drape_step", "fold_step", "collision_step", "FOLD_JOINTS", "bend_angles"]
 
 FOLD_JOINTS = {  # joint -> child whose bone direction measures the bend
     "left_elbow": "left_wrist", "right_elbow": "right_wrist", "left_knee": "left_ankle",
@@ -129,7 +129,8 @@ class FrameContext:
 Step = Callable[[Outfit, list, FrameContext], list]
 
 
-def _skin(x: np.ndarray, w: np.ndarray, A: np.ndarray) -> np.ndarray:
+def skin_points(x: np.ndarray, w: np.ndarray, A: np.ndarray) -> np.ndarray:
+    """LBS of rest points ``x`` (N, 3) with weights ``w`` (N, J) by bone transforms ``A`` (J, 4, 4)."""
     T = (w @ A.reshape(len(A), 16)).reshape(-1, 4, 4)  # (N, 4, 4)
     return np.einsum("nij,nj->ni", T[:, :3, :3], x) + T[:, :3, 3]
 
@@ -145,7 +146,7 @@ def _adjacency(f: np.ndarray, n: int) -> sp.csr_matrix:
 
 
 def lbs_step(outfit: Outfit, xs: list, ctx: FrameContext) -> list:
-    return [_skin(g.vertices, g.weights, ctx.A) for g in outfit.garments]
+    return [skin_points(g.vertices, g.weights, ctx.A) for g in outfit.garments]
 
 
 def hang_step(outfit: Outfit, xs: list, ctx: FrameContext) -> list:
@@ -457,7 +458,8 @@ class Deformer:
         return xs
 
 
-def _frame(body: SkinnedBody, pose, transl, options: DeformOptions, previous=None) -> FrameContext:
+def frame_context(body: SkinnedBody, pose, transl, options: DeformOptions, previous=None) -> FrameContext:
+    """One frame's bone transforms and posed body (float64), the pose and translation checked."""
     pose = torch.as_tensor(np.asarray(pose.detach().cpu() if hasattr(pose, "detach") else pose, np.float64))
     check_shape("pose", pose, f"{body.num_joints} 3")
     check_finite("pose", pose)
@@ -467,7 +469,7 @@ def _frame(body: SkinnedBody, pose, transl, options: DeformOptions, previous=Non
     kin = body.to(dtype=torch.float64).kinematics(pose, t)
     A = kin.A[0].detach().cpu().numpy()
     local = axis_angle_to_matrix(pose).detach().cpu().numpy()
-    bv = _skin(body.vertices.detach().cpu().numpy().astype(np.float64),
+    bv = skin_points(body.vertices.detach().cpu().numpy().astype(np.float64),
                body.weights.detach().cpu().numpy().astype(np.float64), A)
     return FrameContext(body, A, local, bv, body.faces.detach().cpu().numpy().astype(np.int64), options, previous)
 
@@ -488,7 +490,7 @@ def pose_outfit(outfit: Outfit, body: SkinnedBody, pose, transl=None, options: D
     Returns:
         One ``(v, faces)`` per garment: (G, 3) float64 world vertices, (Fg, 3) int64 faces.
     """
-    ctx = _frame(body, pose, transl, options, previous)
+    ctx = frame_context(body, pose, transl, options, previous)
     xs = (deformer or Deformer())(outfit, ctx)
     return [(x, g.faces) for x, g in zip(xs, outfit.garments, strict=True)]
 
@@ -499,7 +501,7 @@ def pose_body_visible(outfit: Outfit, body: SkinnedBody, pose, transl=None) -> t
     Returns:
         v: (V, 3) float64 world vertices (all of them); faces: (F', 3) int64 visible faces.
     """
-    ctx = _frame(body, pose, transl, DeformOptions())
+    ctx = frame_context(body, pose, transl, DeformOptions())
     hidden = np.zeros(body.num_vertices, dtype=bool)
     hidden[outfit.hidden_body_vertices] = True
     return ctx.body_v, ctx.body_f[~hidden[ctx.body_f].all(1)]

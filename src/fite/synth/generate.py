@@ -61,6 +61,7 @@ GAP_SAMPLES = 9  # points on each leg-gap segment (inner 80% of it)
 HEM_MARGIN_M = 0.03  # a leg-gap segment is measured when the rest hem hangs this far below its height
 PREVIEW_FRAMES = 6
 SUBJECT_KIND = "synth subject"
+CANONICAL_EXTRA_SETTLE_S = 1.0  # the simulated canonical ground truth holds the pose this much longer
 
 
 @dataclass(frozen=True)
@@ -227,7 +228,12 @@ def _run_job(job: dict) -> dict:
     build, outfit = _scene(job["phenotype"], job["outfit"])
     body = build.body
     pose, transl = job["pose"], job["transl"]
-    garments = pose_outfit(outfit, body, pose, transl, job["deform"])
+    simulated = job.get("garments_v") or [None] * len(outfit.garments)  # fite.synth.physics
+    rest = [g for g, v in zip(outfit.garments, simulated, strict=True) if v is None]
+    posed = iter(pose_outfit(dataclasses.replace(outfit, garments=tuple(rest)), body, pose, transl, job["deform"])
+                 if rest else [])
+    garments = [(v.astype(np.float64), g.faces) if v is not None else next(posed)
+                for v, g in zip(simulated, outfit.garments, strict=True)]
     visible = pose_body_visible(outfit, body, pose, transl)
     full = (visible[0], body.faces.detach().cpu().numpy().astype(np.int64))
     skin = full if job.get("body_surface", "full") == "full" else visible
@@ -258,6 +264,101 @@ def _run_job(job: dict) -> dict:
     t3 = time.perf_counter()
     timings = {"posing": t1 - t0, **result.timings, "writing": t3 - t2}
     return {"key": job["key"], "timings": timings, "quality": quality, "num_raw_points": result.num_raw_points}
+
+
+# ----------------------------------------------------------------------------------------- physics
+_SOURCE_NAMES = {False: "motion", True: "test_motion", "calibration": "calibration"}
+"""Frame source → the name of its simulated sequence (``fite/physics/<name>.npz``)."""
+
+
+def _simulate_job(job: dict) -> dict:
+    """Simulate one motion source through its frames; runs in a worker process (Warp is single-threaded)."""
+    from tqdm import tqdm
+
+    from fite.synth.physics import simulate_sequence
+
+    if multiprocessing.parent_process() is not None:
+        torch.set_num_threads(1)
+    build, outfit = _scene(job["phenotype"], job["outfit"])
+    with tqdm(desc=f"physics {job['name']}", unit="frame", position=job["position"],
+              disable=not job["progress"]) as bar:
+        def advance(done: int, total: int) -> None:
+            bar.total = total
+            bar.update(done - bar.n)
+
+        res = simulate_sequence(outfit, build.body, job["poses"], job["transl"], job["frames"], job["physics"],
+                                fps=job["fps"], deform=job["deform"], progress=advance)
+    arrays = {"frames": res.frames, "stats": np.array(json.dumps(res.stats))}
+    arrays.update({f"garment{i}_v": v.astype(np.float32) for i, v in enumerate(res.garments) if v is not None})
+    save_npz(Path(job["path"]), arrays)
+    return {"name": job["name"], "stats": res.stats}
+
+
+def _load_simulation(path: Path, frames: np.ndarray, num_garments: int) -> dict[int, list] | None:
+    """Frame index → per garment its simulated vertices (None: posed procedurally) from a cached
+    sequence, or None if the cache lacks a frame or is unreadable."""
+    if not path.is_file():
+        return None
+    try:
+        z = load_npz(path)
+        have = [int(f) for f in z["frames"]]
+        garments = [z.get(f"garment{i}_v") for i in range(num_garments)]
+    except (OSError, ValueError, KeyError):
+        return None
+    if not set(int(f) for f in frames) <= set(have):
+        return None
+    return {f: [None if g is None else g[j] for g in garments] for j, f in enumerate(have)}
+
+
+def _simulate(out: Path, todo: list[dict], sources: dict, build, outfit_spec: str, physics, deform, fps: float,
+              workers: int, progress: bool) -> None:
+    """Attach simulated garment vertices (``garments_v``) to every job; one simulation per motion source
+    (the canonical pose, the motion, the test motion, the calibration pose), cached in ``fite/physics/``."""
+    from fite.synth.garments import make_outfit
+    from fite.synth.physics import free_vertices
+
+    num_garments = len(make_outfit(outfit_spec, build).garments)
+    if not any(m.any() for m in free_vertices(make_outfit(outfit_spec, build), physics)):
+        log.info("physics: %s has no free vertices (tight garments follow the procedural deformation)", outfit_spec)
+        return
+    by_source: dict[str, list[dict]] = {}
+    for job in todo:
+        by_source.setdefault(job["source"], []).append(job)
+    sims = []
+    for name, jobs in by_source.items():
+        frames = np.unique([j["index"] for j in jobs])
+        path = out / "fite" / "physics" / f"{name}.npz"
+        if _load_simulation(path, frames, num_garments) is not None:
+            continue
+        if name == "canonical":
+            poses, transl = jobs[0]["pose"][None], jobs[0]["transl"][None]
+        else:
+            seq = sources[name]
+            poses = seq.poses.detach().cpu().numpy().astype(np.float64)
+            transl = seq.transl.detach().cpu().numpy().astype(np.float64)
+        frames = np.arange(int(frames.max()) + 1)  # every frame it passes through: any later pick, plots
+        settings = physics if name != "canonical" else dataclasses.replace(  # the ground truth at rest
+            physics, settle_s=physics.settle_s + CANONICAL_EXTRA_SETTLE_S)
+        sims.append({"name": name, "path": str(path), "phenotype": jobs[0]["phenotype"], "outfit": outfit_spec,
+                     "poses": poses, "transl": transl, "frames": frames, "physics": settings, "deform": deform,
+                     "fps": fps, "progress": progress, "position": len(sims)})
+    if sims:
+        log.info("simulating %d sequence(s) with newton: %s", len(sims), ", ".join(s["name"] for s in sims))
+        if workers == 1 or len(sims) == 1:
+            done = [_simulate_job(s) for s in sims]
+        else:
+            ctx = multiprocessing.get_context("spawn")
+            with ProcessPoolExecutor(min(workers, len(sims)), mp_context=ctx, initializer=die_with_parent,
+                                     initargs=(os.getpid(),)) as pool:
+                done = [f.result() for f in as_completed([pool.submit(_simulate_job, s) for s in sims])]
+        info = Subject(out).info
+        info.setdefault("physics_stats", {}).update({d["name"]: d["stats"] for d in done})
+        Subject(out).write_info(info)
+    for name, jobs in by_source.items():
+        sim = _load_simulation(out / "fite" / "physics" / f"{name}.npz", np.unique([j["index"] for j in jobs]),
+                               num_garments)
+        for job in jobs:
+            job["garments_v"] = sim[job["index"]]
 
 
 # ----------------------------------------------------------------------------------------- driver
@@ -331,8 +432,8 @@ def generate_subject(out_dir: str | os.PathLike, *, phenotype: dict | None = Non
                      seconds: float = 4.0, scanner: ScannerSettings | None = None,
                      deform: DeformOptions | None = None, calibration: int = 0, seed: int = 0,
                      workers: int = 2,
-                     body_surface: str = "full", fresh: bool = False, measure: bool = True, preview: bool = True,
-                     progress: bool = False) -> SynthReport:
+                     body_surface: str = "full", physics=None, fresh: bool = False, measure: bool = True,
+                     preview: bool = True, progress: bool = False) -> SynthReport:
     """Generate a synthetic clothed subject (see the module docstring).
 
     Args:
@@ -351,6 +452,9 @@ def generate_subject(out_dir: str | os.PathLike, *, phenotype: dict | None = Non
             is dropped by the scanner's winding test or hidden by the cloth, and skin that a deep bend
             pushes out through the cloth stays visible) or ``visible`` (:func:`pose_body_visible`: the
             faces hidden in the rest pose are removed, so cloth pushed into a limb is scanned).
+        physics: :class:`fite.synth.physics.PhysicsSettings` to simulate the loose garments through each
+            motion (one sequence per worker, cached in ``fite/physics/``), or None for the procedural
+            deformation.
         seed: seeds every frame's scanner and sampler (frame-wise, so results do not depend on workers).
         workers: worker processes (1: run in this process).
         fresh: delete existing frames first instead of skipping them.
@@ -393,6 +497,11 @@ def generate_subject(out_dir: str | os.PathLike, *, phenotype: dict | None = Non
     record = _settings_record(phenotype, outfit_spec, seq, test_seq, split, every, scanner, deform, seed, jobs)
     record["body_surface"] = body_surface
     record["calibration"] = int(calibration)
+    if physics is not None:
+        from fite.synth.physics import settings_record
+
+        physics = physics.validate()
+        record["physics"] = settings_record(physics)
     _check_settings(out, fresh, record)
     with owned_folder(out, SUBJECT_KIND, legacy_marker="subject.json", fresh=fresh):
         body.save(out / "body.npz")
@@ -405,6 +514,7 @@ def generate_subject(out_dir: str | os.PathLike, *, phenotype: dict | None = Non
         canonical = out / "fite" / "gt_canonical.npz"
         if not canonical.is_file():
             todo.append({**common, "kind": "canonical", "key": "fite/gt_canonical", "path": str(canonical),
+                         "source": "canonical", "index": 0,
                          "pose": body.canonical_pose(15.0).detach().cpu().numpy().astype(np.float64),
                          "transl": np.zeros(3), "seed": [seed, 2, 0]})
         for sp, name, i, from_test in jobs:
@@ -414,9 +524,13 @@ def generate_subject(out_dir: str | os.PathLike, *, phenotype: dict | None = Non
                 continue
             s = sources[from_test]
             todo.append({**common, "kind": "frame", "key": f"{sp}/{name}", "path": str(path),
+                         "source": _SOURCE_NAMES[from_test], "index": int(i),
                          "pose": s.poses[i].detach().cpu().numpy().astype(np.float64),
                          "transl": s.transl[i].detach().cpu().numpy().astype(np.float64),
                          "seed": [seed, 3 if from_test == "calibration" else int(from_test), i]})
+        if physics is not None and todo:
+            _simulate(out, todo, {_SOURCE_NAMES[k]: v for k, v in sources.items()}, build, outfit_spec, physics,
+                      deform, fps, workers, progress)
         results = []
         with tqdm(total=len(todo), desc=f"synth {out.name}", unit="frame", disable=not progress) as bar:
             if workers == 1 or len(todo) <= 1:

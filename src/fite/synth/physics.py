@@ -1,0 +1,342 @@
+"""Physically simulated garments: the loose part of each garment as cloth on the moving body.
+
+A garment's vertices split in two: **pinned** ones (``hang`` ≤ ``pin_hang``: waistbands, bodices,
+tights; they follow LBS of the garment's binding, as a tight garment does) and **free** ones, which
+newton's VBD solver (NVIDIA Warp) simulates with gravity, stretch/shear/bending stiffness of a named
+fabric and self-contact. The body is a kinematic cloth mesh in the same model: the part of it within
+``reach_m`` of a free vertex at rest, LBS-posed per frame and linearly interpolated per substep, so
+cloth-body contact is VBD's vertex-triangle / edge-edge self-contact (``../shared/docs/cloth-sim.md``).
+
+A sequence starts from the rest pose, in which every garment is fitted outside the body, blends to
+the first frame over ``preroll_s`` (rotations scaled along their axis: the exact slerp from the rest
+pose), holds it for ``settle_s`` and then plays the motion frame by frame; the settling frames are
+discarded, the dynamics carry over from frame to frame. Garments without free vertices (tights) are
+left to the procedural deformation. Warp's CPU backend is single-threaded: :func:`fite.synth.generate_subject`
+runs one sequence per worker.
+
+The engine is optional (``pip install fite[physics]``: newton and warp-lang, ~480 MB).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from fite.errors import ConfigError
+from fite.synth.deform import DeformOptions, frame_context, skin_points
+from fite.synth.garments import Outfit
+
+__all__ = ["Fabric", "FABRICS", "PhysicsSettings", "SimulatedSequence", "simulate_sequence", "engine_versions",
+           "free_vertices", "collider_vertices", "edge_stretch", "push_outside", "require_engine"]
+
+
+@dataclass(frozen=True)
+class Fabric:
+    """Material of the simulated cloth (newton's per-triangle and per-edge constants).
+
+    Attributes:
+        density: areal mass, kg/m².
+        stretch: ``tri_ke``, resistance to stretch (and ``tri_ka`` to area change).
+        damping: ``tri_kd``, stretch damping.
+        bending: ``edge_ke``, resistance to bending across an edge.
+        bending_damping: ``edge_kd``.
+    """
+
+    density: float
+    stretch: float
+    damping: float
+    bending: float
+    bending_damping: float
+
+
+FABRICS = {
+    "cotton": Fabric(density=0.20, stretch=3.0e4, damping=1.0e-2, bending=5.0e-3, bending_damping=1.0e-3),
+    "silk": Fabric(density=0.08, stretch=1.0e4, damping=1.0e-2, bending=5.0e-4, bending_damping=1.0e-4),
+    "denim": Fabric(density=0.40, stretch=2.0e4, damping=1.0e-2, bending=5.0e-2, bending_damping=1.0e-3),
+    "jersey": Fabric(density=0.25, stretch=3.0e3, damping=1.0e-2, bending=2.0e-3, bending_damping=1.0e-3),
+}
+"""Named fabrics: light/soft (silk), medium (cotton, the default), heavy/stiff (denim), stretchy
+(jersey)."""
+
+
+@dataclass(frozen=True)
+class PhysicsSettings:
+    """Settings of :func:`simulate_sequence` (see the module docstring)."""
+
+    substeps: int = 10
+    """Solver steps per output frame (1/30 s at 30 fps): 10 keep the body's motion per substep under the
+    contact margin (1 m/s ÷ 300 Hz ≈ 3.3 mm)."""
+    iterations: int = 10
+    """VBD iterations per substep; 5 × 5 under-converges (cloth stretches through the body)."""
+    fabric: str = "cotton"
+    margin_m: float = 0.008
+    """Contact distance kept between cloth and body (and cloth and cloth); at 5 mm a walking thigh
+    tunnels through the skirt (docs/physics.md)."""
+    gap_m: float = 0.003
+    """Extra detection distance beyond the margin, so no contact is missed between detections."""
+    preroll_s: float = 1.0
+    settle_s: float = 0.5
+    reach_m: float = 0.15
+    """Body vertices farther than this from every free garment vertex at rest are left out of the collider."""
+    pin_hang: float = 0.0
+    """Garment vertices whose ``hang`` is at most this follow LBS (0: everything above the hip joints)."""
+    gravity: float = 9.81
+
+    def validate(self) -> PhysicsSettings:
+        if self.substeps < 1 or self.iterations < 1:
+            raise ConfigError(f"physics: substeps {self.substeps} and iterations {self.iterations}: expected ≥ 1")
+        if self.fabric not in FABRICS:
+            raise ConfigError(f"physics: fabric {self.fabric!r}: expected one of {', '.join(FABRICS)}")
+        for name in ("margin_m", "reach_m"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"physics: {name} {getattr(self, name)}: expected > 0")
+        for name in ("gap_m", "preroll_s", "settle_s", "gravity"):
+            if not getattr(self, name) >= 0:
+                raise ConfigError(f"physics: {name} {getattr(self, name)}: expected ≥ 0")
+        return self
+
+
+@dataclass(frozen=True)
+class SimulatedSequence:
+    """The result of :func:`simulate_sequence`.
+
+    Attributes:
+        frames: the motion frame indices that were asked for, ascending.
+        garments: per garment a (len(frames), G, 3) float64 array of world vertices, or None for a
+            garment without free vertices (posed procedurally by the caller, :func:`pose_outfit`).
+        stats: ``seconds``, ``simulated_frames`` (pre-roll included), ``seconds_per_frame`` (one core),
+            ``nan_frames``, ``free_vertices``, ``collider_vertices``, ``edge_stretch_p99``/``_max`` (free
+            edges, length over rest length − 1, over the returned frames).
+    """
+
+    frames: np.ndarray
+    garments: list[np.ndarray]
+    stats: dict
+
+
+def require_engine():
+    """Import newton (and warp), or raise ConfigError saying how to install it."""
+    try:
+        import newton
+        import warp
+    except ImportError as e:
+        raise ConfigError(f"--physics needs the cloth engine newton ({e}); install it with "
+                          "`pip install fite[physics]` (or `pip install newton`)") from None
+    return newton, warp
+
+
+def engine_versions() -> dict[str, str]:
+    """``{"engine": "newton", "newton": …, "warp": …}`` for the subject's record."""
+    newton, warp = require_engine()
+    return {"engine": "newton", "newton": str(newton.__version__), "warp": str(warp.__version__)}
+
+
+def free_vertices(outfit: Outfit, settings: PhysicsSettings) -> list[np.ndarray]:
+    """Per garment a (G,) bool mask of the simulated vertices (``hang`` above ``pin_hang``)."""
+    return [np.asarray(g.hang) > settings.pin_hang for g in outfit.garments]
+
+
+def collider_vertices(body_rest: np.ndarray, free_points: np.ndarray, reach_m: float) -> np.ndarray:
+    """Sorted ids of the body vertices within ``reach_m`` of a free garment point at rest."""
+    from scipy.spatial import cKDTree
+
+    if len(free_points) == 0:
+        return np.zeros(0, np.int64)
+    d, _ = cKDTree(free_points).query(body_rest, distance_upper_bound=reach_m)
+    return np.flatnonzero(np.isfinite(d)).astype(np.int64)
+
+
+def push_outside(x: np.ndarray, body_v: np.ndarray, body_f: np.ndarray, clearance: float, *,
+                 rounds: int = 3) -> np.ndarray:
+    """Points inside the body (winding number > 1/2) or within ``clearance`` of it moved to the closest
+    body point plus ``clearance`` outwards: LBS of a pinned waistband dips into a flexed hip."""
+    import igl
+
+    if len(x) == 0:
+        return x
+    sign = igl.SignedDistanceType.SIGNED_DISTANCE_TYPE_FAST_WINDING_NUMBER
+    out = x.copy()
+    for _ in range(rounds):  # in a crease the first push can land inside the other side
+        sd, _, c, _ = igl.signed_distance(out, body_v, body_f, sign)
+        near = sd < clearance - 1e-9
+        if not near.any():
+            break
+        d = c[near] - out[near]  # inside: towards the surface; outside: towards it too, so flip
+        d *= np.where(sd[near] < 0, 1.0, -1.0)[:, None]
+        d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
+        out[near] = c[near] + clearance * d
+    return out
+
+
+def _submesh(faces: np.ndarray, keep: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The faces whose three vertices are kept, reindexed, and the kept ids that those faces use."""
+    mask = np.zeros(n, bool)
+    mask[keep] = True
+    f = faces[mask[faces].all(1)]
+    used = np.unique(f)
+    remap = np.full(n, -1, np.int64)
+    remap[used] = np.arange(len(used))
+    return remap[f], used
+
+
+def edge_stretch(v: np.ndarray, rest: np.ndarray, edges: np.ndarray) -> np.ndarray:
+    """(..., E) relative stretch ``|e| / |e_rest| − 1`` of edges (E, 2) for vertices (..., G, 3)."""
+    cur = np.linalg.norm(v[..., edges[:, 0], :] - v[..., edges[:, 1], :], axis=-1)
+    ref = np.linalg.norm(rest[edges[:, 0]] - rest[edges[:, 1]], axis=-1)
+    return cur / np.maximum(ref, 1e-12) - 1.0
+
+
+def _unique_edges(faces: np.ndarray) -> np.ndarray:
+    e = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
+    return np.unique(e, axis=0)
+
+
+def _schedule(poses: np.ndarray, transl: np.ndarray, last: int, fps: float, settings: PhysicsSettings):
+    """Poses and translations of every simulated frame: pre-roll (the first frame's root placement, the
+    other joints blended in from the rest pose), settle, then motion frames 0..last, and the index of
+    motion frame 0 in that list."""
+    n_pre = int(round(settings.preroll_s * fps))
+    n_hold = int(round(settings.settle_s * fps))
+    s = (np.arange(n_pre) / max(n_pre, 1))[:, None, None]
+    pre_p = s * poses[0][None]  # rotation vectors scaled: the slerp from the rest pose
+    pre_p[:, 0] = poses[0, 0]  # the root's rotation and the translation at once: a rigid placement
+    pre_t = np.repeat(transl[:1], n_pre, 0)
+    hold_p = np.repeat(poses[:1], n_hold, 0)
+    hold_t = np.repeat(transl[:1], n_hold, 0)
+    P = np.concatenate([pre_p, hold_p, poses[: last + 1]])
+    T = np.concatenate([pre_t, hold_t, transl[: last + 1]])
+    return P, T, n_pre + n_hold
+
+
+def simulate_sequence(outfit: Outfit, body, poses, transl, frames, settings: PhysicsSettings = PhysicsSettings(),
+                      *, fps: float = 30.0, deform: DeformOptions | None = None, progress=None) -> SimulatedSequence:
+    """Simulate ``outfit`` on ``body`` through a motion and return the garments at ``frames``.
+
+    Args:
+        outfit: garments fitted on the body's rest pose.
+        body: the scan body (SkinnedBody).
+        poses: (N, J, 3) axis-angle poses; transl: (N, 3); both float64-convertible.
+        frames: motion frame indices to return (any order; simulated up to the largest).
+        settings: solver, fabric, contact and pre-roll settings.
+        fps: the motion's frame rate (an output frame is 1/fps seconds of simulation).
+        deform: the clearance of pinned vertices over the body (None: the defaults).
+        progress: a callable ``(done, total)`` called after each simulated frame, or None.
+
+    Returns:
+        SimulatedSequence (None for the garments without free vertices).
+    """
+    newton, wp = require_engine()
+    settings = settings.validate()
+    deform = deform or DeformOptions()
+    fabric = FABRICS[settings.fabric]
+    poses = np.asarray(poses, np.float64)
+    transl = np.asarray(transl, np.float64)
+    frames = np.unique(np.asarray(frames, np.int64))
+    if len(frames) == 0 or frames[0] < 0 or frames[-1] >= len(poses):
+        raise ConfigError(f"physics: frames {frames.tolist()[:5]}…: expected indices in [0, {len(poses)})")
+    t0 = time.perf_counter()
+    free = free_vertices(outfit, settings)
+    sim_ids = [i for i, m in enumerate(free) if m.any()]
+    W = body.weights.detach().cpu().numpy().astype(np.float64)
+    body_rest = body.vertices.detach().cpu().numpy().astype(np.float64)
+    body_faces = body.faces.detach().cpu().numpy().astype(np.int64)
+
+    # --- the model: every simulated garment, then the body's collider part
+    builder = newton.ModelBuilder(up_axis=newton.Axis.Y, gravity=(0.0, -settings.gravity, 0.0))
+    offsets, kinematic = [], []
+    for i in sim_ids:
+        g = outfit.garments[i]
+        offsets.append(builder.particle_count)
+        builder.add_cloth_mesh(pos=wp.vec3(0.0, 0.0, 0.0), rot=wp.quat_identity(), scale=1.0,
+                               vel=wp.vec3(0.0, 0.0, 0.0), vertices=[wp.vec3(*p) for p in g.vertices],
+                               indices=g.faces.reshape(-1).tolist(), density=fabric.density,
+                               tri_ke=fabric.stretch, tri_ka=fabric.stretch, tri_kd=fabric.damping,
+                               edge_ke=fabric.bending, edge_kd=fabric.bending_damping,
+                               particle_radius=settings.margin_m)
+        kinematic.append(offsets[-1] + np.flatnonzero(~free[i]))
+    free_points = np.concatenate([outfit.garments[i].vertices[free[i]] for i in sim_ids]) if sim_ids else \
+        np.zeros((0, 3))
+    reach = collider_vertices(body_rest, free_points, settings.reach_m)
+    coll_f, coll_v = _submesh(body_faces, reach, len(body_rest))
+    body_offset = builder.particle_count
+    if len(coll_f):
+        builder.add_cloth_mesh(pos=wp.vec3(0.0, 0.0, 0.0), rot=wp.quat_identity(), scale=1.0,
+                               vel=wp.vec3(0.0, 0.0, 0.0), vertices=[wp.vec3(*p) for p in body_rest[coll_v]],
+                               indices=coll_f.reshape(-1).tolist(), density=1.0, tri_ke=0.0, tri_ka=0.0,
+                               tri_kd=0.0, edge_ke=0.0, edge_kd=0.0, particle_radius=settings.margin_m)
+        kinematic.append(body_offset + np.arange(len(coll_v)))
+    kin = np.concatenate(kinematic) if kinematic else np.zeros(0, np.int64)
+    flags = np.asarray(builder.particle_flags, np.int64)
+    flags[kin] |= int(newton.ParticleFlags.KINEMATIC)
+    builder.particle_flags = flags.tolist()
+    builder.color(include_bending=False)
+    model = builder.finalize(device="cpu")
+    solver = newton.solvers.SolverVBD(model, iterations=settings.iterations, particle_enable_self_contact=True,
+                                      particle_self_contact_margin=settings.margin_m,
+                                      particle_self_contact_gap=settings.gap_m)
+    s0, s1, control = model.state(), model.state(), model.control()
+    n_particles = model.particle_count
+
+    def kinematic_targets(pose, t) -> np.ndarray:
+        """Every particle's LBS position at one simulated frame (free garment vertices: LBS too, ignored)."""
+        ctx = frame_context(body, pose, t, deform)
+        out = np.zeros((n_particles, 3))
+        for k, i in enumerate(sim_ids):
+            g = outfit.garments[i]
+            x = skin_points(g.vertices, g.weights, ctx.A)
+            pinned = ~free[i]
+            x[pinned] = push_outside(x[pinned], ctx.body_v, body_faces, deform.clearance_m)
+            out[offsets[k]: offsets[k] + g.num_vertices] = x
+        A = ctx.A
+        if len(coll_v):
+            out[body_offset:] = skin_points(body_rest[coll_v], W[coll_v], A)
+        return out
+
+    P, T, start = _schedule(poses, transl, int(frames[-1]), fps, settings)
+    dt = 1.0 / (fps * settings.substeps)
+    wanted = {int(f) + start: j for j, f in enumerate(frames)}
+    results = {i: np.zeros((len(frames), outfit.garments[i].num_vertices, 3)) for i in sim_ids}
+    nan_frames = 0
+    target = wp.zeros(n_particles, dtype=wp.vec3, device="cpu")
+    control.particle_target_q = target
+    prev = kinematic_targets(P[0], T[0])
+    q = prev.astype(np.float32)  # the rest garment, rigidly placed on the first frame's root
+    s0.particle_q.assign(q)
+    s1.particle_q.assign(q)
+    for k in range(len(P)):
+        if k > 0:
+            nxt = kinematic_targets(P[k], T[k])
+            solver.rebuild_bvh(s0)
+            for s in range(settings.substeps):
+                a = (s + 1) / settings.substeps
+                target.assign(((1.0 - a) * prev + a * nxt).astype(np.float32))
+                solver.step(s0, s1, control, None, dt)
+                s0, s1 = s1, s0
+            prev = nxt
+        if k in wanted:
+            q = s0.particle_q.numpy().astype(np.float64)
+            if not np.isfinite(q).all():
+                nan_frames += 1
+            for j, i in enumerate(sim_ids):
+                results[i][wanted[k]] = q[offsets[j]: offsets[j] + outfit.garments[i].num_vertices]
+        if progress is not None:
+            progress(k + 1, len(P))
+    stretch = [edge_stretch(results[i], outfit.garments[i].vertices,
+                            (e := _unique_edges(outfit.garments[i].faces))[free[i][e].all(1)]).ravel()
+               for i in sim_ids]
+    stretch = np.concatenate(stretch) if stretch else np.zeros(1)
+    seconds = time.perf_counter() - t0
+    stats = {"seconds": seconds, "simulated_frames": len(P), "seconds_per_frame": seconds / max(len(P), 1),
+             "nan_frames": nan_frames, "free_vertices": int(sum(int(m.sum()) for m in free)),
+             "collider_vertices": len(coll_v),
+             "edge_stretch_p99": float(np.nanpercentile(stretch, 99)), "edge_stretch_max": float(np.nanmax(stretch))}
+    return SimulatedSequence(frames, [results.get(i) for i in range(len(outfit.garments))], stats)
+
+
+def settings_record(settings: PhysicsSettings) -> dict:
+    """The subject's record of the engine and its settings (``subject.json``)."""
+    return {**engine_versions(), **dataclasses.asdict(settings), "fabric_constants":
+            dataclasses.asdict(FABRICS[settings.fabric])}

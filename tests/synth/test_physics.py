@@ -1,0 +1,169 @@
+"""Simulated garments (fite.synth.physics): the helpers against analytic cases, and the solver (when
+newton is installed) against free fall, contact, pinning and bitwise determinism on a tiny body."""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+
+import igl
+import numpy as np
+import pytest
+import trimesh
+
+from fite.errors import ConfigError
+from fite.synth.garments import Garment, Outfit
+from fite.synth.physics import (
+    PhysicsSettings,
+    _schedule,
+    collider_vertices,
+    edge_stretch,
+    push_outside,
+    require_engine,
+)
+from fite.testing import tiny_body
+
+
+def test_push_outside_sphere():
+    s = trimesh.creation.icosphere(subdivisions=5, radius=0.1)
+    v, f = np.asarray(s.vertices), np.asarray(s.faces, np.int64)
+    rng = np.random.default_rng(0)
+    d = rng.normal(size=(200, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    r = rng.uniform(0.02, 0.13, 200)
+    x = d * r[:, None]
+    y = push_outside(x, v, f, 0.004)
+    moved = r < 0.1 + 0.004 - 1e-3  # inside, or outside but closer than the clearance (sphere ~exact)
+    ry = np.linalg.norm(y, axis=1)
+    assert np.all(np.abs(ry[moved] - 0.104) < 1e-3)  # on the polyhedron + 4 mm, along the radius
+    assert np.allclose(y[moved] / ry[moved, None], d[moved], atol=2e-2)
+    assert np.array_equal(y[r > 0.106], x[r > 0.106])  # far enough: untouched
+
+
+def test_collider_vertices_brute_force():
+    rng = np.random.default_rng(1)
+    body = rng.uniform(-1, 1, (500, 3))
+    free = rng.uniform(-0.3, 0.3, (40, 3))
+    got = collider_vertices(body, free, 0.25)
+    d = np.linalg.norm(body[:, None] - free[None], axis=2).min(1)
+    assert np.array_equal(got, np.flatnonzero(d <= 0.25))
+    assert collider_vertices(body, np.zeros((0, 3)), 0.25).size == 0
+
+
+def test_edge_stretch_analytic():
+    rest = np.array([[0.0, 0, 0], [1, 0, 0], [0, 2, 0]])
+    edges = np.array([[0, 1], [0, 2]])
+    v = np.stack([rest * 1.1, rest * [1, 0.5, 1]])
+    got = edge_stretch(v, rest, edges)
+    assert np.allclose(got, [[0.1, 0.1], [0.0, -0.5]])
+
+
+def test_schedule_blends_from_rest():
+    rng = np.random.default_rng(2)
+    poses = rng.normal(size=(5, 4, 3)) * 0.3
+    transl = rng.normal(size=(5, 3))
+    s = PhysicsSettings(preroll_s=0.2, settle_s=0.1)
+    P, T, start = _schedule(poses, transl, 3, 30.0, s)
+    assert start == 6 + 3 and len(P) == start + 4
+    assert np.allclose(P[:6, 0], poses[0, 0]) and np.allclose(T[:start], transl[0])  # root placed at once
+    assert np.allclose(P[0, 1:], 0) and np.allclose(P[3, 1:], 0.5 * poses[0, 1:])  # slerp from rest
+    assert np.allclose(P[6:start], poses[0]) and np.allclose(P[start:], poses[:4])
+
+
+@pytest.mark.parametrize("field,value", [("substeps", 0), ("fabric", "wool"), ("margin_m", 0.0),
+                                         ("settle_s", -1.0)])
+def test_settings_validate(field, value):
+    with pytest.raises(ConfigError, match=field.split("_")[0]):
+        dataclasses.replace(PhysicsSettings(), **{field: value}).validate()
+
+
+def test_missing_engine_is_one_line(monkeypatch):
+    monkeypatch.setitem(sys.modules, "newton", None)  # import newton raises ImportError
+    with pytest.raises(ConfigError, match=r"pip install fite\[physics\]"):
+        require_engine()
+
+
+# ----------------------------------------------------------------------------------------- solver
+def _tube_skirt(body) -> Outfit:
+    """A flared tube around the tiny body's pelvis: the top two rings pinned (hang 0), the rest free."""
+    rings, around = 12, 24
+    y = np.linspace(1.10, 0.62, rings)
+    radius = np.linspace(0.15, 0.20, rings)
+    a = np.linspace(0, 2 * np.pi, around, endpoint=False)
+    v = np.stack([np.outer(radius, np.cos(a)), np.repeat(y[:, None], around, 1), np.outer(radius, np.sin(a))], -1)
+    v = v.reshape(-1, 3)
+    f = []
+    for i in range(rings - 1):
+        for j in range(around):
+            p, q = i * around + j, i * around + (j + 1) % around
+            f += [[p, p + around, q], [q, p + around, q + around]]
+    hang = np.clip((1.10 - v[:, 1]) / 0.48, 0, 1)
+    hang[:2 * around] = 0.0
+    w = np.zeros((len(v), body.num_joints))
+    w[:, 0] = 1.0  # the pelvis
+    g = Garment("tube", v, np.asarray(f, np.int64), w, hang, np.zeros(len(v))).validate()
+    return Outfit("tube", (g,), np.zeros(0, np.int64))
+
+
+@pytest.fixture(scope="module")
+def engine():
+    pytest.importorskip("newton", reason="the cloth engine is optional: pip install fite[physics]")
+
+
+@pytest.mark.slow
+def test_free_fall_matches_implicit_euler(engine):
+    from fite.synth.physics import simulate_sequence
+
+    body = tiny_body()
+    patch = trimesh.creation.box(extents=(0.2, 0.01, 0.2))  # far above the body: no collider
+    v = np.asarray(patch.vertices) + [0, 3.0, 0]
+    w = np.zeros((len(v), body.num_joints))
+    w[:, 0] = 1
+    g = Garment("patch", v, np.asarray(patch.faces, np.int64), w, np.ones(len(v)), np.zeros(len(v))).validate()
+    outfit = Outfit("patch", (g,), np.zeros(0, np.int64))
+    pose = np.zeros((4, body.num_joints, 3))
+    # 10 substeps: the fall stays under VBD's per-step displacement bound (~0.85 × (margin + gap) / 2)
+    s = PhysicsSettings(substeps=10, iterations=10, preroll_s=0.0, settle_s=0.0)
+    res = simulate_sequence(outfit, body, pose, np.zeros((4, 3)), [0, 1, 2], s)
+    assert res.stats["collider_vertices"] == 0
+    dt = 1 / (30 * 10)
+    for j, k in enumerate([0, 1, 2]):
+        n = 10 * k
+        expected = -9.81 * dt * dt * n * (n + 1) / 2  # backward Euler: v += g dt, x += v dt
+        assert np.allclose(res.garments[0][j] - v, [0, expected, 0], atol=1e-5), (k, expected)
+
+
+@pytest.mark.slow
+def test_skirt_on_moving_body(engine):
+    from fite.synth.deform import DeformOptions, frame_context, skin_points
+    from fite.synth.physics import simulate_sequence
+
+    body = tiny_body()
+    outfit = _tube_skirt(body)
+    J = body.num_joints
+    t = np.linspace(0, 1, 16)
+    pose = np.zeros((16, J, 3))
+    pose[:, 1, 0] = 0.35 * np.sin(np.pi * t)  # the left thigh swings forward and back, ~0.5 m/s at the hem
+    pose[:, 2, 0] = -0.35 * np.sin(np.pi * t)
+    transl = np.zeros((16, 3))
+    transl[:, 2] = 0.3 * t  # walking forward
+    s = PhysicsSettings(substeps=10, iterations=10, preroll_s=0.2, settle_s=0.2, margin_m=0.008)
+    frames = [0, 5, 10, 15]
+    a = simulate_sequence(outfit, body, pose, transl, frames, s)
+    b = simulate_sequence(outfit, body, pose, transl, frames, s)
+    assert np.array_equal(a.garments[0], b.garments[0])  # bitwise deterministic
+    assert a.stats["nan_frames"] == 0 and np.isfinite(a.garments[0]).all()
+    assert a.stats["edge_stretch_p99"] < 0.10, a.stats
+    g = outfit.garments[0]
+    pinned = g.hang == 0
+    bf = body.faces.numpy().astype(np.int64)
+    sign = igl.SignedDistanceType.SIGNED_DISTANCE_TYPE_FAST_WINDING_NUMBER
+    rest_hem = g.vertices[~pinned, 1]
+    for j, f in enumerate(frames):
+        ctx = frame_context(body, pose[f], transl[f], DeformOptions())
+        x = a.garments[0][j]
+        lbs = skin_points(g.vertices, g.weights, ctx.A)
+        assert np.abs(x[pinned] - lbs[pinned]).max() < 1e-5  # pinned rings follow the binding
+        sd = igl.signed_distance(x, ctx.body_v, bf, sign)[0]
+        assert (sd >= -1e-3).mean() >= 0.999, (f, sd.min())
+        assert np.median(x[~pinned, 1] - transl[f, 1]) < np.median(rest_hem) + 0.02  # hangs, no upward drift
