@@ -167,3 +167,39 @@ def test_skirt_on_moving_body(engine):
         sd = igl.signed_distance(x, ctx.body_v, bf, sign)[0]
         assert (sd >= -1e-3).mean() >= 0.999, (f, sd.min())
         assert np.median(x[~pinned, 1] - transl[f, 1]) < np.median(rest_hem) + 0.02  # hangs, no upward drift
+
+
+@pytest.mark.slow
+def test_synth_with_physics_end_to_end(tmp_path, engine, monkeypatch):
+    import json
+
+    from fite.data.check import check_subject
+    from fite.geometry.poisson import PoissonSettings
+    from fite.synth import generate_subject
+    from fite.synth import physics as physics_module
+    from fite.synth.scanner import ScannerSettings
+
+    scanner = ScannerSettings(num_views=12, pixel_m=0.009, num_points=1000,
+                              poisson=PoissonSettings(depth=6, num_threads=1))
+    s = PhysicsSettings(substeps=3, iterations=3, preroll_s=0.1, settle_s=0.1)
+    kw = dict(outfit_spec="skirt", motion="walk", seconds=0.4, fps=10, frames=3, scanner=scanner, workers=1,
+              preview=False, physics=s)
+    rep = generate_subject(tmp_path / "s", **kw)
+    assert rep.written["train"] == 2 and rep.written["test"] == 1 and not rep.failed
+    info = json.loads((tmp_path / "s" / "subject.json").read_text())
+    rec = info["settings"]["physics"]
+    assert rec["engine"] == "newton" and rec["newton"] and rec["substeps"] == 3 and rec["fabric"] == "cotton"
+    assert set(info["physics_stats"]) == {"motion", "canonical"}
+    assert info["physics_stats"]["motion"]["nan_frames"] == 0
+    cache = np.load(tmp_path / "s" / "fite" / "physics" / "motion.npz")
+    assert list(cache["frames"]) == [0, 1, 2, 3] and "garment0_v" not in cache  # the tights torso: procedural
+    assert check_subject(tmp_path / "s").ok
+    # a lost frame is scanned again from the cached simulation, without simulating
+    next((tmp_path / "s" / "test").glob("*.npz")).unlink()
+
+    def no_simulation(*a, **k):
+        raise AssertionError("simulated again")
+
+    monkeypatch.setattr(physics_module, "simulate_sequence", no_simulation)
+    again = generate_subject(tmp_path / "s", **kw)
+    assert again.written["test"] == 1 and again.skipped == 2
