@@ -107,7 +107,8 @@ class SimulatedSequence:
         frames: the motion frame indices that were asked for, ascending.
         garments: per garment a (len(frames), G, 3) float64 array of world vertices, or None for a
             garment without free vertices (posed procedurally by the caller, :func:`pose_outfit`).
-        stats: ``seconds``, ``simulated_frames`` (pre-roll included), ``seconds_per_frame`` (one core),
+        stats: ``seconds``, ``simulated_frames`` (pre-roll included), ``seconds_per_frame`` (wall) and
+            ``cpu_seconds_per_frame`` (this process's CPU time: seconds per frame per core),
             ``nan_frames``, ``free_vertices``, ``collider_vertices``, ``edge_stretch_p99``/``_max`` (free
             edges, length over rest length − 1, over the returned frames).
     """
@@ -211,6 +212,81 @@ def _schedule(poses: np.ndarray, transl: np.ndarray, last: int, fps: float, sett
     return P, T, n_pre + n_hold
 
 
+@dataclass(frozen=True)
+class _Scene:
+    """The newton model of one outfit on the body's collider part, and where each piece lives in it."""
+
+    model: object
+    free: list[np.ndarray]
+    sim_ids: list[int]
+    """Garments with free vertices, in model order."""
+    offsets: list[int]
+    """First particle of each simulated garment."""
+    collider: np.ndarray
+    """Body vertex ids of the collider, in model order after the garments."""
+    collider_offset: int
+    kinematic: np.ndarray
+    """Particle ids driven by LBS: pinned garment vertices and the collider."""
+
+
+def _add_mesh(builder, wp, v: np.ndarray, f: np.ndarray, radius: float, fabric: Fabric | None) -> None:
+    """One triangle mesh as cloth particles; ``fabric`` None: a massive, inert kinematic collider."""
+    k = fabric or Fabric(density=1.0, stretch=0.0, damping=0.0, bending=0.0, bending_damping=0.0)
+    builder.add_cloth_mesh(pos=wp.vec3(0.0, 0.0, 0.0), rot=wp.quat_identity(), scale=1.0, vel=wp.vec3(0.0, 0.0, 0.0),
+                           vertices=v.astype(np.float32), indices=f.reshape(-1).tolist(), density=k.density,
+                           tri_ke=k.stretch, tri_ka=k.stretch, tri_kd=k.damping, edge_ke=k.bending,
+                           edge_kd=k.bending_damping, particle_radius=radius)
+
+
+def _build_scene(newton, wp, outfit: Outfit, body, settings: PhysicsSettings) -> _Scene:
+    """Every garment with free vertices, then the body within ``reach_m`` of them; pinned and body
+    particles flagged kinematic; coloured for VBD and finalised on the CPU."""
+    fabric = FABRICS[settings.fabric]
+    free = free_vertices(outfit, settings)
+    sim_ids = [i for i, m in enumerate(free) if m.any()]
+    body_rest = body.vertices.detach().cpu().numpy().astype(np.float64)
+    body_faces = body.faces.detach().cpu().numpy().astype(np.int64)
+    builder = newton.ModelBuilder(up_axis=newton.Axis.Y, gravity=(0.0, -settings.gravity, 0.0))
+    offsets, kinematic = [], []
+    for i in sim_ids:
+        g = outfit.garments[i]
+        offsets.append(builder.particle_count)
+        _add_mesh(builder, wp, g.vertices, g.faces, settings.margin_m, fabric)
+        kinematic.append(offsets[-1] + np.flatnonzero(~free[i]))
+    free_points = (np.concatenate([outfit.garments[i].vertices[free[i]] for i in sim_ids]) if sim_ids
+                   else np.zeros((0, 3)))
+    coll_f, coll_v = _submesh(body_faces, collider_vertices(body_rest, free_points, settings.reach_m),
+                              len(body_rest))
+    collider_offset = builder.particle_count
+    if len(coll_f):
+        _add_mesh(builder, wp, body_rest[coll_v], coll_f, settings.margin_m, None)
+        kinematic.append(collider_offset + np.arange(len(coll_v)))
+    kin = np.concatenate(kinematic) if kinematic else np.zeros(0, np.int64)
+    flags = np.asarray(builder.particle_flags, np.int64)
+    flags[kin] |= int(newton.ParticleFlags.KINEMATIC)
+    builder.particle_flags = flags.tolist()
+    builder.color(include_bending=False)
+    return _Scene(builder.finalize(device="cpu"), free, sim_ids, offsets, coll_v, collider_offset, kin)
+
+
+def _lbs_targets(scene: _Scene, outfit: Outfit, body, pose, transl, deform: DeformOptions) -> np.ndarray:
+    """(particles, 3) LBS positions at one simulated frame: pinned vertices pushed outside the posed
+    body, the collider skinned with the body's weights (free vertices: LBS too, not read)."""
+    ctx = frame_context(body, pose, transl, deform)
+    out = np.zeros((scene.model.particle_count, 3))
+    for k, i in enumerate(scene.sim_ids):
+        g = outfit.garments[i]
+        x = skin_points(g.vertices, g.weights, ctx.A)
+        pinned = ~scene.free[i]
+        x[pinned] = push_outside(x[pinned], ctx.body_v, ctx.body_f, deform.clearance_m)
+        out[scene.offsets[k]: scene.offsets[k] + g.num_vertices] = x
+    if len(scene.collider):
+        rest = body.vertices.detach().cpu().numpy().astype(np.float64)[scene.collider]
+        w = body.weights.detach().cpu().numpy().astype(np.float64)[scene.collider]
+        out[scene.collider_offset:] = skin_points(rest, w, ctx.A)
+    return out
+
+
 def simulate_sequence(outfit: Outfit, body, poses, transl, frames, settings: PhysicsSettings = PhysicsSettings(),
                       *, fps: float = 30.0, deform: DeformOptions | None = None, progress=None) -> SimulatedSequence:
     """Simulate ``outfit`` on ``body`` through a motion and return the garments at ``frames``.
@@ -231,70 +307,19 @@ def simulate_sequence(outfit: Outfit, body, poses, transl, frames, settings: Phy
     newton, wp = require_engine()
     settings = settings.validate()
     deform = deform or DeformOptions()
-    fabric = FABRICS[settings.fabric]
     poses = np.asarray(poses, np.float64)
     transl = np.asarray(transl, np.float64)
     frames = np.unique(np.asarray(frames, np.int64))
     if len(frames) == 0 or frames[0] < 0 or frames[-1] >= len(poses):
         raise ConfigError(f"physics: frames {frames.tolist()[:5]}…: expected indices in [0, {len(poses)})")
-    t0 = time.perf_counter()
-    free = free_vertices(outfit, settings)
-    sim_ids = [i for i, m in enumerate(free) if m.any()]
-    W = body.weights.detach().cpu().numpy().astype(np.float64)
-    body_rest = body.vertices.detach().cpu().numpy().astype(np.float64)
-    body_faces = body.faces.detach().cpu().numpy().astype(np.int64)
-
-    # --- the model: every simulated garment, then the body's collider part
-    builder = newton.ModelBuilder(up_axis=newton.Axis.Y, gravity=(0.0, -settings.gravity, 0.0))
-    offsets, kinematic = [], []
-    for i in sim_ids:
-        g = outfit.garments[i]
-        offsets.append(builder.particle_count)
-        builder.add_cloth_mesh(pos=wp.vec3(0.0, 0.0, 0.0), rot=wp.quat_identity(), scale=1.0,
-                               vel=wp.vec3(0.0, 0.0, 0.0), vertices=[wp.vec3(*p) for p in g.vertices],
-                               indices=g.faces.reshape(-1).tolist(), density=fabric.density,
-                               tri_ke=fabric.stretch, tri_ka=fabric.stretch, tri_kd=fabric.damping,
-                               edge_ke=fabric.bending, edge_kd=fabric.bending_damping,
-                               particle_radius=settings.margin_m)
-        kinematic.append(offsets[-1] + np.flatnonzero(~free[i]))
-    free_points = np.concatenate([outfit.garments[i].vertices[free[i]] for i in sim_ids]) if sim_ids else \
-        np.zeros((0, 3))
-    reach = collider_vertices(body_rest, free_points, settings.reach_m)
-    coll_f, coll_v = _submesh(body_faces, reach, len(body_rest))
-    body_offset = builder.particle_count
-    if len(coll_f):
-        builder.add_cloth_mesh(pos=wp.vec3(0.0, 0.0, 0.0), rot=wp.quat_identity(), scale=1.0,
-                               vel=wp.vec3(0.0, 0.0, 0.0), vertices=[wp.vec3(*p) for p in body_rest[coll_v]],
-                               indices=coll_f.reshape(-1).tolist(), density=1.0, tri_ke=0.0, tri_ka=0.0,
-                               tri_kd=0.0, edge_ke=0.0, edge_kd=0.0, particle_radius=settings.margin_m)
-        kinematic.append(body_offset + np.arange(len(coll_v)))
-    kin = np.concatenate(kinematic) if kinematic else np.zeros(0, np.int64)
-    flags = np.asarray(builder.particle_flags, np.int64)
-    flags[kin] |= int(newton.ParticleFlags.KINEMATIC)
-    builder.particle_flags = flags.tolist()
-    builder.color(include_bending=False)
-    model = builder.finalize(device="cpu")
-    solver = newton.solvers.SolverVBD(model, iterations=settings.iterations, particle_enable_self_contact=True,
+    t0, c0 = time.perf_counter(), time.process_time()
+    scene = _build_scene(newton, wp, outfit, body, settings)
+    solver = newton.solvers.SolverVBD(scene.model, iterations=settings.iterations, particle_enable_self_contact=True,
                                       particle_self_contact_margin=settings.margin_m,
                                       particle_self_contact_gap=settings.gap_m)
-    s0, s1, control = model.state(), model.state(), model.control()
-    n_particles = model.particle_count
-
-    def kinematic_targets(pose, t) -> np.ndarray:
-        """Every particle's LBS position at one simulated frame (free garment vertices: LBS too, ignored)."""
-        ctx = frame_context(body, pose, t, deform)
-        out = np.zeros((n_particles, 3))
-        for k, i in enumerate(sim_ids):
-            g = outfit.garments[i]
-            x = skin_points(g.vertices, g.weights, ctx.A)
-            pinned = ~free[i]
-            x[pinned] = push_outside(x[pinned], ctx.body_v, body_faces, deform.clearance_m)
-            out[offsets[k]: offsets[k] + g.num_vertices] = x
-        A = ctx.A
-        if len(coll_v):
-            out[body_offset:] = skin_points(body_rest[coll_v], W[coll_v], A)
-        return out
-
+    s0, s1, control = scene.model.state(), scene.model.state(), scene.model.control()
+    n_particles = scene.model.particle_count
+    sim_ids, offsets, free = scene.sim_ids, scene.offsets, scene.free
     P, T, start = _schedule(poses, transl, int(frames[-1]), fps, settings)
     dt = 1.0 / (fps * settings.substeps)
     wanted = {int(f) + start: j for j, f in enumerate(frames)}
@@ -302,13 +327,13 @@ def simulate_sequence(outfit: Outfit, body, poses, transl, frames, settings: Phy
     nan_frames = 0
     target = wp.zeros(n_particles, dtype=wp.vec3, device="cpu")
     control.particle_target_q = target
-    prev = kinematic_targets(P[0], T[0])
+    prev = _lbs_targets(scene, outfit, body, P[0], T[0], deform)
     q = prev.astype(np.float32)  # the rest garment, rigidly placed on the first frame's root
     s0.particle_q.assign(q)
     s1.particle_q.assign(q)
     for k in range(len(P)):
         if k > 0:
-            nxt = kinematic_targets(P[k], T[k])
+            nxt = _lbs_targets(scene, outfit, body, P[k], T[k], deform)
             solver.rebuild_bvh(s0)
             for s in range(settings.substeps):
                 a = (s + 1) / settings.substeps
@@ -328,10 +353,11 @@ def simulate_sequence(outfit: Outfit, body, poses, transl, frames, settings: Phy
                             (e := _unique_edges(outfit.garments[i].faces))[free[i][e].all(1)]).ravel()
                for i in sim_ids]
     stretch = np.concatenate(stretch) if stretch else np.zeros(1)
-    seconds = time.perf_counter() - t0
+    seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
     stats = {"seconds": seconds, "simulated_frames": len(P), "seconds_per_frame": seconds / max(len(P), 1),
+             "cpu_seconds_per_frame": cpu / max(len(P), 1),
              "nan_frames": nan_frames, "free_vertices": int(sum(int(m.sum()) for m in free)),
-             "collider_vertices": len(coll_v),
+             "collider_vertices": len(scene.collider),
              "edge_stretch_p99": float(np.nanpercentile(stretch, 99)), "edge_stretch_max": float(np.nanmax(stretch))}
     return SimulatedSequence(frames, [results.get(i) for i in range(len(outfit.garments))], stats)
 
