@@ -10,7 +10,11 @@ cloth-body contact is VBD's vertex-triangle / edge-edge self-contact (``../share
 A sequence starts from the rest pose, in which every garment is fitted outside the body, blends to
 the first frame over ``preroll_s`` (rotations scaled along their axis: the exact slerp from the rest
 pose), holds it for ``settle_s`` and then plays the motion frame by frame; the settling frames are
-discarded, the dynamics carry over from frame to frame. Garments without free vertices (tights) are
+discarded, the dynamics carry over from frame to frame. The simulation runs in a frame that translates
+with the root: a walk's 1.5 m/s would otherwise exceed VBD's per-substep displacement bound and leave
+the cloth behind. At every output frame the frame's velocity changes and the free particles' velocities
+change by the opposite amount, so the cloth keeps its world velocity (Galilean, exact for the root's
+piecewise-linear path; the root's rotation stays in the simulation). Garments without free vertices (tights) are
 left to the procedural deformation. Warp's CPU backend is single-threaded: :func:`fite.synth.generate_subject`
 runs one sequence per worker.
 
@@ -75,8 +79,10 @@ class PhysicsSettings:
     margin_m: float = 0.008
     """Contact distance kept between cloth and body (and cloth and cloth); at 5 mm a walking thigh
     tunnels through the skirt (docs/physics.md)."""
-    gap_m: float = 0.003
-    """Extra detection distance beyond the margin, so no contact is missed between detections."""
+    gap_m: float = 0.006
+    """Extra detection distance beyond the margin, so no contact is missed between detections. VBD bounds
+    each substep's displacement by ~0.85 × (margin + gap) / 2: 5.9 mm, ~1.8 m/s at 10 substeps of 1/30 s,
+    relative to the root (the simulation frame translates with it)."""
     preroll_s: float = 1.0
     settle_s: float = 0.5
     reach_m: float = 0.15
@@ -327,13 +333,22 @@ def simulate_sequence(outfit: Outfit, body, poses, transl, frames, settings: Phy
     nan_frames = 0
     target = wp.zeros(n_particles, dtype=wp.vec3, device="cpu")
     control.particle_target_q = target
-    prev = _lbs_targets(scene, outfit, body, P[0], T[0], deform)
+    zero = np.zeros(3)
+    dynamic = np.setdiff1d(np.arange(n_particles), scene.kinematic)
+    prev = _lbs_targets(scene, outfit, body, P[0], zero, deform)
     q = prev.astype(np.float32)  # the rest garment, rigidly placed on the first frame's root
     s0.particle_q.assign(q)
     s1.particle_q.assign(q)
+    velocity = np.zeros(3)  # of the simulation frame, which translates with the root (Galilean)
     for k in range(len(P)):
         if k > 0:
-            nxt = _lbs_targets(scene, outfit, body, P[k], T[k], deform)
+            frame_velocity = (T[k] - T[k - 1]) * fps
+            if np.any(frame_velocity != velocity):  # the root accelerates: the cloth keeps its world velocity
+                qd = s0.particle_qd.numpy()
+                qd[dynamic] -= (frame_velocity - velocity).astype(np.float32)
+                s0.particle_qd.assign(qd)
+                velocity = frame_velocity
+            nxt = _lbs_targets(scene, outfit, body, P[k], zero, deform)
             solver.rebuild_bvh(s0)
             for s in range(settings.substeps):
                 a = (s + 1) / settings.substeps
@@ -342,7 +357,7 @@ def simulate_sequence(outfit: Outfit, body, poses, transl, frames, settings: Phy
                 s0, s1 = s1, s0
             prev = nxt
         if k in wanted:
-            q = s0.particle_q.numpy().astype(np.float64)
+            q = s0.particle_q.numpy().astype(np.float64) + T[k]
             if not np.isfinite(q).all():
                 nan_frames += 1
             for j, i in enumerate(sim_ids):
