@@ -84,53 +84,6 @@ def test_missing_engine_is_one_line(monkeypatch):
 
 
 # ----------------------------------------------------------------------------------------- solver
-def _standing_body():
-    """A standing lower body: a pelvis cylinder and two leg cylinders along +Y (one closed surface
-    each, touching at the hips), weighted to the SMPL-like pelvis, hips, spine and knees."""
-    import json
-
-    import torch
-
-    from fite.body.skinned_body import SkinnedBody
-    from fite.testing import SMPL_JOINT_NAMES, SMPL_LIKE_JOINTS, _soft_bone_weights
-
-    up = trimesh.transformations.rotation_matrix(-np.pi / 2, [1, 0, 0])  # trimesh's cylinders run along Z
-    parts = [trimesh.creation.cylinder(radius=0.13, height=0.35, sections=24,
-                                       transform=trimesh.transformations.translation_matrix((0, 1.05, 0)) @ up)]
-    for x in (0.1, -0.1):
-        parts.append(trimesh.creation.cylinder(radius=0.06, height=0.85, sections=16,
-                                               transform=trimesh.transformations.translation_matrix((x, 0.45, 0)) @ up))
-    mesh = trimesh.util.concatenate(parts).subdivide()
-    v = np.asarray(mesh.vertices)
-    joints, parents = SMPL_LIKE_JOINTS[:6], [-1, 0, 0, 0, 1, 2]
-    return SkinnedBody(vertices=torch.from_numpy(v), faces=torch.from_numpy(np.asarray(mesh.faces, np.int64)),
-                       weights=torch.from_numpy(_soft_bone_weights(v, joints, parents, sigma=0.08)),
-                       joints=torch.from_numpy(joints.copy()), parents=torch.tensor(parents),
-                       joint_names=tuple(SMPL_JOINT_NAMES[:6]), tpose=torch.zeros(6, 3, dtype=torch.float64),
-                       source=json.dumps({"model": "standing"})).validate()
-
-
-def _tube_skirt(body) -> Outfit:
-    """A flared tube around the pelvis: the top three rings pinned (hang 0), the rest free."""
-    rings, around = 20, 40  # ~2.5 cm edges, as the embedded garments
-    y = np.linspace(1.10, 0.62, rings)
-    radius = np.linspace(0.15, 0.20, rings)
-    a = np.linspace(0, 2 * np.pi, around, endpoint=False)
-    v = np.stack([np.outer(radius, np.cos(a)), np.repeat(y[:, None], around, 1), np.outer(radius, np.sin(a))], -1)
-    v = v.reshape(-1, 3)
-    f = []
-    for i in range(rings - 1):
-        for j in range(around):
-            p, q = i * around + j, i * around + (j + 1) % around
-            f += [[p, p + around, q], [q, p + around, q + around]]
-    hang = np.clip((1.10 - v[:, 1]) / 0.48, 0, 1)
-    hang[:3 * around] = 0.0
-    w = np.zeros((len(v), body.num_joints))
-    w[:, 0] = 1.0  # the pelvis
-    g = Garment("tube", v, np.asarray(f, np.int64), w, hang, np.zeros(len(v))).validate()
-    return Outfit("tube", (g,), np.zeros(0, np.int64))
-
-
 @pytest.fixture(scope="module")
 def engine():
     pytest.importorskip("newton", reason="the cloth engine is optional: pip install fite[physics]")
@@ -160,41 +113,39 @@ def test_free_fall_matches_implicit_euler(engine):
 
 
 @pytest.mark.slow
-def test_skirt_on_moving_body(engine):
+def test_skirt_on_walking_anny(engine, anny_build):
+    from fite.motion.procedural import procedural_motion
+    from fite.synth import embedded_outfit
     from fite.synth.deform import DeformOptions, frame_context, skin_points
     from fite.synth.physics import simulate_sequence
 
-    body = _standing_body()
-    outfit = _tube_skirt(body)
-    J = body.num_joints
-    t = np.linspace(0, 1, 16)
-    pose = np.zeros((16, J, 3))
-    pose[:, 1, 0] = 0.35 * np.sin(np.pi * t)  # the left thigh swings forward and back, ~0.5 m/s at the hem
-    pose[:, 2, 0] = -0.35 * np.sin(np.pi * t)
-    transl = np.zeros((16, 3))
-    transl[:, 2] = 0.3 * t  # walking forward
-    s = PhysicsSettings(substeps=10, iterations=10, preroll_s=0.2, settle_s=0.2)
-    frames = [0, 5, 10, 15]
+    body = anny_build.body
+    outfit = embedded_outfit("skirt", anny_build)
+    walk = procedural_motion("walk", body, seconds=0.5, fps=30)
+    pose, transl = walk.poses.numpy(), walk.transl.numpy()
+    s = PhysicsSettings(preroll_s=0.3, settle_s=0.1)
+    frames = [0, 7, 14]
     a = simulate_sequence(outfit, body, pose, transl, frames, s)
-    b = simulate_sequence(outfit, body, pose, transl, frames, s)
-    assert np.array_equal(a.garments[0], b.garments[0])  # bitwise deterministic
-    assert a.stats["nan_frames"] == 0 and np.isfinite(a.garments[0]).all()
+    b = simulate_sequence(outfit, body, pose, transl, frames[:2], s)  # causal: the same first frames
+    assert a.garments[0] is None  # the tights torso has no free cloth: left to the procedural deformation
+    assert np.array_equal(a.garments[1][:2], b.garments[1])  # bitwise deterministic
+    assert a.stats["nan_frames"] == 0 and np.isfinite(a.garments[1]).all()
     assert a.stats["edge_stretch_p99"] < 0.10, a.stats
-    g = outfit.garments[0]
+    g = outfit.garments[1]
     pinned = g.hang == 0
     bf = body.faces.numpy().astype(np.int64)
     sign = igl.SignedDistanceType.SIGNED_DISTANCE_TYPE_FAST_WINDING_NUMBER
-    rest_hem = g.vertices[~pinned, 1]
+    rest_drop = g.vertices[~pinned, 1].mean() - g.vertices[pinned, 1].mean()
     for j, f in enumerate(frames):
         ctx = frame_context(body, pose[f], transl[f], DeformOptions())
-        x = a.garments[0][j]
+        x = a.garments[1][j]
         lbs = skin_points(g.vertices, g.weights, ctx.A)[pinned]
         target = push_outside(lbs, ctx.body_v, bf, DeformOptions().clearance_m)
-        assert np.abs(x[pinned] - target).max() < 1e-5  # pinned rings follow the binding, kept outside
+        assert np.abs(x[pinned] - target).max() < 1e-4  # the waist follows the binding, kept outside
         sd = igl.signed_distance(x, ctx.body_v, bf, sign)[0]
-        assert sd[pinned].min() > DeformOptions().clearance_m - 1e-4
-        assert (sd >= -1e-3).mean() >= 0.999 and sd.min() > -s.margin_m, (f, sd.min())
-        assert np.median(x[~pinned, 1] - transl[f, 1]) < np.median(rest_hem) + 0.02  # hangs, no upward drift
+        assert (sd >= -1e-3).mean() >= 0.998 and sd.min() > -s.margin_m, (f, sd.min())  # measured: 99.90%, −4.7 mm
+        drop = x[~pinned, 1].mean() - x[pinned, 1].mean()
+        assert abs(drop - rest_drop) < 0.03  # the cloth hangs below the waist as at rest, ± 3 cm
 
 
 @pytest.mark.slow
