@@ -64,10 +64,8 @@ def _hem_track(v: np.ndarray, hem: np.ndarray, pelvis: np.ndarray, forward: np.n
 
 
 def evaluate(phys_dir: Path, proc_dir: Path, img_dir: Path, every: int) -> dict:
-    import torch
-
     from fite.synth.deform import DeformOptions, frame_context, pose_outfit
-    from fite.synth.physics import _unique_edges, edge_stretch, free_vertices, PhysicsSettings
+    from fite.synth.physics import PhysicsSettings, _unique_edges, edge_stretch, free_vertices
     from fite.viz import View, contact_sheet, render_mesh, save_png
     from fite.viz.camera import Framing
 
@@ -135,7 +133,6 @@ def evaluate(phys_dir: Path, proc_dir: Path, img_dir: Path, every: int) -> dict:
                 labels.append(f"{label} f{f} {view.name}")
     save_png(img_dir / f"physics_sheet_{name}.png",
              contact_sheet(images, 4, labels, title=f"{name}: simulated vs procedural ({proc.root.name})"))
-    del torch
     return {"subject": name, "outfit": phys.info["settings"]["outfit"], "frames": int(len(frames)),
             "motion_stats": stats.get("motion"), "canonical_stats": stats.get("canonical"),
             "nan": int((~np.isfinite(sd)).sum()),

@@ -163,3 +163,26 @@ def test_a_missing_config_file_is_one_line(tmp_path):
     code, err = _main(["train", str(tmp_path / "r"), "--subjects", str(tmp_path), "--config",
                        str(tmp_path / "missing.yaml")])
     assert code == 2 and err.count("\n") == 1 and "missing.yaml: file not found" in err
+
+
+def test_demo_record_from_before_a_new_setting_still_resumes(tmp_path):
+    import dataclasses
+
+    import yaml
+
+    from fite.config import preset, to_dict
+    from fite.demo.pipeline import _check_settings
+    from fite.errors import ConfigError
+
+    cfg = preset("tiny")
+    old = to_dict(cfg)
+    del old["synth"]["physics"], old["synth"]["fabric"]  # a record written before these settings existed
+    (tmp_path / "demo.yaml").write_text(yaml.safe_dump(old))
+    _check_settings(cfg, tmp_path, False)  # absent and at their defaults: the same run
+    on = dataclasses.replace(cfg, synth=dataclasses.replace(cfg.synth, physics=True))
+    with pytest.raises(ConfigError, match="synth.physics"):
+        _check_settings(on, tmp_path, False)
+    old["synth"]["frames"] += 1
+    (tmp_path / "demo.yaml").write_text(yaml.safe_dump(old))
+    with pytest.raises(ConfigError, match="synth.frames"):
+        _check_settings(cfg, tmp_path, False)

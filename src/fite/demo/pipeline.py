@@ -27,7 +27,7 @@ from pathlib import Path
 
 from fite._util.io import atomic_write
 from fite._util.owned import check_writable, inherit_env, owned_folder
-from fite.config import STAGES, FiteConfig, is_motion_file, to_dict
+from fite.config import STAGES, FiteConfig, is_motion_file, preset, to_dict
 from fite.errors import ConfigError, FiteError
 
 log = logging.getLogger(__name__)
@@ -161,6 +161,18 @@ def _differences(old, new, prefix: str = "") -> list[str]:
     return [] if old == new else [prefix.rstrip(".")]
 
 
+_MISSING = object()
+
+
+def _lookup(record: dict, dotted: str):
+    """The value at a dotted key of a plain config, or ``_MISSING``."""
+    for part in dotted.split("."):
+        if not isinstance(record, dict) or part not in record:
+            return _MISSING
+        record = record[part]
+    return record
+
+
 def _check_settings(cfg: FiteConfig, root: Path, fresh: bool) -> None:
     """Continuing a run needs the settings it was started with; ``fresh`` starts over instead."""
     import yaml
@@ -177,7 +189,9 @@ def _check_settings(cfg: FiteConfig, root: Path, fresh: bool) -> None:
     if old.get("preset") != cfg.preset:
         raise ConfigError(f"{record}: made with preset {old.get('preset')!r}, not {cfg.preset!r}; "
                           "use --fresh to start over")
-    changed = _differences(old, to_dict(cfg))
+    new, defaults = to_dict(cfg), to_dict(preset(cfg.preset))
+    changed = [k for k in _differences(old, new)  # a setting added since the record, at its default, is no change
+               if not (_lookup(old, k) is _MISSING and _lookup(new, k) == _lookup(defaults, k))]
     if changed:
         shown = ", ".join(changed[:4]) + (f" and {len(changed) - 4} more" if len(changed) > 4 else "")
         raise ConfigError(f"{record}: made with other settings ({shown}); use --fresh to start over "

@@ -56,7 +56,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     ph = p.add_argument_group("physics", "simulate the loose garments with newton's VBD cloth solver "
                                           "(pip install fite[physics])")
     ph.add_argument("--physics", action="store_true",
-                    help="simulate the garments through the motion instead of deforming them procedurally")
+                    help="simulate the garments through the motion instead of deforming them procedurally "
+                         "(experimental: fast knee raises still pass through the cloth; docs/physics.md)")
     ph.add_argument("--substeps", type=int, default=10, help="solver steps per frame (default 10)")
     ph.add_argument("--iterations", type=int, default=10, help="VBD iterations per substep (default 10)")
     ph.add_argument("--fabric", default="cotton", help="cloth material: cotton (default), silk, denim, jersey")
