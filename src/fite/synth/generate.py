@@ -317,8 +317,9 @@ def _simulate(out: Path, todo: list[dict], sources: dict, build, outfit_spec: st
     from fite.synth.garments import make_outfit
     from fite.synth.physics import free_vertices
 
-    num_garments = len(make_outfit(outfit_spec, build).garments)
-    if not any(m.any() for m in free_vertices(make_outfit(outfit_spec, build), physics)):
+    outfit = make_outfit(outfit_spec, build)
+    num_garments = len(outfit.garments)
+    if not any(m.any() for m in free_vertices(outfit, physics)):
         log.info("physics: %s has no free vertices (tight garments follow the procedural deformation)", outfit_spec)
         return
     by_source: dict[str, list[dict]] = {}

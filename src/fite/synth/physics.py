@@ -230,6 +230,9 @@ class _Scene:
     """First particle of each simulated garment."""
     collider: np.ndarray
     """Body vertex ids of the collider, in model order after the garments."""
+    collider_rest: np.ndarray
+    """(C, 3) rest vertices and (C, J) weights of the collider, float64, for its per-frame LBS."""
+    collider_weights: np.ndarray
     collider_offset: int
     kinematic: np.ndarray
     """Particle ids driven by LBS: pinned garment vertices and the collider."""
@@ -272,7 +275,9 @@ def _build_scene(newton, wp, outfit: Outfit, body, settings: PhysicsSettings) ->
     flags[kin] |= int(newton.ParticleFlags.KINEMATIC)
     builder.particle_flags = flags.tolist()
     builder.color(include_bending=False)
-    return _Scene(builder.finalize(device="cpu"), free, sim_ids, offsets, coll_v, collider_offset, kin)
+    weights = body.weights.detach().cpu().numpy().astype(np.float64)[coll_v]
+    return _Scene(builder.finalize(device="cpu"), free, sim_ids, offsets, coll_v, body_rest[coll_v], weights,
+                  collider_offset, kin)
 
 
 def _lbs_targets(scene: _Scene, outfit: Outfit, body, pose, transl, deform: DeformOptions) -> np.ndarray:
@@ -287,9 +292,7 @@ def _lbs_targets(scene: _Scene, outfit: Outfit, body, pose, transl, deform: Defo
         x[pinned] = push_outside(x[pinned], ctx.body_v, ctx.body_f, deform.clearance_m)
         out[scene.offsets[k]: scene.offsets[k] + g.num_vertices] = x
     if len(scene.collider):
-        rest = body.vertices.detach().cpu().numpy().astype(np.float64)[scene.collider]
-        w = body.weights.detach().cpu().numpy().astype(np.float64)[scene.collider]
-        out[scene.collider_offset:] = skin_points(rest, w, ctx.A)
+        out[scene.collider_offset:] = skin_points(scene.collider_rest, scene.collider_weights, ctx.A)
     return out
 
 
