@@ -17,7 +17,9 @@ from fite.synth.physics import (
     PhysicsSettings,
     _schedule,
     collider_vertices,
+    decimate_collider,
     edge_stretch,
+    project_outside,
     push_outside,
     require_engine,
 )
@@ -38,6 +40,53 @@ def test_push_outside_sphere():
     assert np.all(np.abs(ry[moved] - 0.104) < 1e-3)  # on the polyhedron + 4 mm, along the radius
     assert np.allclose(y[moved] / ry[moved, None], d[moved], atol=2e-2)
     assert np.array_equal(y[r > 0.106], x[r > 0.106])  # far enough: untouched
+
+
+def test_project_outside_sphere_and_velocity():
+    s = trimesh.creation.icosphere(subdivisions=5, radius=0.1)
+    v, f = np.asarray(s.vertices), np.asarray(s.faces, np.int64)
+    rng = np.random.default_rng(3)
+    d = rng.normal(size=(300, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    r = rng.uniform(0.07, 0.13, 300)
+    x = d * r[:, None]
+    vel = rng.normal(size=(300, 3))
+    body_vel = np.tile([0.0, 0.5, 0.0], (len(v), 1))  # the sphere moves up at 0.5 m/s
+    y, w, moved, sd = project_outside(x, vel, v, body_vel, f, np.zeros(len(f), bool), 0.002)
+    assert np.array_equal(moved, sd < 0.002) and moved.any() and (~moved).any()
+    assert np.all(np.abs(sd - (r - 0.1)) < 3e-4)  # the polyhedron is within 0.2 mm of the sphere
+    ry = np.linalg.norm(y, axis=1)
+    assert np.all(np.abs(ry[moved] - 0.102) < 3e-4) and np.allclose(y[moved] / ry[moved, None], d[moved], atol=1e-2)
+    assert np.array_equal(y[~moved], x[~moved]) and np.array_equal(w[~moved], vel[~moved])
+    n = y[moved] / ry[moved, None]
+    rel_n = ((w[moved] - [0.0, 0.5, 0.0]) * n).sum(1)
+    before = ((vel[moved] - [0.0, 0.5, 0.0]) * n).sum(1)
+    assert np.all(rel_n > -5e-2)  # no velocity into the body relative to it (facet vs radial normal: ~1°)
+    assert np.allclose(rel_n[before > 0.05], before[before > 0.05], atol=5e-2)  # separating: untouched
+    tangential = w[moved] - (w[moved] * n).sum(1, keepdims=True) * n
+    assert np.allclose(tangential, vel[moved] - (vel[moved] * n).sum(1, keepdims=True) * n, atol=5e-2)
+
+
+def test_project_outside_skips_rim_faces():
+    s = trimesh.creation.icosphere(subdivisions=4, radius=0.1)
+    v, f = np.asarray(s.vertices), np.asarray(s.faces, np.int64)
+    x = np.array([[0.0, 0.0, -0.095], [0.0, 0.0, 0.095]])  # inside, near the bottom and near the top
+    rim = v[f].mean(1)[:, 2] < 0  # the lower half counts as the open rim of a body part
+    y, _, moved, _ = project_outside(x, np.zeros_like(x), v, np.zeros_like(v), f, rim, 0.002)
+    assert moved.tolist() == [False, True] and np.array_equal(y[0], x[0]) and y[1, 2] > 0.1
+
+
+def test_decimate_collider_keeps_surface_and_weights():
+    s = trimesh.creation.icosphere(subdivisions=4, radius=0.1)
+    v, f = np.asarray(s.vertices), np.asarray(s.faces, np.int64)
+    w = np.stack([1.0 + v[:, 0], 1.0 - v[:, 0], 0.5 + v[:, 2]], 1)  # linear in position
+    u, g, wu = decimate_collider(v, f, w, 0.25)
+    assert abs(len(g) - 0.25 * len(f)) <= 2 and g.max() == len(u) - 1 and len(np.unique(g)) == len(u)
+    r = np.linalg.norm(u, axis=1)
+    assert np.all(np.abs(r - 0.1) < 4e-3)  # on the sphere, within the coarse mesh's chord error
+    expect = np.stack([1.0 + u[:, 0], 1.0 - u[:, 0], 0.5 + u[:, 2]], 1)
+    assert np.allclose(wu, expect, atol=5e-4)  # interpolated at the closest surface point
+    assert decimate_collider(v, f, w, 1.0)[1] is f
 
 
 def test_collider_vertices_brute_force():

@@ -34,7 +34,7 @@ from fite.synth.deform import DeformOptions, frame_context, skin_points
 from fite.synth.garments import Outfit
 
 __all__ = ["Fabric", "FABRICS", "PhysicsSettings", "SimulatedSequence", "simulate_sequence", "engine_versions",
-           "free_vertices", "collider_vertices", "edge_stretch", "push_outside", "require_engine"]
+           "free_vertices", "collider_vertices", "edge_stretch", "push_outside", "project_outside", "require_engine"]
 
 
 @dataclass(frozen=True)
@@ -87,19 +87,33 @@ class PhysicsSettings:
     settle_s: float = 0.5
     reach_m: float = 0.15
     """Body vertices farther than this from every free garment vertex at rest are left out of the collider."""
+    collider_keep: float = 0.3
+    """Fraction of the collider's faces kept for VBD's contact (quadric decimation; 1: all). The body
+    projection always uses the full-resolution part, so a coarser contact mesh costs no penetration."""
     pin_hang: float = 0.0
     """Garment vertices whose ``hang`` is at most this follow LBS (0: everything above the hip joints)."""
     gravity: float = 9.81
+    body_projection: bool = True
+    """After every substep, free particles inside the body or within ``projection_m`` of it move to the
+    closest body point plus ``projection_m`` outwards and lose their velocity into the body (relative to
+    the body's): VBD's contact is one-sided by proximity and bounds each substep's displacement, so a
+    fast raised knee otherwise passes through a skirt and the cloth stays on the wrong side."""
+    projection_m: float = 0.002
+    projection_reach_m: float = 0.4
+    """The projection uses the body within this distance of a free vertex at rest: far enough that no
+    cloth reaches the part's open rim (a raised shin comes from 20-30 cm below a skirt's hem)."""
 
     def validate(self) -> PhysicsSettings:
         if self.substeps < 1 or self.iterations < 1:
             raise ConfigError(f"physics: substeps {self.substeps} and iterations {self.iterations}: expected ≥ 1")
         if self.fabric not in FABRICS:
             raise ConfigError(f"physics: fabric {self.fabric!r}: expected one of {', '.join(FABRICS)}")
-        for name in ("margin_m", "reach_m"):
+        if not 0.0 < self.collider_keep <= 1.0:
+            raise ConfigError(f"physics: collider_keep {self.collider_keep}: expected in (0, 1]")
+        for name in ("margin_m", "reach_m", "projection_reach_m"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"physics: {name} {getattr(self, name)}: expected > 0")
-        for name in ("gap_m", "preroll_s", "settle_s", "gravity"):
+        for name in ("gap_m", "preroll_s", "settle_s", "gravity", "projection_m"):
             if not getattr(self, name) >= 0:
                 raise ConfigError(f"physics: {name} {getattr(self, name)}: expected ≥ 0")
         return self
@@ -115,8 +129,10 @@ class SimulatedSequence:
             garment without free vertices (posed procedurally by the caller, :func:`pose_outfit`).
         stats: ``seconds``, ``simulated_frames`` (pre-roll included), ``seconds_per_frame`` (wall) and
             ``cpu_seconds_per_frame`` (this process's CPU time: seconds per frame per core),
-            ``nan_frames``, ``free_vertices``, ``collider_vertices``, ``edge_stretch_p99``/``_max`` (free
-            edges, length over rest length − 1, over the returned frames).
+            ``nan_frames``, ``free_vertices``, ``collider_vertices`` (VBD's contact mesh),
+            ``projection_vertices`` (the projection's body part), ``projected_particle_substeps`` and
+            ``deepest_projected_mm`` (how often and how deep cloth was found inside the body),
+            ``edge_stretch_p99``/``_max`` (free edges, length over rest length − 1, over the returned frames).
     """
 
     frames: np.ndarray
@@ -229,11 +245,19 @@ class _Scene:
     offsets: list[int]
     """First particle of each simulated garment."""
     collider: np.ndarray
-    """Body vertex ids of the collider, in model order after the garments."""
+    """Body vertex ids of the projection's part of the body (full resolution, ``projection_reach_m``)."""
     collider_rest: np.ndarray
-    """(C, 3) rest vertices and (C, J) weights of the collider, float64, for its per-frame LBS."""
+    """(C, 3) rest vertices and (C, J) weights of the collider part, float64, for its per-frame LBS."""
     collider_weights: np.ndarray
-    collider_offset: int
+    collider_faces: np.ndarray
+    """(Fc, 3) faces of the collider part, indices into its vertices."""
+    collider_rim: np.ndarray
+    """(Fc,) bool: faces touching the part's boundary, where the sign of a distance is unreliable."""
+    contact_rest: np.ndarray
+    """(K, 3) rest vertices and (K, J) weights of the contact mesh in the model (the body within
+    ``reach_m``, decimated to ``collider_keep``), after the garments from ``contact_offset`` on."""
+    contact_weights: np.ndarray
+    contact_offset: int
     kinematic: np.ndarray
     """Particle ids driven by LBS: pinned garment vertices and the collider."""
 
@@ -264,25 +288,89 @@ def _build_scene(newton, wp, outfit: Outfit, body, settings: PhysicsSettings) ->
         kinematic.append(offsets[-1] + np.flatnonzero(~free[i]))
     free_points = (np.concatenate([outfit.garments[i].vertices[free[i]] for i in sim_ids]) if sim_ids
                    else np.zeros((0, 3)))
-    coll_f, coll_v = _submesh(body_faces, collider_vertices(body_rest, free_points, settings.reach_m),
+    body_weights = body.weights.detach().cpu().numpy().astype(np.float64)
+    near_f, near_v = _submesh(body_faces, collider_vertices(body_rest, free_points, settings.reach_m),
                               len(body_rest))
-    collider_offset = builder.particle_count
-    if len(coll_f):
-        _add_mesh(builder, wp, body_rest[coll_v], coll_f, settings.margin_m, None)
-        kinematic.append(collider_offset + np.arange(len(coll_v)))
+    contact_v, contact_f, contact_w = decimate_collider(body_rest[near_v], near_f, body_weights[near_v],
+                                                        settings.collider_keep)
+    coll_f, coll_v = _submesh(body_faces, collider_vertices(body_rest, free_points, settings.projection_reach_m),
+                              len(body_rest))
+    weights = body_weights[coll_v]
+    contact_offset = builder.particle_count
+    if len(contact_f):
+        _add_mesh(builder, wp, contact_v, contact_f, settings.margin_m, None)
+        kinematic.append(contact_offset + np.arange(len(contact_v)))
     kin = np.concatenate(kinematic) if kinematic else np.zeros(0, np.int64)
     flags = np.asarray(builder.particle_flags, np.int64)
     flags[kin] |= int(newton.ParticleFlags.KINEMATIC)
     builder.particle_flags = flags.tolist()
     builder.color(include_bending=False)
-    weights = body.weights.detach().cpu().numpy().astype(np.float64)[coll_v]
-    return _Scene(builder.finalize(device="cpu"), free, sim_ids, offsets, coll_v, body_rest[coll_v], weights,
-                  collider_offset, kin)
+    return _Scene(builder.finalize(device="cpu"), free, sim_ids, offsets, coll_v, body_rest[coll_v], weights, coll_f,
+                  _rim_faces(coll_f, len(coll_v)), contact_v, contact_w, contact_offset, kin)
 
 
-def _lbs_targets(scene: _Scene, outfit: Outfit, body, pose, transl, deform: DeformOptions) -> np.ndarray:
-    """(particles, 3) LBS positions at one simulated frame: pinned vertices pushed outside the posed
-    body, the collider skinned with the body's weights (free vertices: LBS too, not read)."""
+def _rim_faces(faces: np.ndarray, n: int) -> np.ndarray:
+    """(F,) bool: faces with a vertex on the mesh's boundary (an edge used by one face)."""
+    if len(faces) == 0:
+        return np.zeros(0, bool)
+    edges = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
+    uniq, count = np.unique(edges, axis=0, return_counts=True)
+    on_rim = np.zeros(n, bool)
+    on_rim[uniq[count == 1].ravel()] = True
+    return on_rim[faces].any(1)
+
+
+def decimate_collider(v: np.ndarray, f: np.ndarray, w: np.ndarray, keep: float) -> tuple[np.ndarray, ...]:
+    """The collider part (rest vertices ``v``, faces ``f``, skinning weights ``w``) reduced to ``keep`` of
+    its faces by quadric edge collapse; each new vertex's weights are those of the closest point of the
+    full mesh (barycentric), so its LBS follows the surface it stands for. ``keep`` 1: unchanged."""
+    import igl
+
+    if keep >= 1.0 or len(f) < 8:
+        return v, f, w
+    u, g, _, _ = igl.qslim(v, f.astype(np.int32), max(int(round(keep * len(f))), 4))
+    used = np.unique(g)
+    remap = np.full(len(u), -1, np.int64)
+    remap[used] = np.arange(len(used))
+    u, g = np.ascontiguousarray(u[used]), remap[g]
+    _, face, c = igl.point_mesh_squared_distance(u, v, f)
+    tri = f[face]
+    bary = igl.barycentric_coordinates(c, v[tri[:, 0]], v[tri[:, 1]], v[tri[:, 2]])
+    return u, g.astype(np.int64), np.einsum("kt,ktj->kj", bary, w[tri])
+
+
+def project_outside(x: np.ndarray, v: np.ndarray, body_v: np.ndarray, body_vel: np.ndarray, body_f: np.ndarray,
+                    rim: np.ndarray, clearance: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Particles ``x`` (N, 3) with velocities ``v`` inside the body part (``body_v``, ``body_f``; its
+    vertices move at ``body_vel``) or within ``clearance`` of it, moved to the closest point plus
+    ``clearance`` along the outward direction, their velocity into the body relative to the closest
+    face's removed (an inelastic contact). Closest points on ``rim`` faces are skipped: the part is open
+    there and the sign of the distance means nothing. Returns the new positions and velocities, the mask
+    of the moved particles and the signed distances before the move."""
+    import igl
+
+    if len(x) == 0 or len(body_f) == 0:
+        return x, v, np.zeros(len(x), bool), np.full(len(x), np.inf)
+    sd, face, c, n = igl.signed_distance(x, body_v, body_f, igl.SignedDistanceType.SIGNED_DISTANCE_TYPE_PSEUDONORMAL)
+    hit = (sd < clearance) & ~rim[face]
+    if not hit.any():
+        return x, v, hit, sd
+    d = (x[hit] - c[hit]) * np.where(sd[hit] < 0, -1.0, 1.0)[:, None]  # outwards, from the surface
+    length = np.linalg.norm(d, axis=1, keepdims=True)
+    d = np.where(length > 1e-9, d / np.maximum(length, 1e-12), n[hit])  # on the surface: its pseudonormal
+    x, v = x.copy(), v.copy()
+    x[hit] = c[hit] + clearance * d
+    rel = v[hit] - body_vel[body_f[face[hit]]].mean(1)
+    into = np.minimum((rel * d).sum(1), 0.0)
+    v[hit] -= into[:, None] * d
+    return x, v, hit, sd
+
+
+def _lbs_targets(scene: _Scene, outfit: Outfit, body, pose, transl,
+                 deform: DeformOptions) -> tuple[np.ndarray, np.ndarray]:
+    """(particles, 3) LBS positions at one simulated frame (pinned vertices pushed outside the posed
+    body, the contact mesh skinned; free vertices: LBS too, not read) and the (C, 3) posed collider
+    part at full resolution."""
     ctx = frame_context(body, pose, transl, deform)
     out = np.zeros((scene.model.particle_count, 3))
     for k, i in enumerate(scene.sim_ids):
@@ -291,9 +379,26 @@ def _lbs_targets(scene: _Scene, outfit: Outfit, body, pose, transl, deform: Defo
         pinned = ~scene.free[i]
         x[pinned] = push_outside(x[pinned], ctx.body_v, ctx.body_f, deform.clearance_m)
         out[scene.offsets[k]: scene.offsets[k] + g.num_vertices] = x
-    if len(scene.collider):
-        out[scene.collider_offset:] = skin_points(scene.collider_rest, scene.collider_weights, ctx.A)
-    return out
+    if len(scene.contact_rest):
+        out[scene.contact_offset:] = skin_points(scene.contact_rest, scene.contact_weights, ctx.A)
+    return out, ctx.body_v[scene.collider]
+
+
+def _project_state(state, dynamic: np.ndarray, collider_v: np.ndarray, collider_vel: np.ndarray, scene: _Scene,
+                   clearance: float) -> tuple[int, float]:
+    """:func:`project_outside` applied to the free particles of a newton state in place; returns how
+    many moved and the deepest signed distance among them (inf: none)."""
+    q_all, qd_all = state.particle_q.numpy(), state.particle_qd.numpy()
+    q, qd, moved, sd = project_outside(q_all[dynamic].astype(np.float64), qd_all[dynamic].astype(np.float64),
+                                       collider_v, collider_vel, scene.collider_faces, scene.collider_rim, clearance)
+    if not moved.any():
+        return 0, np.inf
+    ids = dynamic[moved]
+    q_all[ids] = q[moved].astype(np.float32)
+    qd_all[ids] = qd[moved].astype(np.float32)
+    state.particle_q.assign(q_all)
+    state.particle_qd.assign(qd_all)
+    return int(moved.sum()), float(sd[moved].min())
 
 
 def simulate_sequence(outfit: Outfit, body, poses, transl, frames, settings: PhysicsSettings = PhysicsSettings(),
@@ -338,10 +443,12 @@ def simulate_sequence(outfit: Outfit, body, poses, transl, frames, settings: Phy
     control.particle_target_q = target
     zero = np.zeros(3)
     dynamic = np.setdiff1d(np.arange(n_particles), scene.kinematic)
-    prev = _lbs_targets(scene, outfit, body, P[0], zero, deform)
+    prev, prev_part = _lbs_targets(scene, outfit, body, P[0], zero, deform)
     q = prev.astype(np.float32)  # the rest garment, rigidly placed on the first frame's root
     s0.particle_q.assign(q)
     s1.particle_q.assign(q)
+    project = settings.body_projection and len(scene.collider) > 0 and len(dynamic) > 0
+    projections, deepest = 0, np.inf
     velocity = np.zeros(3)  # of the simulation frame, which translates with the root (Galilean)
     for k in range(len(P)):
         if k > 0:
@@ -351,14 +458,21 @@ def simulate_sequence(outfit: Outfit, body, poses, transl, frames, settings: Phy
                 qd[dynamic] -= (frame_velocity - velocity).astype(np.float32)
                 s0.particle_qd.assign(qd)
                 velocity = frame_velocity
-            nxt = _lbs_targets(scene, outfit, body, P[k], zero, deform)
+            nxt, nxt_part = _lbs_targets(scene, outfit, body, P[k], zero, deform)
             solver.rebuild_bvh(s0)
+            part_vel = (nxt_part - prev_part) * fps
             for s in range(settings.substeps):
                 a = (s + 1) / settings.substeps
-                target.assign(((1.0 - a) * prev + a * nxt).astype(np.float32))
+                now = (1.0 - a) * prev + a * nxt
+                target.assign(now.astype(np.float32))
                 solver.step(s0, s1, control, None, dt)
                 s0, s1 = s1, s0
-            prev = nxt
+                if project:
+                    moved, depth = _project_state(s0, dynamic, (1.0 - a) * prev_part + a * nxt_part, part_vel,
+                                                  scene, settings.projection_m)
+                    projections += moved
+                    deepest = min(deepest, depth)
+            prev, prev_part = nxt, nxt_part
         if k in wanted:
             q = s0.particle_q.numpy().astype(np.float64) + T[k]
             if not np.isfinite(q).all():
@@ -375,7 +489,9 @@ def simulate_sequence(outfit: Outfit, body, poses, transl, frames, settings: Phy
     stats = {"seconds": seconds, "simulated_frames": len(P), "seconds_per_frame": seconds / max(len(P), 1),
              "cpu_seconds_per_frame": cpu / max(len(P), 1),
              "nan_frames": nan_frames, "free_vertices": int(sum(int(m.sum()) for m in free)),
-             "collider_vertices": len(scene.collider),
+             "collider_vertices": len(scene.contact_rest), "projection_vertices": len(scene.collider),
+             "projected_particle_substeps": projections,
+             "deepest_projected_mm": float(1e3 * deepest) if np.isfinite(deepest) else None,
              "edge_stretch_p99": float(np.nanpercentile(stretch, 99)), "edge_stretch_max": float(np.nanmax(stretch))}
     return SimulatedSequence(frames, [results.get(i) for i in range(len(outfit.garments))], stats)
 
