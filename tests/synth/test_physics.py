@@ -52,7 +52,7 @@ def test_project_outside_sphere_and_velocity():
     x = d * r[:, None]
     vel = rng.normal(size=(300, 3))
     body_vel = np.tile([0.0, 0.5, 0.0], (len(v), 1))  # the sphere moves up at 0.5 m/s
-    y, w, moved, sd = project_outside(x, vel, v, body_vel, f, np.zeros(len(f), bool), 0.002)
+    y, w, moved, sd, _ = project_outside(x, vel, v, body_vel, f, np.zeros(len(f), bool), 0.002)
     assert np.array_equal(moved, sd < 0.002) and moved.any() and (~moved).any()
     assert np.all(np.abs(sd - (r - 0.1)) < 3e-4)  # the polyhedron is within 0.2 mm of the sphere
     ry = np.linalg.norm(y, axis=1)
@@ -67,12 +67,29 @@ def test_project_outside_sphere_and_velocity():
     assert np.allclose(tangential, vel[moved] - (vel[moved] * n).sum(1, keepdims=True) * n, atol=5e-2)
 
 
+def test_project_outside_sticky_goes_back_with_the_surface():
+    s = trimesh.creation.icosphere(subdivisions=4, radius=0.1)
+    v, f = np.asarray(s.vertices), np.asarray(s.faces, np.int64)
+    body_vel = np.tile([0.0, 0.5, 0.0], (len(v), 1))
+    rim = np.zeros(len(f), bool)
+    before = np.array([[0.0, 0.105, 0.0], [0.105, 0.0, 0.0], [0.0, 0.0, 0.2]])
+    _, _, _, _, face = project_outside(before, np.zeros_like(before), v, body_vel, f, rim, 0.002)
+    now = np.array([[0.0, 0.095, 0.0], [0.1005, 0.0, 0.0], [0.0, 0.0, 0.19]])  # inside, 0.5 mm out, far
+    vel = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
+    y, w, moved, sd, _ = project_outside(now, vel, v, body_vel, f, rim, 0.002, previous=before,
+                                         previous_face=face, dt=0.01)
+    assert moved.tolist() == [True, True, False]
+    assert np.allclose(y[0], before[0] + [0.0, 0.005, 0.0]) and np.allclose(w[0], [0.0, 0.5, 0.0])  # carried back
+    assert abs(np.linalg.norm(y[1]) - 0.102) < 3e-4  # outside but too close: pushed out as before
+    assert np.array_equal(y[2], now[2]) and np.array_equal(w[2], vel[2])
+
+
 def test_project_outside_skips_rim_faces():
     s = trimesh.creation.icosphere(subdivisions=4, radius=0.1)
     v, f = np.asarray(s.vertices), np.asarray(s.faces, np.int64)
     x = np.array([[0.0, 0.0, -0.095], [0.0, 0.0, 0.095]])  # inside, near the bottom and near the top
     rim = v[f].mean(1)[:, 2] < 0  # the lower half counts as the open rim of a body part
-    y, _, moved, _ = project_outside(x, np.zeros_like(x), v, np.zeros_like(v), f, rim, 0.002)
+    y, _, moved, _, _ = project_outside(x, np.zeros_like(x), v, np.zeros_like(v), f, rim, 0.002)
     assert moved.tolist() == [False, True] and np.array_equal(y[0], x[0]) and y[1, 2] > 0.1
 
 
@@ -119,7 +136,7 @@ def test_schedule_blends_from_rest():
     assert np.allclose(P[6:start], poses[0]) and np.allclose(P[start:], poses[:4])
 
 
-@pytest.mark.parametrize("field,value", [("substeps", 0), ("fabric", "wool"), ("margin_m", 0.0),
+@pytest.mark.parametrize("field,value", [("substeps", 0), ("fabric", "wool"), ("margin_m", 0.0), ("body_projection", "on"),
                                          ("settle_s", -1.0)])
 def test_settings_validate(field, value):
     with pytest.raises(ConfigError, match=field.split("_")[0]):

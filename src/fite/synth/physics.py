@@ -4,8 +4,10 @@ A garment's vertices split in two: **pinned** ones (``hang`` ≤ ``pin_hang``: w
 tights; they follow LBS of the garment's binding, as a tight garment does) and **free** ones, which
 newton's VBD solver (NVIDIA Warp) simulates with gravity, stretch/shear/bending stiffness of a named
 fabric and self-contact. The body is a kinematic cloth mesh in the same model: the part of it within
-``reach_m`` of a free vertex at rest, LBS-posed per frame and linearly interpolated per substep, so
-cloth-body contact is VBD's vertex-triangle / edge-edge self-contact (``../shared/docs/cloth-sim.md``).
+``reach_m`` of a free vertex at rest, decimated, LBS-posed per frame and linearly interpolated per
+substep, so cloth-body contact is VBD's vertex-triangle / edge-edge self-contact
+(``../shared/docs/cloth-sim.md``). That contact is one-sided by proximity, so after every substep free
+particles found inside the full-resolution body are projected out of it (:func:`project_outside`).
 
 A sequence starts from the rest pose, in which every garment is fitted outside the body, blends to
 the first frame over ``preroll_s`` (rotations scaled along their axis: the exact slerp from the rest
@@ -87,17 +89,23 @@ class PhysicsSettings:
     settle_s: float = 0.5
     reach_m: float = 0.15
     """Body vertices farther than this from every free garment vertex at rest are left out of the collider."""
-    collider_keep: float = 0.3
-    """Fraction of the collider's faces kept for VBD's contact (quadric decimation; 1: all). The body
-    projection always uses the full-resolution part, so a coarser contact mesh costs no penetration."""
+    collider_keep: float = 1.0
+    """Fraction of the collider's faces kept for VBD's contact (quadric decimation; 1: all). 0.3 makes
+    the long dress 2.4× cheaper, but the coarse mesh lies inside the body at convex parts, so without the
+    body projection more cloth ends up inside (docs/physics.md)."""
     pin_hang: float = 0.0
     """Garment vertices whose ``hang`` is at most this follow LBS (0: everything above the hip joints)."""
     gravity: float = 9.81
-    body_projection: bool = True
-    """After every substep, free particles inside the body or within ``projection_m`` of it move to the
-    closest body point plus ``projection_m`` outwards and lose their velocity into the body (relative to
-    the body's): VBD's contact is one-sided by proximity and bounds each substep's displacement, so a
-    fast raised knee otherwise passes through a skirt and the cloth stays on the wrong side."""
+    body_projection: str = "off"
+    """After every substep, correct free particles inside the full-resolution body: ``closest`` moves
+    them (and those within ``projection_m`` outside) to the closest body point plus ``projection_m`` and
+    removes their velocity into the body (relative to the body's); ``sticky`` moves a particle that got
+    inside back to where it was at the previous substep, carried along by the body surface it was
+    closest to, with that surface's velocity (the ones within ``projection_m`` outside as ``closest``);
+    ``off``: VBD's contact only. VBD's contact is one-sided by proximity and bounds each substep's
+    displacement, so a fast raised knee passes through a skirt; ``closest`` keeps the CMU walk's cloth
+    outside but tears it (cloth pinched between the thighs is pushed out on the far side;
+    docs/physics.md)."""
     projection_m: float = 0.002
     projection_reach_m: float = 0.4
     """The projection uses the body within this distance of a free vertex at rest: far enough that no
@@ -108,6 +116,8 @@ class PhysicsSettings:
             raise ConfigError(f"physics: substeps {self.substeps} and iterations {self.iterations}: expected ≥ 1")
         if self.fabric not in FABRICS:
             raise ConfigError(f"physics: fabric {self.fabric!r}: expected one of {', '.join(FABRICS)}")
+        if self.body_projection not in ("off", "closest", "sticky"):
+            raise ConfigError(f"physics: body_projection {self.body_projection!r}: expected off, closest or sticky")
         if not 0.0 < self.collider_keep <= 1.0:
             raise ConfigError(f"physics: collider_keep {self.collider_keep}: expected in (0, 1]")
         for name in ("margin_m", "reach_m", "projection_reach_m"):
@@ -340,30 +350,44 @@ def decimate_collider(v: np.ndarray, f: np.ndarray, w: np.ndarray, keep: float) 
 
 
 def project_outside(x: np.ndarray, v: np.ndarray, body_v: np.ndarray, body_vel: np.ndarray, body_f: np.ndarray,
-                    rim: np.ndarray, clearance: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+                    rim: np.ndarray, clearance: float, *, previous: np.ndarray | None = None,
+                    previous_face: np.ndarray | None = None, dt: float = 0.0
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Particles ``x`` (N, 3) with velocities ``v`` inside the body part (``body_v``, ``body_f``; its
     vertices move at ``body_vel``) or within ``clearance`` of it, moved to the closest point plus
     ``clearance`` along the outward direction, their velocity into the body relative to the closest
-    face's removed (an inelastic contact). Closest points on ``rim`` faces are skipped: the part is open
-    there and the sign of the distance means nothing. Returns the new positions and velocities, the mask
-    of the moved particles and the signed distances before the move."""
+    face's removed (an inelastic contact). With ``previous`` positions and closest faces (the last
+    call's), a particle found inside instead goes back to its previous position moved by ``dt`` times
+    its previous face's velocity, and takes that velocity (``sticky``). Closest points on ``rim`` faces
+    are skipped: the part is open there and the sign of the distance means nothing. Returns the new
+    positions and velocities, the mask of the moved particles, the signed distances before the move and
+    each particle's closest face."""
     import igl
 
     if len(x) == 0 or len(body_f) == 0:
-        return x, v, np.zeros(len(x), bool), np.full(len(x), np.inf)
+        return x, v, np.zeros(len(x), bool), np.full(len(x), np.inf), np.zeros(len(x), np.int64)
     sd, face, c, n = igl.signed_distance(x, body_v, body_f, igl.SignedDistanceType.SIGNED_DISTANCE_TYPE_PSEUDONORMAL)
+    face = np.asarray(face, np.int64)
     hit = (sd < clearance) & ~rim[face]
     if not hit.any():
-        return x, v, hit, sd
-    d = (x[hit] - c[hit]) * np.where(sd[hit] < 0, -1.0, 1.0)[:, None]  # outwards, from the surface
-    length = np.linalg.norm(d, axis=1, keepdims=True)
-    d = np.where(length > 1e-9, d / np.maximum(length, 1e-12), n[hit])  # on the surface: its pseudonormal
+        return x, v, hit, sd, face
     x, v = x.copy(), v.copy()
-    x[hit] = c[hit] + clearance * d
-    rel = v[hit] - body_vel[body_f[face[hit]]].mean(1)
+    face_vel = body_vel[body_f].mean(1)  # (F, 3)
+    push = hit
+    if previous is not None:
+        back = hit & (sd < 0)
+        x[back] = previous[back] + dt * face_vel[previous_face[back]]
+        v[back] = face_vel[previous_face[back]]
+        face[back] = previous_face[back]
+        push = hit & ~back
+    d = (x[push] - c[push]) * np.where(sd[push] < 0, -1.0, 1.0)[:, None]  # outwards, from the surface
+    length = np.linalg.norm(d, axis=1, keepdims=True)
+    d = np.where(length > 1e-9, d / np.maximum(length, 1e-12), n[push])  # on the surface: its pseudonormal
+    x[push] = c[push] + clearance * d
+    rel = v[push] - face_vel[face[push]]
     into = np.minimum((rel * d).sum(1), 0.0)
-    v[hit] -= into[:, None] * d
-    return x, v, hit, sd
+    v[push] -= into[:, None] * d
+    return x, v, hit, sd, face
 
 
 def _lbs_targets(scene: _Scene, outfit: Outfit, body, pose, transl,
@@ -385,12 +409,19 @@ def _lbs_targets(scene: _Scene, outfit: Outfit, body, pose, transl,
 
 
 def _project_state(state, dynamic: np.ndarray, collider_v: np.ndarray, collider_vel: np.ndarray, scene: _Scene,
-                   clearance: float) -> tuple[int, float]:
-    """:func:`project_outside` applied to the free particles of a newton state in place; returns how
-    many moved and the deepest signed distance among them (inf: none)."""
+                   clearance: float, memory: dict | None, dt: float) -> tuple[int, float]:
+    """:func:`project_outside` applied to the free particles of a newton state in place (``memory``: the
+    ``sticky`` mode's previous positions and faces, updated here; None: ``closest``); returns how many
+    moved and the deepest signed distance among them (inf: none)."""
     q_all, qd_all = state.particle_q.numpy(), state.particle_qd.numpy()
-    q, qd, moved, sd = project_outside(q_all[dynamic].astype(np.float64), qd_all[dynamic].astype(np.float64),
-                                       collider_v, collider_vel, scene.collider_faces, scene.collider_rim, clearance)
+    kw = {}
+    if memory is not None and "x" in memory:
+        kw = {"previous": memory["x"], "previous_face": memory["face"], "dt": dt}
+    q, qd, moved, sd, face = project_outside(q_all[dynamic].astype(np.float64), qd_all[dynamic].astype(np.float64),
+                                             collider_v, collider_vel, scene.collider_faces, scene.collider_rim,
+                                             clearance, **kw)
+    if memory is not None:
+        memory["x"], memory["face"] = q, face
     if not moved.any():
         return 0, np.inf
     ids = dynamic[moved]
@@ -447,7 +478,8 @@ def simulate_sequence(outfit: Outfit, body, poses, transl, frames, settings: Phy
     q = prev.astype(np.float32)  # the rest garment, rigidly placed on the first frame's root
     s0.particle_q.assign(q)
     s1.particle_q.assign(q)
-    project = settings.body_projection and len(scene.collider) > 0 and len(dynamic) > 0
+    project = settings.body_projection != "off" and len(scene.collider) > 0 and len(dynamic) > 0
+    memory = {} if settings.body_projection == "sticky" else None
     projections, deepest = 0, np.inf
     velocity = np.zeros(3)  # of the simulation frame, which translates with the root (Galilean)
     for k in range(len(P)):
@@ -469,7 +501,7 @@ def simulate_sequence(outfit: Outfit, body, poses, transl, frames, settings: Phy
                 s0, s1 = s1, s0
                 if project:
                     moved, depth = _project_state(s0, dynamic, (1.0 - a) * prev_part + a * nxt_part, part_vel,
-                                                  scene, settings.projection_m)
+                                                  scene, settings.projection_m, memory, dt)
                     projections += moved
                     deepest = min(deepest, depth)
             prev, prev_part = nxt, nxt_part
