@@ -26,14 +26,18 @@ from fite.synth.physics import (
 from fite.testing import tiny_body
 
 
-def test_push_outside_sphere():
+def _sphere_and_points(seed: int, n: int, r_min: float):
+    """A 10 cm icosphere (vertices, faces) and n points at random directions d and radii r in [r_min, 0.13)."""
     s = trimesh.creation.icosphere(subdivisions=5, radius=0.1)
-    v, f = np.asarray(s.vertices), np.asarray(s.faces, np.int64)
-    rng = np.random.default_rng(0)
-    d = rng.normal(size=(200, 3))
+    rng = np.random.default_rng(seed)
+    d = rng.normal(size=(n, 3))
     d /= np.linalg.norm(d, axis=1, keepdims=True)
-    r = rng.uniform(0.02, 0.13, 200)
-    x = d * r[:, None]
+    r = rng.uniform(r_min, 0.13, n)
+    return np.asarray(s.vertices), np.asarray(s.faces, np.int64), d, r, d * r[:, None], rng
+
+
+def test_push_outside_sphere():
+    v, f, d, r, x, _ = _sphere_and_points(0, 200, 0.02)
     y = push_outside(x, v, f, 0.004)
     moved = r < 0.1 + 0.004 - 1e-3  # inside, or outside but closer than the clearance (sphere ~exact)
     ry = np.linalg.norm(y, axis=1)
@@ -43,13 +47,7 @@ def test_push_outside_sphere():
 
 
 def test_project_outside_sphere_and_velocity():
-    s = trimesh.creation.icosphere(subdivisions=5, radius=0.1)
-    v, f = np.asarray(s.vertices), np.asarray(s.faces, np.int64)
-    rng = np.random.default_rng(3)
-    d = rng.normal(size=(300, 3))
-    d /= np.linalg.norm(d, axis=1, keepdims=True)
-    r = rng.uniform(0.07, 0.13, 300)
-    x = d * r[:, None]
+    v, f, d, r, x, rng = _sphere_and_points(3, 300, 0.07)
     vel = rng.normal(size=(300, 3))
     body_vel = np.tile([0.0, 0.5, 0.0], (len(v), 1))  # the sphere moves up at 0.5 m/s
     y, w, moved, sd, _ = project_outside(x, vel, v, body_vel, f, np.zeros(len(f), bool), 0.002)
