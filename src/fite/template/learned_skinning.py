@@ -94,6 +94,8 @@ def differentiable_correspondences(net: SkinningNetwork, x_d: Tensor, B: Tensor,
     frame = torch.zeros(len(x_d), dtype=torch.int64, device=x_d.device)
     x_hat, valid, _, _ = broyden(net, x_d.detach(), x0.detach(), Bf, frame, max_iterations=max_iterations,
                                  convergence=convergence, divergence=divergence)
+    if not torch.is_grad_enabled():  # evaluation: the root itself, no Jacobian needed
+        return x_hat, valid
     J = spatial_jacobian(net, x_hat, B.detach())
     Jinv = torch.linalg.inv(torch.where(valid[:, None, None], J, torch.eye(3, dtype=J.dtype, device=J.device)))
     f = skin_forward(net, x_hat, B.detach())
