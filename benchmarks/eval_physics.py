@@ -64,8 +64,9 @@ def _hem_track(v: np.ndarray, hem: np.ndarray, pelvis: np.ndarray, forward: np.n
 
 
 def evaluate(phys_dir: Path, proc_dir: Path, img_dir: Path, every: int) -> dict:
+    from fite.geometry.mesh import mesh_edges
     from fite.synth.deform import DeformOptions, frame_context, pose_outfit
-    from fite.synth.physics import PhysicsSettings, _unique_edges, edge_stretch, free_vertices
+    from fite.synth.physics import PhysicsSettings, edge_stretch, free_vertices
     from fite.viz import View, contact_sheet, render_mesh, save_png
     from fite.viz.camera import Framing
 
@@ -92,7 +93,7 @@ def evaluate(phys_dir: Path, proc_dir: Path, img_dir: Path, every: int) -> dict:
     sd = np.concatenate(sds)
     pelvis = np.asarray(pelvis)
     stretch = np.concatenate([edge_stretch(sim[i], outfit.garments[i].vertices,
-                                           (e := _unique_edges(outfit.garments[i].faces))[free[i][e].all(1)]).ravel()
+                                           (e := mesh_edges(outfit.garments[i].faces))[free[i][e].all(1)]).ravel()
                               for i in sim])
     travel = pelvis[-1, [0, 2]] - pelvis[0, [0, 2]]
     forward = travel / max(np.linalg.norm(travel), 1e-9)

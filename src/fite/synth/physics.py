@@ -32,6 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from fite.errors import ConfigError
+from fite.geometry.mesh import edge_counts, mesh_edges
 from fite.synth.deform import DeformOptions, frame_context, skin_points
 from fite.synth.garments import Outfit
 
@@ -222,11 +223,6 @@ def edge_stretch(v: np.ndarray, rest: np.ndarray, edges: np.ndarray) -> np.ndarr
     return cur / np.maximum(ref, 1e-12) - 1.0
 
 
-def _unique_edges(faces: np.ndarray) -> np.ndarray:
-    e = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
-    return np.unique(e, axis=0)
-
-
 def _schedule(poses: np.ndarray, transl: np.ndarray, last: int, fps: float, settings: PhysicsSettings):
     """Poses and translations of every simulated frame: pre-roll (the first frame's root placement, the
     other joints blended in from the rest pose), settle, then motion frames 0..last, and the index of
@@ -323,8 +319,7 @@ def _rim_faces(faces: np.ndarray, n: int) -> np.ndarray:
     """(F,) bool: faces with a vertex on the mesh's boundary (an edge used by one face)."""
     if len(faces) == 0:
         return np.zeros(0, bool)
-    edges = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
-    uniq, count = np.unique(edges, axis=0, return_counts=True)
+    uniq, count = edge_counts(faces)
     on_rim = np.zeros(n, bool)
     on_rim[uniq[count == 1].ravel()] = True
     return on_rim[faces].any(1)
@@ -514,7 +509,7 @@ def simulate_sequence(outfit: Outfit, body, poses, transl, frames, settings: Phy
         if progress is not None:
             progress(k + 1, len(P))
     stretch = [edge_stretch(results[i], outfit.garments[i].vertices,
-                            (e := _unique_edges(outfit.garments[i].faces))[free[i][e].all(1)]).ravel()
+                            (e := mesh_edges(outfit.garments[i].faces))[free[i][e].all(1)]).ravel()
                for i in sim_ids]
     stretch = np.concatenate(stretch) if stretch else np.zeros(1)
     seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
