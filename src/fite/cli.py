@@ -90,6 +90,8 @@ def main(argv: list[str] | None = None) -> int:
 
     runtime.setup()
     try:
+        if hasattr(args, "device"):  # one meaning everywhere: resolved (and refused when absent) up front
+            args.device = str(runtime.resolve_device(args.device))
         return int(importlib.import_module(args._module).run(args) or 0)
     except FiteError as e:
         print(f"fite: error: {_one_line(e)}", file=sys.stderr)

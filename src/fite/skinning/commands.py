@@ -31,7 +31,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from fite.data.subject import Subject
-    from fite.runtime import resolve_device
+    from fite.runtime import device_of
     from fite.skinning.build import run_skinning
     from fite.skinning.config import PRESETS
 
@@ -45,7 +45,7 @@ def run(args: argparse.Namespace) -> int:
     cfg = resolved.cfg
     subject = Subject(args.subject)
     print(f"fite skinning: settings {resolved.source}")
-    res = run_skinning(subject, cfg, device=resolve_device(args.device), seed=args.seed, fresh=args.fresh,
+    res = run_skinning(subject, cfg, device=device_of(args), seed=args.seed, fresh=args.fresh,
                        progress=not args.no_progress)
     if not res.solved:
         print(f"fite skinning: {res.path} is up to date for body {subject.body.hash}; skipped (--fresh redoes it)")

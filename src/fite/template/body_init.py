@@ -65,11 +65,13 @@ def fit_body(model: torch.nn.Module, samples: BodySamples, cond: Tensor, cfg: Te
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     loss = torch.zeros(())
     P = len(samples.x_c)
+    dev = cond.device  # the model's: the samples go there once, the draws stay on the CPU generator
+    x_c, label = samples.x_c.to(dev), samples.label.to(dev)
     for _ in range(cfg.init_steps):
-        pick = torch.randint(P, (cfg.init_points,), generator=generator)
-        frame = torch.randint(len(cond), (cfg.init_points,), generator=generator)
-        logit = model.flat(samples.x_c[pick], cond, frame)
-        loss = F.binary_cross_entropy_with_logits(logit, samples.label[pick])
+        pick = torch.randint(P, (cfg.init_points,), generator=generator).to(dev)
+        frame = torch.randint(len(cond), (cfg.init_points,), generator=generator).to(dev)
+        logit = model.flat(x_c[pick], cond, frame)
+        loss = F.binary_cross_entropy_with_logits(logit, label[pick])
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)

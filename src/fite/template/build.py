@@ -33,7 +33,7 @@ from fite.template.network import (
     pose_condition,
     resolve_precision,
 )
-from fite.template.pool import TrainFrame, build_pool, draw_batch, per_step_batch
+from fite.template.pool import TrainFrame, batch_to, build_pool, draw_batch, per_step_batch
 
 log = logging.getLogger(__name__)
 
@@ -95,6 +95,7 @@ def build_template(
     resume: bool = True,
     dist_ctx=None,
     tensorboard: str | Path | None = None,
+    device: torch.device | str = "cpu",
 ) -> TemplateResult | None:
     """Train the occupancy network through the fixed field and extract the template (method §3).
 
@@ -112,10 +113,13 @@ def build_template(
             return None).
         tensorboard: also write every ``log.jsonl`` line as TensorBoard scalars into this folder
             (needs the ``tensorboard`` package; :class:`fite._util.tensorboard.ScalarLog`).
+        device: where the network trains and the Broyden searches run (the winding-number labels,
+            the draws and the pools stay on the CPU; a step's batch is copied over from pinned memory).
     """
     from tqdm import tqdm
 
     cfg = cfg.validate()
+    dev = torch.device(device)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     stats: dict = {}
@@ -134,11 +138,13 @@ def build_template(
                                   field.centre.float(), field.side, scale=cfg.body_prior,
                                   band=cfg.body_prior_band, resolution=cfg.body_prior_resolution)
         stats["body_prior_s"] = tr.timer() - tp
-    model = OccupancyNetwork(body.num_joints, cfg, centre=field.centre.float(), side=field.side, prior=prior)
-    stats["train_precision"] = resolve_precision(cfg.train_precision)
+    model = OccupancyNetwork(body.num_joints, cfg, centre=field.centre.float(), side=field.side,
+                             prior=prior).to(dev)
+    stats["train_precision"] = resolve_precision(cfg.train_precision, dev)
+    stats["device"] = str(dev)
     optimiser = make_optimiser(model, cfg)
     main = dist_ctx is None or dist_ctx.is_main
-    cond_all = pose_condition(torch.stack([f.pose for f in tf])).float()  # (F, 3(J-1))
+    cond_all = pose_condition(torch.stack([f.pose for f in tf])).float().to(dev)  # (F, 3(J-1))
     state = tr.TrainState(model, optimiser, torch.Generator().manual_seed(base_seed + 1),
                           base_seed=base_seed, losses=[])
     ckpt = latest_checkpoint(out_dir) if resume else None
@@ -162,6 +168,7 @@ def build_template(
     if hands is not None:
         hs = hand_samples(body, cp, hands, cfg,
                           generator=torch.Generator().manual_seed(state.base_seed + 2))
+        hs_x, hs_label = hs.x_c.to(dev), hs.label.to(dev)
     stats["setup_s"] = tr.timer() - t0
     pools, pool_round = None, -1
     stats["pool_build_s"] = 0.0
@@ -176,7 +183,7 @@ def build_template(
             if rnd != pool_round:
                 tp = tr.timer()
                 pools = build_pool(tf, sampler, init_idx, hands, cfg,
-                                   seed=state.base_seed + 1000 * (rnd + 1))
+                                   seed=state.base_seed + 1000 * (rnd + 1), device=dev)
                 stats["pool_build_s"] += tr.timer() - tp
                 stats["pool_candidates_per_point"] = float(np.mean(
                     [float(p.valid.sum()) / len(p.label) for p in pools]))
@@ -189,16 +196,17 @@ def build_template(
             items = local_slice(items, dist_ctx)
             gen = torch.Generator().manual_seed((state.base_seed * 1_000_003 + step) * 1009 + dist_ctx.rank)
         if cfg.correspondences == "pool":
-            batch = draw_batch(pools, items, cfg, gen)
+            batch = batch_to(draw_batch(pools, items, cfg, gen), dev)
         else:
-            batch = per_step_batch(tf, items, sampler, init_idx, hands, cfg, gen)
+            batch = per_step_batch(tf, items, sampler, init_idx, hands, cfg, gen, device=dev)
         hx = hl = None
         if hs is not None and len(hs.x_c):
-            pick = torch.randint(len(hs.x_c), (len(items) * cfg.hand_points,), generator=gen)
-            hx, hl = hs.x_c[pick], hs.label[pick]
-        loss, parts = tr.step_loss(logits, batch, cond_all[items], hx, hl, cfg, one_forward=dist_ctx is not None)
+            pick = torch.randint(len(hs.x_c), (len(items) * cfg.hand_points,), generator=gen).to(dev)
+            hx, hl = hs_x[pick], hs_label[pick]
+        loss, parts = tr.step_loss(logits, batch, cond_all[torch.tensor(items, device=dev)], hx, hl, cfg,
+                                   one_forward=dist_ctx is not None)
         if dist_ctx is not None:
-            parts = dict(zip(parts, map(float, mean_across(torch.tensor(list(parts.values())), dist_ctx)),
+            parts = dict(zip(parts, map(float, mean_across(torch.tensor(list(parts.values()), device=dev), dist_ctx)),
                              strict=True))
         optimiser.zero_grad(set_to_none=True)
         loss.backward()
@@ -279,8 +287,8 @@ def extract_template_mesh(model: OccupancyNetwork, field: SkinningField, cond: T
         out = []
         with torch.no_grad():
             for s in range(0, len(p), cfg.eval_chunk):
-                x = torch.from_numpy(p[s : s + cfg.eval_chunk])[None]
-                out.append(model(x, cond)[0])
+                x = torch.from_numpy(p[s : s + cfg.eval_chunk])[None].to(cond.device)
+                out.append(model(x, cond)[0].float().cpu())
         return torch.cat(out).numpy()
 
     lower = (field.centre - field.side / 2).numpy()
@@ -295,11 +303,12 @@ RUN_KIND = "template run"
 
 def run_template(subject, cfg: TemplateConfig, *, preset: str = "", seed: int = 0, resume: bool = False,
                  fresh: bool = False, progress: bool = True, dist_ctx=None,
-                 tensorboard: bool = False) -> TemplateResult | None:
+                 tensorboard: bool = False, device: torch.device | str = "cpu") -> TemplateResult | None:
     """Stage 1 on a subject folder: train and extract its template from ``fite/skinning.npz`` and the
     training scans, then write ``fite/template.npz`` (published keys + provenance), ``template.ply`` and
     ``template.png``; checkpoints, the log and ``loss.png`` go to ``fite/template_run/`` (with
-    ``tensorboard``, the log's scalars also to ``fite/template_run/tensorboard/``)."""
+    ``tensorboard``, the log's scalars also to ``fite/template_run/tensorboard/``); ``device`` trains it
+    (:func:`build_template`)."""
     from fite._util.owned import owned_folder
     from fite.data import NEEDS
     from fite.errors import DataError
@@ -325,7 +334,8 @@ def run_template(subject, cfg: TemplateConfig, *, preset: str = "", seed: int = 
             dist.barrier()  # rank 0 has cleared (--fresh) and locked the folder
         res = build_template(body, field, frames, cfg, out_dir=run_dir,
                              generator=torch.Generator().manual_seed(seed), progress=progress, resume=resume,
-                             dist_ctx=dist_ctx, tensorboard=run_dir / "tensorboard" if tensorboard else None)
+                             dist_ctx=dist_ctx, tensorboard=run_dir / "tensorboard" if tensorboard else None,
+                             device=device)
     if res is None:
         return None
     out = subject.template_path

@@ -48,6 +48,11 @@ def default_threads() -> int:
     return os.cpu_count() or 1
 
 
+def local_rank() -> int:
+    """This process's ``LOCAL_RANK`` (torchrun's; 0 without it)."""
+    return int(os.environ.get("LOCAL_RANK", "0"))
+
+
 def run(args: argparse.Namespace) -> int:
     from fite import runtime
     from fite._util.checkpoints import latest_checkpoint
@@ -81,11 +86,13 @@ def run(args: argparse.Namespace) -> int:
     for subject in subjects[rank::world]:
         run_dir = subject.template_run_dir
         stage_args.refuse_silent_rerun(latest_checkpoint(run_dir) is not None, args, run_dir)
-    print(f"fite template: settings {resolved.source}" + (f" (rank {rank} of {world})" if world > 1 else ""))
+    device = runtime.rank_device(runtime.device_of(args), local_rank() if world > 1 else None)
+    print(f"fite template: settings {resolved.source}; device {device}"
+          + (f" (rank {rank} of {world})" if world > 1 else ""))
     for subject in subjects[rank::world]:
         res = run_template(subject, resolved.cfg, preset=resolved.preset, seed=args.seed, resume=args.resume,
                            fresh=args.fresh, progress=not args.no_progress and world <= 1,
-                           tensorboard=args.tensorboard)
+                           tensorboard=args.tensorboard, device=device)
         s = res.stats
         print(f"fite template: {subject.template_path}: {len(res.verts_mesh)} vertices, "
               f"{len(res.faces_mesh)} faces, {len(res.verts_downsampled)} points; steps {s['steps']}, pool "
@@ -108,17 +115,20 @@ def _one_template_on_ranks(subject, resolved, args: argparse.Namespace) -> int:
     """One subject's template trained by every rank together (DDP; rank 0 extracts and writes)."""
     import torch.distributed as dist
 
+    from fite import runtime
     from fite._util.checkpoints import latest_checkpoint
     from fite._util.distributed import from_env
     from fite.template.build import run_template
 
-    ctx = from_env(args.device)
+    ctx = from_env(str(runtime.device_of(args)))
+    device = runtime.rank_device(runtime.device_of(args), ctx.local_rank)
     run_dir = subject.template_run_dir
     stage_args.refuse_silent_rerun(latest_checkpoint(run_dir) is not None, args, run_dir)
     if ctx.is_main:
         print(f"fite template: settings {resolved.source}; one template on {ctx.world} ranks ({ctx.backend})")
     res = run_template(subject, resolved.cfg, preset=resolved.preset, seed=args.seed, resume=args.resume,
-                       fresh=args.fresh, progress=not args.no_progress, dist_ctx=ctx, tensorboard=args.tensorboard)
+                       fresh=args.fresh, progress=not args.no_progress, dist_ctx=ctx, tensorboard=args.tensorboard,
+                       device=device)
     if res is not None:
         print(f"fite template: {subject.template_path}: {len(res.verts_mesh)} vertices, {res.stats['steps']} steps, "
               f"train {res.stats['train_s']:.1f} s", flush=True)

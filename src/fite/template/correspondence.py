@@ -74,7 +74,8 @@ def init_joint_indices(joint_names: tuple[str, ...], names: tuple[str, ...]) -> 
 
 
 class FieldSampler:
-    """Channel-last copy of a SkinningField for fast trilinear queries on CPU.
+    """Channel-last copy of a SkinningField for fast trilinear queries on CPU; queries of points on
+    another device go to a copy of the field on that device (made once).
 
     Reads exactly what ``SkinningField.query`` reads (``grid_sample``, align_corners=False, border
     padding) but gathers the J weights of each corner as one contiguous row: about 5× faster than
@@ -91,6 +92,7 @@ class FieldSampler:
         self.grid = field.grid.float().permute(1, 2, 3, 0).reshape(R**3, J).contiguous()
         self.lower = (field.centre - field.side / 2).float()
         self.scale = R / field.side  # cells per metre
+        self._moved: dict[torch.device, SkinningField] = {}
 
     @property
     def num_joints(self) -> int:
@@ -99,7 +101,9 @@ class FieldSampler:
     def query(self, x_c: Tensor) -> Tensor:
         """(P, 3) float32 canonical points → (P, J) weights, as ``SkinningField.query``."""
         if x_c.device.type != "cpu":
-            return self.field.query(x_c)
+            if x_c.device not in self._moved:
+                self._moved[x_c.device] = self.field.to(x_c.device)
+            return self._moved[x_c.device].query(x_c)
         x = x_c.detach().float().contiguous().numpy()
         lo = self.lower.numpy().astype(np.float32)
         out = np.empty((len(x), self.num_joints), dtype=np.float32)

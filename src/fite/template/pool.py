@@ -106,23 +106,27 @@ def _candidates(points: Tensor, B: Tensor, sampler: FieldSampler, init_idx: list
 
 
 def solve_frame(points: Tensor, fr: TrainFrame, sampler: FieldSampler, init_idx: list[int],
-                hands: HandRegions | None, cfg: TemplateConfig) -> tuple[Tensor, Tensor, Tensor]:
-    """Labels (N,), candidates (N, I, 3) and validity (N, I) of one frame's points."""
+                hands: HandRegions | None, cfg: TemplateConfig, *,
+                device: torch.device | str = "cpu") -> tuple[Tensor, Tensor, Tensor]:
+    """Labels (N,), candidates (N, I, 3) and validity (N, I) of one frame's points (CPU tensors); the
+    Broyden search runs on ``device`` (the winding-number labels on the CPU)."""
     label = torch.from_numpy(fr.occupancy.inside(points.double().numpy())).float()
-    x_c, valid = _candidates(points[None], fr.B[None], sampler, init_idx, hands, cfg)
-    return label, x_c[0], valid[0]
+    x_c, valid = _candidates(points[None].to(device), fr.B[None].to(device), sampler, init_idx, hands, cfg)
+    return label, x_c[0].cpu(), valid[0].cpu()
 
 
 def build_pool(frames: list[TrainFrame], sampler: FieldSampler, init_idx: list[int],
-               hands: HandRegions | None, cfg: TemplateConfig, *, seed: int) -> list[FramePool]:
-    """One FramePool per frame; frame k's points come from a generator seeded ``seed + k``."""
+               hands: HandRegions | None, cfg: TemplateConfig, *, seed: int,
+               device: torch.device | str = "cpu") -> list[FramePool]:
+    """One FramePool per frame (CPU tensors, solved on ``device``); frame k's points come from a
+    generator seeded ``seed + k``."""
     pools = []
     n_local = int(round(cfg.pool_points * cfg.points_per_frame
                         / (cfg.points_per_frame + cfg.global_points_per_frame)))
     for k, fr in enumerate(frames):
         g = torch.Generator().manual_seed(seed + k)
         pts = sample_points(fr, n_local, cfg.pool_points - n_local, cfg, g)
-        label, x_c, valid = solve_frame(pts, fr, sampler, init_idx, hands, cfg)
+        label, x_c, valid = solve_frame(pts, fr, sampler, init_idx, hands, cfg, device=device)
         if cfg.prune:
             valid = deduplicate(x_c, valid, cfg.dedup_distance)
             x_c, valid = compact(x_c, valid)
@@ -134,19 +138,34 @@ def _flatten(x_c: list[Tensor], valid: list[Tensor], labels: list[Tensor], prune
     xs, fs, os_, vs, offset = [], [], [], [], 0
     for b, (xc, va) in enumerate(zip(x_c, valid, strict=True)):
         n, K = va.shape
-        owner = (torch.arange(n)[:, None] + offset).expand(n, K)
+        dev = va.device
+        owner = (torch.arange(n, device=dev)[:, None] + offset).expand(n, K)
         if prune:
             xs.append(xc[va])
             os_.append(owner[va])
-            vs.append(torch.ones(int(va.sum()), dtype=torch.bool))
+            vs.append(torch.ones(len(xs[-1]), dtype=torch.bool, device=dev))
         else:
             xs.append(xc.reshape(-1, 3))
             os_.append(owner.reshape(-1))
             vs.append(va.reshape(-1))
-        fs.append(torch.full((len(xs[-1]),), b, dtype=torch.long))
+        fs.append(torch.full((len(xs[-1]),), b, dtype=torch.long, device=dev))
         offset += n
     return Batch(torch.cat(xs), torch.cat(fs), torch.cat(os_), torch.cat(vs), torch.cat(labels),
                  offset)
+
+
+def batch_to(batch: Batch, device: torch.device | str) -> Batch:
+    """The batch's tensors on ``device`` (from pinned memory, without blocking, when that is CUDA)."""
+    device = torch.device(device)
+    if batch.x_c.device == device:
+        return batch
+    cuda = device.type == "cuda"
+
+    def move(t: Tensor) -> Tensor:
+        return (t.pin_memory() if cuda else t).to(device, non_blocking=cuda)
+
+    return Batch(move(batch.x_c), move(batch.frame), move(batch.owner), move(batch.valid), move(batch.label),
+                 batch.num_points)
 
 
 def draw_batch(pools: list[FramePool], items: list[int], cfg: TemplateConfig,
@@ -168,8 +187,10 @@ def draw_batch(pools: list[FramePool], items: list[int], cfg: TemplateConfig,
 
 def per_step_batch(frames: list[TrainFrame], items: list[int], sampler: FieldSampler,
                    init_idx: list[int], hands: HandRegions | None, cfg: TemplateConfig,
-                   generator: torch.Generator, *, prune: bool = False) -> Batch:
-    """Fresh points for frames ``items``, labelled and solved now (the published per-step way).
+                   generator: torch.Generator, *, prune: bool = False,
+                   device: torch.device | str = "cpu") -> Batch:
+    """Fresh points for frames ``items``, labelled and solved now (the published per-step way); the
+    points are drawn on the CPU (the same for any device), solved and returned on ``device``.
 
     All frames' points go through one batched Broyden call, as the pool's do; by default the
     candidates are not pruned (every start is evaluated, with its validity mask), as published;
@@ -177,10 +198,10 @@ def per_step_batch(frames: list[TrainFrame], items: list[int], sampler: FieldSam
     """
     pts = [sample_points(frames[k], cfg.points_per_frame, cfg.global_points_per_frame, cfg,
                          generator) for k in items]
-    labels = [torch.from_numpy(frames[k].occupancy.inside(p.double().numpy())).float()
+    labels = [torch.from_numpy(frames[k].occupancy.inside(p.double().numpy())).float().to(device)
               for k, p in zip(items, pts, strict=True)]
-    B = torch.stack([frames[k].B for k in items])
-    x_c, valid = _candidates(torch.stack(pts), B, sampler, init_idx, hands, cfg)
+    B = torch.stack([frames[k].B for k in items]).to(device)
+    x_c, valid = _candidates(torch.stack(pts).to(device), B, sampler, init_idx, hands, cfg)
     if prune:
         valid = deduplicate(x_c, valid, cfg.dedup_distance)
     return _flatten(list(x_c), list(valid), labels, prune=prune)

@@ -71,7 +71,7 @@ def step_loss(flat, batch: Batch, cond: Tensor, hand_x: Tensor | None,
     hand = hand_x is not None and len(hand_x)
     if hand:
         B = cond.shape[0]
-        hand_frame = torch.arange(B).repeat_interleave(hand_x.shape[0] // B)
+        hand_frame = torch.arange(B, device=cond.device).repeat_interleave(hand_x.shape[0] // B)
     if hand and one_forward:
         both = flat(torch.cat([batch.x_c, hand_x]), cond, torch.cat([batch.frame, hand_frame]))
         logit, hl = both[:len(batch.x_c)], both[len(batch.x_c):]
