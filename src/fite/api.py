@@ -82,16 +82,19 @@ class Run:
 
     ``settings`` changes what a trained run allows to change (``fite.avatar.config.INFERENCE_KEYS``,
     e.g. ``{"output_normals": "template"}`` or ``["output_normals=template"]``), as ``--set`` does on the
-    command line.
+    command line. ``device`` (``auto|cpu|cuda[:i]``, as ``--device``) is where the networks run.
     """
 
-    def __init__(self, path: str | Path, *, settings: Mapping[str, Any] | Sequence[str] | None = None) -> None:
+    def __init__(self, path: str | Path, *, settings: Mapping[str, Any] | Sequence[str] | None = None,
+                 device: str | torch.device = "auto") -> None:
         from fite.avatar.run import RunFolder, load_run
+        from fite.runtime import resolve_device
 
         self.folder = RunFolder(Path(path))
         self.sets = settings_to_sets(settings)
-        self.config, self.facts, self.model, self._features, self._datas = load_run(self.folder.root,
-                                                                                    overrides=self.sets)
+        self.device = resolve_device(device)
+        self.config, self.facts, self.model, self._features, self._datas = load_run(
+            self.folder.root, overrides=self.sets, device=self.device)
         self._subject_cache: dict[str, tuple] = {}
 
     def __repr__(self) -> str:
@@ -201,7 +204,7 @@ class Run:
             return evaluate_runs([self.path], split=split, max_frames=frames, poisson_depth=poisson_depth,
                                  num_samples=samples, out_dir=out, seed=seed, minimal_body=minimal_body,
                                  progress=progress, overrides=self.sets, workers=workers, subject=subject,
-                                 scans=scans)
+                                 scans=scans, device=self.device)
 
     def fit(self, scan: str | Path, *, subject: str | Path | None = None, name: str | None = None,
             body: str | Path | None = None, template_preset: str | None = None, init: str | None = None,
@@ -218,7 +221,8 @@ class Run:
         loaded = (self.config, self.facts, self.model, self._features, self._datas)
         with self.folder.holding():
             prep = prepare_outfit(self.folder, scan, cfg=self.config, extra=self.facts, subject=subject,
-                                  name=name, body=body, template_preset=tpreset, stand_in=stand_in, seed=seed, progress=progress)
+                                  name=name, body=body, template_preset=tpreset, stand_in=stand_in, seed=seed,
+                                  progress=progress, device=self.device)
             res = fit_outfit(self.folder, prep.subject, prep.scan, loaded, init=init, iterations=iterations,
                              stand_in=stand_in, evaluate=evaluate, progress=progress, test_subject=prep.source,
                              prepared=prep.record())
@@ -226,9 +230,11 @@ class Run:
         return res
 
 
-def load_run(path: str | Path, *, settings: Mapping[str, Any] | Sequence[str] | None = None) -> Run:
-    """A trained run folder as a :class:`Run` (its latest checkpoint); ``settings`` as ``--set``."""
-    return Run(path, settings=settings)
+def load_run(path: str | Path, *, settings: Mapping[str, Any] | Sequence[str] | None = None,
+             device: str | torch.device = "auto") -> Run:
+    """A trained run folder as a :class:`Run` (its latest checkpoint); ``settings`` as ``--set``, ``device``
+    as ``--device``."""
+    return Run(path, settings=settings, device=device)
 
 
 def load_body(source: str | Path | None = None, *, progress: bool = False, **phenotype: float) -> SkinnedBody:

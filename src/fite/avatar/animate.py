@@ -59,8 +59,11 @@ def predict(model: AvatarNetworks, g: Tensor, sd: MethodSubject, poses: Tensor, 
     With ``model.cfg.novelty_gate`` the subject's ``novelty`` reference gates the outputs (a subject
     without one runs ungated). With ``model.cfg.output_normals`` ``template`` the normals are the
     base's (the template's, posed by LBS) instead of the normal head's; with ``blend`` their bisector.
+    The networks run on the model's device (the inputs are taken there); the prediction is on the CPU.
     """
     model.eval()
+    dev = next(model.parameters()).device
+    sd, g, poses, transl = sd.to(dev), g.to(dev), poses.to(dev), transl.to(dev)
     xs, ns = [], []
     for i in range(0, len(poses), batch_size):
         pose = poses[i:i + batch_size].float()
@@ -76,8 +79,8 @@ def predict(model: AvatarNetworks, g: Tensor, sd: MethodSubject, poses: Tensor, 
                 n = sd.posed_normals(M)
             elif model.cfg.output_normals == "blend":
                 n = torch.nn.functional.normalize(n + sd.posed_normals(M), dim=-1)
-        xs.append(x + transl[i:i + batch_size, None].float())
-        ns.append(n)
+        xs.append((x + transl[i:i + batch_size, None].float()).cpu())
+        ns.append(n.cpu())
     return Prediction(torch.cat(xs), torch.cat(ns))
 
 

@@ -477,8 +477,8 @@ def run_rows(paths: Sequence[Path], methods: Sequence[str]) -> list[TableRow]:
             for i, (lb, sh, k) in enumerate(zip(labels, shorts, keys, strict=True))]
 
 
-def _load_runs(paths: Sequence[Path], overrides: list[str]) -> list[_Run]:
-    """Load every run, after checking (from their configs alone) that they share their subjects.
+def _load_runs(paths: Sequence[Path], overrides: list[str], device: torch.device | str = "cpu") -> list[_Run]:
+    """Load every run (its networks on ``device``), after checking (from their configs alone) that they share their subjects.
 
     Raises:
         ConfigError: a run given twice. DataError: runs whose subjects differ, or a run that cannot load.
@@ -494,7 +494,7 @@ def _load_runs(paths: Sequence[Path], overrides: list[str]) -> list[_Run]:
         if n != names[0]:
             raise DataError(f"{paths[0]} has subjects {', '.join(names[0])} but {p} has {', '.join(n)}; "
                             "compared runs need the same subjects in the same order")
-    loaded = [load_run(p, overrides=overrides) for p in paths]
+    loaded = [load_run(p, overrides=overrides, device=device) for p in paths]
     methods = [cfg.method for cfg, *_ in loaded]
     rows = run_rows(paths, methods) if len(paths) > 1 else [SINGLE_ROWS["fite"]]
     return [_Run(p, *run, row) for p, run, row in zip(paths, loaded, rows, strict=True)]
@@ -697,7 +697,8 @@ def evaluate_runs(run_dirs: Sequence[str | Path], *, split: str = "test", max_fr
                   render_size: int = 256, error_vmax: float = ERROR_VMAX_M, cmap: str = ERROR_CMAP,
                   minimal_body: bool = False, progress: bool = True,
                   overrides: Sequence[str] | None = None, workers: int = 1, subject: str | None = None,
-                  scans: str | Path | None = None, cache: bool = True) -> EvaluationResult:
+                  scans: str | Path | None = None, cache: bool = True,
+                  device: torch.device | str = "cpu") -> EvaluationResult:
     """Evaluate one or more trained runs of the same subjects on one split (paper protocol), in one table.
 
     Args:
@@ -727,6 +728,7 @@ def evaluate_runs(run_dirs: Sequence[str | Path], *, split: str = "test", max_fr
         cache: keep every measurement in ``<out_dir>/measure_cache`` (:class:`fite.eval.MeasureCache`)
             and read those of the same arrays and settings from there, so evaluating a run again beside
             another re-meshes only the new run's frames.
+        device: where the networks run (the meshing and measuring run on the CPU).
 
     Returns:
         EvaluationResult with the metrics, the table and the written paths; with several runs the
@@ -750,7 +752,7 @@ def evaluate_runs(run_dirs: Sequence[str | Path], *, split: str = "test", max_fr
     if not paths:
         raise ConfigError("no run to evaluate; expected at least one run folder")
     overrides = list(overrides or ())
-    runs = _load_runs(paths, overrides)
+    runs = _load_runs(paths, overrides, device)
     base = _base_run(runs)
     base_at = next(k for k, r in enumerate(runs) if r is base)
     rows = ([SINGLE_ROWS["minimal"]] if minimal_body else []) + [_base_row(runs, base)] + [r.row for r in runs]

@@ -94,6 +94,8 @@ def fit_features(model: AvatarNetworks, sd: MethodSubject, scan: TrainFrame, g0:
 
     iterations = cfg.fit_iterations if iterations is None else iterations
     model.eval()
+    dev = next(model.parameters()).device  # the fit runs there; the result comes back to the CPU
+    sd, scan, g0 = sd.to(dev), scan.to(dev), g0.to(dev)
     for p in model.parameters():
         p.requires_grad_(False)
     g = torch.nn.Parameter(g0.detach().clone().float()[None])  # (1, C, N)
@@ -117,4 +119,4 @@ def fit_features(model: AvatarNetworks, sd: MethodSubject, scan: TrainFrame, g0:
     finally:
         for q in model.parameters():
             q.requires_grad_(True)
-    return FitResult(g.detach()[0].clone(), losses, s2m)
+    return FitResult(g.detach()[0].cpu().clone(), losses, s2m)

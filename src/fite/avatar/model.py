@@ -8,6 +8,7 @@ geometric features live beside it in ``GeomFeatures`` (auto-decoded, method §4.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -16,6 +17,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from fite._util.checks import check_shape
+from fite._util.tensors import dataclass_to
 from fite.avatar.config import AvatarConfig
 from fite.avatar.decoder import Corrector, ShapeDecoder
 from fite.avatar.novelty import NoveltyReference, gated_outputs
@@ -52,6 +54,15 @@ class SubjectData:
     posmap: PosmapTemplate
     body: SkinnedBody
     novelty: NoveltyReference | None = None
+
+    def to(self, device: torch.device | str) -> SubjectData:
+        """Every tensor (points, posmap template, body, novelty reference) on ``device``; ``self`` when
+        they are there already."""
+        if self.points.device == torch.device(device):
+            return self
+        return dataclasses.replace(dataclass_to(self, device), posmap=self.posmap.to(device),
+                                   body=self.body.to(device),
+                                   novelty=None if self.novelty is None else self.novelty.to(device))
 
     def inputs(self, pose: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         """(B, J, 3) poses → posmaps (B, K, 3, H, W), projections (B, K, N, 2), template points (B, N, 3)

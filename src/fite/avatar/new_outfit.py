@@ -21,6 +21,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+import torch
+
 from fite._util.io import atomic_copy, load_npz
 from fite._util.stage_args import PRESET_NAMES
 from fite.data import Subject
@@ -173,7 +175,7 @@ def _body(folder: Path, body_path: Path | None, scan: Path, trained: Sequence[Su
 
 
 def _skinning(subject: Subject, trained: Sequence[Subject], cfg: SkinningConfig, preset: str, *, seed: int, progress: bool,
-              echo: Callable[[str], None]) -> str:
+              echo: Callable[[str], None], device: torch.device | str = "cpu") -> str:
     """Give ``subject`` a skinning field of its body: kept, shared from a trained subject, or solved."""
     from fite.skinning.build import run_skinning
     from fite.skinning.io import copy_field
@@ -189,18 +191,18 @@ def _skinning(subject: Subject, trained: Sequence[Subject], cfg: SkinningConfig,
     theirs = sorted({s.body.hash for s in trained if s.body_path.is_file()})
     echo(f"fite fit: body {body_hash} differs from the run's subjects' ({', '.join(theirs)}): solving a new "
          f"skinning field (preset {preset}, {cfg.resolution}³)")
-    run_skinning(subject, cfg, seed=seed, fresh=True, progress=progress)
+    run_skinning(subject, cfg, seed=seed, fresh=True, progress=progress, device=torch.device(device))
     return f"solved ({preset}, {cfg.resolution}³)"
 
 
 def _template(subject: Subject, cfg: TemplateConfig, preset: str, *, seed: int, progress: bool,
-              echo: Callable[[str], None]) -> str:
+              echo: Callable[[str], None], device: torch.device | str = "cpu") -> str:
     """Build ``subject``'s stage-1 template from its training scans (in a built folder, the one scan)."""
     from fite.template.build import run_template
 
     n = len(subject.frame_paths("train"))
     echo(f"fite fit: template of {subject.name} from {n} scan(s) (stage 1, preset {preset}, {cfg.steps} steps)")
-    run_template(subject, cfg, preset=preset, seed=seed, fresh=True, progress=progress)
+    run_template(subject, cfg, preset=preset, seed=seed, fresh=True, progress=progress, device=device)
     return f"built ({preset}, {cfg.steps} steps)"
 
 
@@ -270,7 +272,7 @@ def prepare_outfit(run: RunFolder, scan: str | Path, *, cfg: AvatarConfig, extra
                    template_cfg: TemplateConfig | None = None, template_preset: str | None = None,
                    skinning_cfg: SkinningConfig | None = None, skinning_preset: str | None = None,
                    stand_in: bool = False, seed: int = 0, progress: bool = True,
-                   echo: Callable[[str], None] = log.info) -> PreparedOutfit:
+                   echo: Callable[[str], None] = log.info, device: torch.device | str = "cpu") -> PreparedOutfit:
     """Give a new outfit of ``run`` the subject folder its fitting needs, building only what is missing.
 
     Args:
@@ -291,6 +293,7 @@ def prepare_outfit(run: RunFolder, scan: str | Path, *, cfg: AvatarConfig, extra
         seed: seed of stage 0's surface samples and stage 1's training.
         progress: tqdm bars of stages 0 and 1.
         echo: where the progress lines go (the command prints them).
+        device: where a new skinning field is solved and a new template trained.
 
     Returns:
         PreparedOutfit: the folder, the checked scan, where its test frames are and what was done.
@@ -331,10 +334,10 @@ def prepare_outfit(run: RunFolder, scan: str | Path, *, cfg: AvatarConfig, extra
     skin = "kept" if _recorded_hash(out.skinning_path) == the_body.hash else "not needed"
     if build_template:
         t0 = time.perf_counter()
-        skin = _skinning(out, trained, scfg, preset_s, seed=seed, progress=progress, echo=echo)
+        skin = _skinning(out, trained, scfg, preset_s, seed=seed, progress=progress, echo=echo, device=device)
         seconds["skinning"] = time.perf_counter() - t0
         t0 = time.perf_counter()
-        tpl = _template(out, tcfg, preset_t, seed=seed, progress=progress, echo=echo)
+        tpl = _template(out, tcfg, preset_t, seed=seed, progress=progress, echo=echo, device=device)
         seconds["template"] = time.perf_counter() - t0
         echo(f"fite fit: skinning {seconds['skinning']:.1f} s, template {seconds['template']:.1f} s "
              f"-> {out.template_path}")

@@ -26,6 +26,7 @@ import torch
 from torch import Tensor
 
 from fite._util.checks import check_shape
+from fite._util.tensors import dataclass_to
 from fite.errors import ConfigError
 
 __all__ = ["NoveltyReference", "FALLBACKS", "build_reference", "select_frames", "gate_weights",
@@ -54,6 +55,9 @@ class NoveltyReference:
     @property
     def num_frames(self) -> int:
         return int(self.z.shape[0])
+
+    def to(self, device: torch.device | str) -> NoveltyReference:
+        return dataclass_to(self, device)
 
 
 def select_frames(poses: Tensor, max_frames: int) -> Tensor:
@@ -103,7 +107,9 @@ def build_reference(model, g: Tensor, sd, poses: Tensor, *, max_frames: int = 64
     """
     check_shape("poses", poses, f"T {sd.body.num_joints} 3", where="build_reference", kind="float")
     model.eval()
-    poses = poses[select_frames(poses, max_frames)].float()
+    dev = next(model.parameters()).device
+    sd, g = sd.to(dev), g.to(dev)
+    poses = poses[select_frames(poses, max_frames)].float().to(dev)
     zs, rs, ns = [], [], []
     for i in range(0, len(poses), batch_size):
         pose = poses[i:i + batch_size]

@@ -15,6 +15,7 @@ trains with FITE's own loop, losses, schedules and optimiser.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import torch
@@ -49,6 +50,13 @@ class PopSubjectData:
     body: SkinnedBody
     novelty: None = None
 
+    def to(self, device: torch.device | str) -> PopSubjectData:
+        """The UV rasters, points and body on ``device`` (``self`` when they are there already)."""
+        if self.points.device == torch.device(device):
+            return self
+        return dataclasses.replace(self, uv=self.uv.to(device), points=self.points.to(device),
+                                   body=self.body.to(device))
+
     @property
     def grid(self) -> Tensor:
         """(1, N, 2) grid_sample coordinates of the query pixels (one "view")."""
@@ -60,7 +68,7 @@ class PopSubjectData:
         B = pose.shape[0]
         posmaps = self.uv.input_posmaps(pose)
         x = self.uv.query_points(self.uv.posed_vertices(pose))
-        M = torch.zeros(B, self.uv.num_points, 4, 4)
+        M = torch.zeros(B, self.uv.num_points, 4, 4, device=x.device)
         M[..., :3, :3] = self.uv.query_frames(pose)
         M[..., 3, 3] = 1.0
         return posmaps, self.grid[None].expand(B, -1, -1, -1), x, M

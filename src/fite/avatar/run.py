@@ -158,8 +158,9 @@ def _preview(run: RunFolder, subjects: list[MethodSubject]):
 
         imgs, labels = [], []
         for b, fr in enumerate(batch[:2]):
-            x = out.x[b].detach().numpy()
-            imgs += render_pair(x, out.n[b].detach().numpy(), fr.points.numpy(), fr.normals.numpy(), size=192)
+            x = out.x[b].detach().cpu().numpy()
+            imgs += render_pair(x, out.n[b].detach().cpu().numpy(), fr.points.cpu().numpy(),
+                                fr.normals.cpu().numpy(), size=192)
             labels += [f"{subjects[fr.subject_id].name} {fr.name} pred", "scan"]
         save_png(run.outputs / f"preview-step-{step:09d}.png",
                  contact_sheet(imgs, ncols=4, labels=labels, title=f"fite train step {step}"))
@@ -194,12 +195,13 @@ def _save_uv_picture(run: RunFolder, sd) -> None:
 
 def train_run(run: RunFolder, cfg: C.AvatarConfig, facts: dict, *, resume: bool = False, fresh: bool = False,
               evaluate: int = 0, progress: bool = True, echo=print, dist_ctx=None,
-              tensorboard: bool = False) -> dict:
+              tensorboard: bool = False, device: torch.device | str = "cpu") -> dict:
     """Train (or, with ``resume``, continue) the avatar of ``run`` on ``facts["subjects"]``; writes the
     run's config, checkpoints, log, loss curves (``report/loss_curves.png``, redrawn at every
     checkpoint) and ``report/train.json``; returns that report. ``tensorboard`` also writes the log's
     scalars to ``tensorboard/`` (needs the ``tensorboard`` package). With ``dist_ctx`` (several ranks,
-    :mod:`fite._util.distributed`) rank 0 alone holds the folder and writes."""
+    :mod:`fite._util.distributed`) rank 0 alone holds the folder and writes. ``device`` trains it
+    (:func:`fite.avatar.train.train_avatar`) and runs the evaluation."""
     main = dist_ctx is None or dist_ctx.is_main
     holding = owned_folder(run.root, RUN_KIND, legacy_marker="config.yaml", fresh=fresh) if main \
         else contextlib.nullcontext()
@@ -212,7 +214,7 @@ def train_run(run: RunFolder, cfg: C.AvatarConfig, facts: dict, *, resume: bool 
             dist.barrier()  # rank 0 has cleared (--fresh) and locked the folder
         subjects, datas = subject_datas(facts["subjects"], cfg, facts["stand_in"], facts["seed"])
         frames = [f for i, s in enumerate(subjects) for f in load_frames(s, i, cfg, seed=facts["seed"])]
-        ranks = f", {dist_ctx.world} ranks ({dist_ctx.backend})" if dist_ctx is not None else ""
+        ranks = f", {dist_ctx.world} ranks ({dist_ctx.backend})" if dist_ctx is not None else f", device {device}"
         if main:
             echo(f"fite train: {len(subjects)} subject(s), {len(frames)} frames, preset {facts['preset']}, "
                  f"{_inputs_line(cfg, datas)}{ranks}; run {run.root}")
@@ -222,7 +224,8 @@ def train_run(run: RunFolder, cfg: C.AvatarConfig, facts: dict, *, resume: bool 
         state = train_avatar(datas, frames, cfg, run_dir=run.root, seed=facts["seed"], resume=resume,
                              progress=progress, preview=_preview(run, datas), dist_ctx=dist_ctx,
                              tensorboard=run.tensorboard if tensorboard else None,
-                             on_checkpoint=lambda st: save_loss_curves(run.loss_curves_path, st.history))
+                             on_checkpoint=lambda st: save_loss_curves(run.loss_curves_path, st.history),
+                             device=device)
         secs = time.perf_counter() - t0
         if not main:
             return {"steps": state.step, "train_seconds": round(secs, 1)}
@@ -232,7 +235,7 @@ def train_run(run: RunFolder, cfg: C.AvatarConfig, facts: dict, *, resume: bool 
         if evaluate:
             from fite.avatar.evaluate import evaluate_run
 
-            res = evaluate_run(run.root, split="test", max_frames=evaluate, progress=progress)
+            res = evaluate_run(run.root, split="test", max_frames=evaluate, progress=progress, device=device)
             report["test"] = {s.name: {"chamfer": s.mean("chamfer"), "chamfer_base": s.mean("chamfer_base")}
                               for s in res.subjects}
             echo(res.table)
@@ -258,9 +261,11 @@ def run_config(run_dir: str | Path, *, overrides: list[str] | None = None,
 
 
 def load_run(run_dir: str | Path, *, overrides: list[str] | None = None,
-             allowed: tuple[str, ...] = C.INFERENCE_KEYS) -> tuple[C.AvatarConfig, dict, AvatarNetworks, torch.Tensor, list]:
-    """(config, run facts, eval-mode model, (S, C, N) features, SubjectData list) of a run, with
-    :func:`run_config`'s ``overrides``."""
+             allowed: tuple[str, ...] = C.INFERENCE_KEYS, device: torch.device | str = "cpu",
+             ) -> tuple[C.AvatarConfig, dict, AvatarNetworks, torch.Tensor, list]:
+    """(config, run facts, eval-mode model on ``device``, (S, C, N) features, SubjectData list) of a run,
+    with :func:`run_config`'s ``overrides``. The features and subjects stay on the CPU: ``predict`` and
+    ``fit_features`` take them to the model's device."""
     run = RunFolder(Path(run_dir))
     cfg, extra = run_config(run.root, overrides=overrides, allowed=allowed)
     ckpt = io.latest_checkpoint(run.root)
@@ -269,7 +274,7 @@ def load_run(run_dir: str | Path, *, overrides: list[str] | None = None,
     blob = io.load_checkpoint(ckpt)
     model = make_model(cfg)
     io.load_model(model, blob, ckpt)
-    model.eval()
+    model.eval().to(device)
     subjects, datas = subject_datas(extra["subjects"], cfg, extra["stand_in"], extra["seed"])
     if cfg.novelty_gate:
         datas = attach_novelty(model, blob["features"], datas, [training_poses(s) for s in subjects])

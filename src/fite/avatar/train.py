@@ -25,6 +25,7 @@ from fite._util.distributed import DistContext, local_slice, mean_across
 from fite._util.io import append_log_line, truncate_log
 from fite._util.plots import loss_figure
 from fite._util.tensorboard import ScalarLog
+from fite._util.tensors import dataclass_to
 from fite.avatar import io
 from fite.avatar.config import AvatarConfig
 from fite.avatar.losses import avatar_losses
@@ -55,6 +56,10 @@ class TrainFrame:
     points: Tensor
     normals: Tensor
     name: str
+
+    def to(self, device: torch.device | str) -> TrainFrame:
+        """The frame's tensors on ``device``."""
+        return dataclass_to(self, device)
 
 
 def to_train_frame(fr: ScanFrame, subject_id: int, cfg: AvatarConfig,
@@ -98,9 +103,11 @@ class TrainState:
     history: list = field(default_factory=list)
 
 
-def new_state(cfg: AvatarConfig, num_subjects: int, *, seed: int = 0, cross_rank_bn: bool = False) -> TrainState:
+def new_state(cfg: AvatarConfig, num_subjects: int, *, seed: int = 0, cross_rank_bn: bool = False,
+              device: torch.device | str = "cpu") -> TrainState:
     """Fresh networks, N(0, σ²) features and Adam with the two published learning rates
-    (``cross_rank_bn``: batch norm over the ranks' global batch, before the optimiser sees the layers)."""
+    (``cross_rank_bn``: batch norm over the ranks' global batch, before the optimiser sees the layers),
+    all on ``device`` (initialised on the CPU first, so every device starts from the same values)."""
     torch.manual_seed(seed)
     model = make_model(cfg)
     if cross_rank_bn:
@@ -110,6 +117,7 @@ def new_state(cfg: AvatarConfig, num_subjects: int, *, seed: int = 0, cross_rank
     gen = torch.Generator().manual_seed(seed + 1)
     feats = GeomFeatures(num_subjects, cfg.c_geom, feature_shape(cfg), std=cfg.feature_init_std,
                          generator=gen)
+    model, feats = model.to(device), feats.to(device)
     opt = torch.optim.Adam([{"params": model.parameters(), "lr": cfg.lr},
                             {"params": feats.parameters(), "lr": cfg.lr_geomfeat}])
     return TrainState(model, feats, opt, 0, seed)
@@ -124,7 +132,7 @@ def epoch_order(num_frames: int, epoch: int, seed: int) -> Tensor:
 def state_blob(state: TrainState, order: Tensor, subjects: Sequence[str], cfg_json: str) -> dict:
     """The checkpoint of ``state``: networks, features, optimiser, step, seed, RNG, data order, history."""
     return {
-        **train_state(state.model, state.optimiser), "features": state.features.g.detach().clone(),
+        **train_state(state.model, state.optimiser), "features": state.features.g.detach().cpu().clone(),
         "step": state.step, "seed": state.seed, "data_order": order.clone(),
         "subjects": list(subjects), "config": cfg_json, "history": rows_tensor(state.history, 8),
     }
@@ -154,6 +162,7 @@ def train_avatar(
     dist_ctx: DistContext | None = None,
     tensorboard: str | Path | None = None,
     on_checkpoint: Callable[[TrainState], None] | None = None,
+    device: torch.device | str = "cpu",
 ) -> TrainState:
     """Stage 2 entry: train (or resume) the shared avatar; writes checkpoints and ``log.jsonl``.
 
@@ -173,6 +182,8 @@ def train_avatar(
             (needs the ``tensorboard`` package; :class:`fite._util.tensorboard.ScalarLog`).
         on_checkpoint: called as ``on_checkpoint(state)`` after each checkpoint is written (the run's
             loss curves are redrawn there, so a long run shows its progress).
+        device: where the networks, features, subjects' posmap gathers, frames and losses live (the
+            frames and subjects are copied there once; the data order stays on the CPU generator).
 
     Returns:
         the final TrainState.
@@ -185,7 +196,10 @@ def train_avatar(
     total = cfg.epochs * per_epoch
     main = dist_ctx is None or dist_ctx.is_main
     local_slice(list(range(B)), dist_ctx)  # a batch that does not divide over the ranks fails here, not at step 1
-    state = new_state(cfg, len(subjects), seed=seed, cross_rank_bn=dist_ctx is not None)
+    dev = torch.device(device)
+    subjects = [s.to(dev) for s in subjects]
+    frames = [f.to(dev) for f in frames]
+    state = new_state(cfg, len(subjects), seed=seed, cross_rank_bn=dist_ctx is not None, device=dev)
     cfg_json = json.dumps(cfg.__dict__, sort_keys=True)
     names = [s.name for s in subjects]
     order = epoch_order(len(frames), 0, seed)
@@ -216,7 +230,7 @@ def train_avatar(
         if k == 0:
             order = epoch_order(len(frames), epoch, seed)
         batch = local_slice([frames[int(i)] for i in order[k * B:(k + 1) * B]], dist_ctx)
-        ids = torch.tensor([f.subject_id for f in batch])
+        ids = torch.tensor([f.subject_id for f in batch], device=dev)
         posmaps, grid, p, M = prepare_inputs(subjects, ids.tolist(), torch.stack([f.pose for f in batch]))
         out, g = forward(posmaps, grid, ids, p, M)
         terms = avatar_losses(out, g, [(f.points, f.normals) for f in batch], cfg, epoch)

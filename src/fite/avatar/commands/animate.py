@@ -34,12 +34,13 @@ def run(args: argparse.Namespace) -> int:
     from fite.avatar.animate import POINT_FORMATS, parse_formats, parse_mesh_formats
     from fite.avatar.commands._common import print_run_config, run_overrides
     from fite.avatar.run import RunFolder, run_config
+    from fite.runtime import device_of
 
     formats = parse_formats(args.format, POINT_FORMATS, flag="--format")  # a typo costs no loading
     mesh_formats = parse_mesh_formats(args.meshes)
     if args.print_config:
         return print_run_config(*run_config(RunFolder(args.run).root, overrides=run_overrides(args)))
-    run = Run(args.run, settings=run_overrides(args))
+    run = Run(args.run, settings=run_overrides(args), device=device_of(args))
     out = args.out or run.folder.animation_dir(args.subject)
     t0 = time.perf_counter()
     files = run.export(args.subject, out, motion=args.motion, frames=args.frames, formats=formats,

@@ -56,6 +56,7 @@ def run(args: argparse.Namespace) -> int:
     from fite.avatar.commands._common import run_overrides
     from fite.avatar.evaluate import evaluate_runs
     from fite.avatar.run import RunFolder
+    from fite.runtime import device_of
 
     if args.threads:
         from fite import runtime
@@ -78,7 +79,7 @@ def run(args: argparse.Namespace) -> int:
                             seed=args.seed, views=[v for v in args.views.split(",") if v.strip()],
                             minimal_body=args.minimal_body, progress=not args.no_progress,
                             overrides=overrides, workers=args.workers, subject=args.subject,
-                            scans=args.scans, cache=not args.no_cache)
+                            scans=args.scans, cache=not args.no_cache, device=device_of(args))
     n = sum(len(s.frames) for s in res.subjects)
     skipped = f", {res.skipped} skipped (Poisson mesh failed)" if res.skipped else ""
     lines = [res.table]

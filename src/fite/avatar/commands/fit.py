@@ -68,6 +68,7 @@ def run(args: argparse.Namespace) -> int:
     from fite.avatar.run import RunFolder, fit_outfit, load_run, run_config, test_motion
     from fite.data import Subject
     from fite.errors import DataError
+    from fite.runtime import device_of
 
     run_folder = RunFolder(args.run)
     sets = run_overrides(args)
@@ -85,7 +86,8 @@ def run(args: argparse.Namespace) -> int:
         where = tested / "test" if tested is not None else f"{args.scan} (not in a subject folder)"
         raise DataError(f"{where}: no test frames for --evaluate {args.evaluate}; score new scans with "
                         f"`fite evaluate {run_folder.root} --subject NAME --scans DIR`")
-    loaded = load_run(run_folder.root, overrides=sets, allowed=INFERENCE_KEYS + FIT_KEYS)
+    device = device_of(args)
+    loaded = load_run(run_folder.root, overrides=sets, allowed=INFERENCE_KEYS + FIT_KEYS, device=device)
 
     def echo(line: str) -> None:
         print(line, flush=True)
@@ -95,7 +97,7 @@ def run(args: argparse.Namespace) -> int:
         prep = prepare_outfit(run_folder, args.scan, cfg=cfg, extra=extra, subject=subject, name=args.name,
                               body=args.body, template_cfg=tcfg, template_preset=tpreset,
                               skinning_preset=args.skinning_preset, stand_in=args.stand_in, seed=args.seed,
-                              progress=not args.no_progress, echo=echo)
+                              progress=not args.no_progress, echo=echo, device=device)
         res = fit_outfit(run_folder, prep.subject, prep.scan, loaded, stand_in=args.stand_in, evaluate=args.evaluate,
                          progress=not args.no_progress, test_subject=prep.source, prepared=prep.record())
         if "test" in res.info:

@@ -47,10 +47,12 @@ def run(args: argparse.Namespace) -> int:
         from fite._util.tensorboard import require_tensorboard
 
         require_tensorboard()  # before any data is read
-    dist_ctx = from_env(args.device)
-    if args.threads:
-        from fite import runtime
+    from fite import runtime
 
+    device = runtime.device_of(args)
+    dist_ctx = from_env(str(device))
+    device = runtime.rank_device(device, dist_ctx.local_rank if dist_ctx is not None else None)
+    if args.threads:
         runtime.set_threads(args.threads)
     run_folder = RunFolder(args.run)
     sets = [*args.set, *([f"epochs={args.epochs}"] if args.epochs is not None else [])]
@@ -97,7 +99,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"fite train: settings {source}")
     train_run(run_folder, cfg, facts, resume=args.resume, fresh=args.fresh, evaluate=args.evaluate,
               progress=not args.no_progress, echo=print if main else (lambda *_: None), dist_ctx=dist_ctx,
-              tensorboard=args.tensorboard)
+              tensorboard=args.tensorboard, device=device)
     if dist_ctx is not None:
         import torch.distributed as dist
 
