@@ -202,7 +202,8 @@ def template_config(**overrides):
 
     cfg = TemplateConfig(width=32, depth=4, skip_layer=2, batch_size=2, points_per_frame=200,
                          global_points_per_frame=25, pool_points=500, hand_points=50, hand_pool=500, steps=6,
-                         log_every=2, checkpoint_every=3, resolution=32, coarse_resolution=16, num_points=200)
+                         log_every=2, checkpoint_every=3, resolution=32, coarse_resolution=16, num_points=200,
+                         correspondences="pool", global_box="scaled", mesh_resolution=None)
     return dataclasses.replace(cfg, **overrides).validate()
 
 

@@ -158,3 +158,34 @@ def test_body_start_and_fourier_encoding_end_to_end_and_resume(tiny_subject):
     again = torch.load(ckpts[-1], weights_only=True)["model"]
     for k in full:
         torch.testing.assert_close(again[k], full[k], rtol=0, atol=0)
+
+
+def test_published_mesh_and_points_resolutions_extract_two_meshes(tiny_subject):
+    """``mesh_resolution`` below ``resolution`` (published: 256 and 512): the template points are the same
+    farthest-point samples of the fine mesh as with one extraction, the template mesh is the coarse one."""
+    base = testing.config_file("template")
+    assert _main([str(tiny_subject), "--config", base, "--fresh"]) == 0
+    one = dict(np.load(tiny_subject / "fite" / "template.npz"))
+    assert _main([str(tiny_subject), "--config", base, "--fresh", "--set", "mesh_resolution=16"]) == 0
+    two = dict(np.load(tiny_subject / "fite" / "template.npz"))
+    for k in ("verts_downsampled", "normals_downsampled", "weights_downsampled"):
+        np.testing.assert_array_equal(two[k], one[k])
+    assert len(two["verts_mesh"]) < 0.6 * len(one["verts_mesh"])
+    assert two["weights_mesh"].shape == (len(two["verts_mesh"]), one["weights_mesh"].shape[1])
+    lo, hi = one["verts_mesh"].min(0), one["verts_mesh"].max(0)  # the same surface, coarser
+    np.testing.assert_allclose(two["verts_mesh"].min(0), lo, atol=0.05)
+    np.testing.assert_allclose(two["verts_mesh"].max(0), hi, atol=0.05)
+
+
+def test_cuda_without_cuda_is_a_one_line_error(tiny_subject, capsys, monkeypatch):
+    from fite.cli import main
+
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    for command in (["template", str(tiny_subject)], ["train", str(tiny_subject.parent / "run"), "--subjects",
+                                                      str(tiny_subject)], ["skinning", str(tiny_subject)]):
+        assert main([*command, "--device", "cuda"]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.startswith("fite: error: --device cuda: no CUDA device") and "\n" not in err, err
+    assert main(["template", str(tiny_subject), "--device", "tpu"]) == 2
+    assert "expected auto, cpu, cuda or cuda:<index>" in capsys.readouterr().err
+    assert not (tiny_subject / "fite" / "template.npz").exists()  # refused before any work

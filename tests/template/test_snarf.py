@@ -46,7 +46,8 @@ def test_occupancy_loss_reaches_the_skinning_network():
     body = tiny_body()
     frames = _frames(body, 2)
     cfg = dataclasses.replace(TemplateConfig(), width=16, depth=2, skip_layer=1, batch_size=2, points_per_frame=60,
-                              global_points_per_frame=10, max_iterations=20, hand_handling=False)
+                              global_points_per_frame=10, max_iterations=20, hand_handling=False,
+                              global_box="scaled")
     settings = SnarfSettings(skin_width=16, skin_depth=2)
     torch.manual_seed(0)
     model = SnarfModel(body.num_joints, cfg, settings, torch.zeros(3), 1.6)
@@ -68,7 +69,8 @@ def test_snarf_training_moves_towards_the_body():
     frames = _frames(body)
     cfg = dataclasses.replace(TemplateConfig(), width=32, depth=4, skip_layer=2, steps=150, batch_size=2,
                               points_per_frame=200, global_points_per_frame=25, local_sigma=0.02, lr=3e-3,
-                              logit_scale=30.0, max_iterations=30, hand_handling=False)
+                              logit_scale=30.0, max_iterations=30, hand_handling=False,
+                              global_box="scaled")
     settings = SnarfSettings(skin_width=32, skin_depth=3, bootstrap_steps=75, weight_prior_points=200)
     centre = torch.from_numpy(body.vertices.numpy().mean(0))
     model, cp, rows = train_snarf(body, frames, cfg, settings, centre=centre, side=1.6,

@@ -323,3 +323,28 @@ def test_hand_box_points_are_uniform_in_the_boxes_and_labelled_by_the_body(smpl_
 
     d, _ = nearest(near, v)
     assert np.percentile(d, 95) < 4 * cfg.hand_sigma + 0.01  # near the hand, not spread in the box
+
+
+def test_uniform_points_in_the_published_box_or_scaled_to_the_scan():
+    """``global_box="fixed"``: the published [−1.8, 1.8]³ about the origin whatever the scan;
+    ``scaled``: the scan's bbox centre ± global_scale × its largest half extent."""
+    import trimesh
+
+    from fite.geometry.occupancy import OccupancyQuery
+    from fite.template.pool import TrainFrame, sample_points
+
+    box = trimesh.creation.box(extents=(0.4, 1.0, 0.2))
+    v = np.asarray(box.vertices, np.float64) + [0.5, 0.0, 0.0]
+    f = np.asarray(box.faces, np.int64)
+    fr = TrainFrame(v, f, torch.zeros(2, 3), torch.eye(4).expand(2, 4, 4), OccupancyQuery(v, f))
+    fixed = sample_points(fr, 10, 4000, template_config(global_box="fixed"), torch.Generator().manual_seed(0))
+    u = fixed[10:].double()
+    assert float(u.abs().max()) <= 1.8 and float(u.abs().max()) > 1.79
+    torch.testing.assert_close(u.mean(0), torch.zeros(3, dtype=torch.float64), atol=0.06, rtol=0)
+    scaled = sample_points(fr, 10, 4000, template_config(global_box="scaled", global_scale=2.0),
+                           torch.Generator().manual_seed(0))
+    u = scaled[10:].double() - torch.tensor([0.5, 0.0, 0.0], dtype=torch.float64)
+    assert float(u.abs().max()) <= 1.0 + 1e-6 and float(u.abs().max()) > 0.99  # 2 × half of the 1 m extent
+    for bad in ({"global_box": "round"}, {"global_half_extent": 0.0}, {"mesh_resolution": 24}):
+        with pytest.raises(Exception, match="template"):
+            template_config(**bad)

@@ -30,6 +30,10 @@ FIT_KEYS = ("fit_iterations", "fit_lr", "fit_init")
 """Settings ``fite fit`` may change besides the inference ones."""
 
 
+FRAMINGS = ("fit", "published")
+"""Posmap placements (``AvatarConfig.posmap_framing``)."""
+
+
 @dataclass(frozen=True)
 class AvatarConfig:
     """Stage 2 settings; defaults are the published ones (method §4, ``configs/step3.yaml``)."""
@@ -51,6 +55,11 @@ class AvatarConfig:
     """POP: a UV template OBJ on the body's faces (e.g. SMPL's); "" = Anny's own layout, else xatlas's."""
     leg_angle_deg: float = 15.0
     """Canonical (Da-pose) hip spread, degrees (method §1.2); templates must match."""
+    posmap_framing: str = "fit"
+    """Placement of the template in the 4 posmap views: ``fit`` (its bbox centre in the middle, scaled
+    down only if it would leave the views; any body) or ``published`` (the published SMPL placement
+    y_ndc = y' + 0.25, scale 1; it puts 10–26% of Anny's canonical body outside the views, so no preset
+    uses it: docs/paper-mapping.md deviation 20)."""
     # ---------------------------------------------------------------- networks (§4.4)
     nf: int = 16
     """U-Net base width."""
@@ -169,6 +178,7 @@ class AvatarConfig:
             (self.unet_wiring != "published" or self.posmap_size >= 128, "unet_wiring",
              "'corrected' for posmaps below 128² (the published reuse needs ≥ 6 levels)"),
             (self.method in METHODS, "method", f"one of {METHODS}"),
+            (self.posmap_framing in FRAMINGS, "posmap_framing", f"one of {FRAMINGS}"),
         ]
         if self.method == "pop":
             checks += [

@@ -31,6 +31,7 @@ from fite.body import SkinnedBody
 from fite.data import Subject
 from fite.errors import DataError
 from fite.geometry.sampling import sample_surface
+from fite.posmap import published_framing
 
 log = logging.getLogger(__name__)
 
@@ -126,7 +127,8 @@ def subject_data(name: str, body: SkinnedBody, tpl: dict, cfg: AvatarConfig, *,
     return build_subject_data(
         name, body, t["verts_mesh"], t["faces_mesh"], t["weights_mesh"],
         t["verts_downsampled"][:k].float(), t["normals_downsampled"][:k].float(),
-        t["weights_downsampled"][:k].float(), size=cfg.posmap_size, leg_angle_deg=cfg.leg_angle_deg)
+        t["weights_downsampled"][:k].float(), size=cfg.posmap_size, leg_angle_deg=cfg.leg_angle_deg,
+        framing=published_framing() if cfg.posmap_framing == "published" else None)
 
 
 # ----------------------------------------------------------------------------------- checkpoints

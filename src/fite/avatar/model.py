@@ -23,7 +23,7 @@ from fite.avatar.decoder import Corrector, ShapeDecoder
 from fite.avatar.novelty import NoveltyReference, gated_outputs
 from fite.avatar.unet import PoseUNet, sample_features
 from fite.body import SkinnedBody, blend_transforms, forward_kinematics, invert_transforms
-from fite.posmap import PUBLISHED_VIEWS, PosmapTemplate
+from fite.posmap import PUBLISHED_VIEWS, PosmapFraming, PosmapTemplate
 
 __all__ = ["SubjectData", "AvatarModel", "AvatarOutput", "GeomFeatures", "local_transforms",
            "build_subject_data", "prepare_inputs"]
@@ -87,7 +87,8 @@ class SubjectData:
 
 def build_subject_data(name: str, body: SkinnedBody, verts_mesh: Tensor, faces_mesh: Tensor,
                        weights_mesh: Tensor, points: Tensor, normals: Tensor, weights: Tensor, *,
-                       size: int, leg_angle_deg: float = 15.0) -> SubjectData:
+                       size: int, leg_angle_deg: float = 15.0,
+                       framing: PosmapFraming | None = None) -> SubjectData:
     """Rasterise the template mesh once, project its points, invert the Da-pose transforms.
 
     Args:
@@ -97,11 +98,12 @@ def build_subject_data(name: str, body: SkinnedBody, verts_mesh: Tensor, faces_m
         points, normals, weights: (N, 3), (N, 3), (N, J) template points.
         size: posmap size.
         leg_angle_deg: canonical hip spread.
+        framing: the posmap views' placement (None: fitted to the template, ``frame_template``).
     """
     dims = check_shape("points", points, "N 3", where=name, kind="float")
     check_shape("weights", weights, f"N {body.num_joints}", dims=dims, where=name, kind="float")
     pm = PosmapTemplate.build(verts_mesh.double(), faces_mesh.long(), weights_mesh.double(), body,
-                              size=size, views=PUBLISHED_VIEWS, leg_angle_deg=leg_angle_deg)
+                              size=size, views=PUBLISHED_VIEWS, framing=framing, leg_angle_deg=leg_angle_deg)
     pose_c = body.canonical_pose(leg_angle_deg).double()
     A_c = forward_kinematics(pose_c[None], body.joints.double(), body.parents).A[0]  # (J, 4, 4)
     tc_inv = invert_transforms(blend_transforms(weights.double(), A_c))  # (N, 4, 4)

@@ -239,20 +239,26 @@ def build_template(
     tr.save_loss_curve(out_dir / "loss.png", state.losses)
     t_ex = tr.timer()
     k = least_posed(torch.stack([f.pose for f in tf]), cp)
-    mesh = extract_template_mesh(model, field, cond_all[k : k + 1], cfg,
-                                 hands=hands if cfg.fill_finger_gaps else None)
+    fill = hands if cfg.fill_finger_gaps else None
+    dense = extract_template_mesh(model, field, cond_all[k : k + 1], cfg, hands=fill)  # the points' mesh
+    mesh = dense
+    if cfg.mesh_resolution is not None and cfg.mesh_resolution != cfg.resolution:  # published: 256 and 512
+        mesh = extract_template_mesh(model, field, cond_all[k : k + 1],
+                                     dataclasses.replace(cfg, resolution=cfg.mesh_resolution), hands=fill)
     stats["extract_s"] = tr.timer() - t_ex
     t_fps = tr.timer()
-    idx = ex.farthest_point_sampling(mesh.v, cfg.num_points, start=0)
+    idx = ex.farthest_point_sampling(dense.v, cfg.num_points, start=0)
     stats["fps_s"] = tr.timer() - t_fps
-    normals = vertex_normals(mesh.v, mesh.f, method="trimesh")
-    w = ex.field_weights(sampler.query, mesh.v)
-    stats.update(total_s=tr.timer() - t0, num_evaluated=mesh.num_evaluated,
-                 num_vertices=len(mesh.v), steps=state.step)
+    normals = vertex_normals(dense.v, dense.f, method="trimesh")
+    w_dense = ex.field_weights(sampler.query, dense.v)
+    w = w_dense if mesh is dense else ex.field_weights(sampler.query, mesh.v)
+    stats.update(total_s=tr.timer() - t0, num_evaluated=mesh.num_evaluated + (0 if mesh is dense else
+                                                                               dense.num_evaluated),
+                 num_vertices=len(mesh.v), points_mesh_vertices=len(dense.v), steps=state.step)
     return TemplateResult(
         verts_mesh=mesh.v, faces_mesh=mesh.f, weights_mesh=w,
-        verts_downsampled=mesh.v[idx].astype(np.float32), normals_downsampled=normals[idx],
-        weights_downsampled=w[idx], extraction_frame=tf[k].name, model=model, stats=stats,
+        verts_downsampled=dense.v[idx].astype(np.float32), normals_downsampled=normals[idx],
+        weights_downsampled=w_dense[idx], extraction_frame=tf[k].name, model=model, stats=stats,
     )
 
 

@@ -100,8 +100,10 @@ class TemplateConfig:
     """A start stops (diverged) when its residual exceeds this, metres."""
     dedup_distance: float = 1e-3
     """Valid candidates of one point closer than this are one candidate (pool), metres."""
-    correspondences: str = "pool"
-    """``pool``: solve once per frame's point pool; ``per-step``: Broyden on every batch."""
+    correspondences: str = "per-step"
+    """``per-step``: fresh points and a Broyden solve of every start on every batch (published);
+    ``pool``: solve once per frame's point pool and draw from it (fite's speed-up: the field is fixed, so
+    the candidates never change; the CPU presets use it)."""
     pool_points: int = 20_000
     """Sample points per frame in the pool (near-surface and uniform in the published 8:1 ratio)."""
     pool_refresh: int = 0
@@ -123,9 +125,14 @@ class TemplateConfig:
     """Uniform box points per frame per step (published 5000 // 8)."""
     local_sigma: float = 0.025
     """Std of the Gaussian offsets of near-surface points, metres."""
+    global_box: str = "fixed"
+    """Box of the uniform points: ``fixed`` (published: [−``global_half_extent``, +``global_half_extent``]³
+    about the origin of the translation-free scan) or ``scaled`` (the posed scan's bbox centre ±
+    ``global_scale`` × its largest half extent: any body size or placement)."""
+    global_half_extent: float = 1.8
+    """Half side of the ``fixed`` box, metres (published 1.8)."""
     global_scale: float = 2.0
-    """Box of the uniform points: the posed body's bbox centre ± this × its largest half extent
-    (≈ the published ±1.8 m for SMPL)."""
+    """Scale of the ``scaled`` box (2 ≈ the published ±1.8 m for SMPL)."""
     occupancy_accuracy: float = 1.0
     """Winding-number accuracy for the labels (libigl Barnes–Hut)."""
 
@@ -175,7 +182,12 @@ class TemplateConfig:
 
     # ---------------------------------------------------------------- extraction (§3.8)
     resolution: int = 512
-    """Marching-cubes cells per axis of the finest level (256 on CPU)."""
+    """Marching-cubes cells per axis of the finest level of the mesh the template points are sampled
+    from (published 512; 256 or less in the CPU presets)."""
+    mesh_resolution: int | None = 256
+    """Cells per axis of the template mesh (``verts_mesh``: the posmaps' rasterised mesh), extracted
+    separately when it differs from ``resolution`` (published: 256 for the mesh, 512 for the points);
+    None: the one mesh at ``resolution`` serves both."""
     coarse_resolution: int = 32
     """Cells per axis of the first, dense level; refinement doubles it up to ``resolution``."""
     num_points: int = 50_000
@@ -194,6 +206,15 @@ class TemplateConfig:
             raise ConfigError(
                 f"template.correspondences {self.correspondences!r}: expected 'pool' or 'per-step'"
             )
+        if self.global_box not in ("fixed", "scaled") or not self.global_half_extent > 0 \
+                or not self.global_scale > 0:
+            raise ConfigError(f"template.global_box {self.global_box!r} / global_half_extent "
+                              f"{self.global_half_extent} / global_scale {self.global_scale}: expected 'fixed' "
+                              "or 'scaled' and positive sizes")
+        m, c = self.mesh_resolution, self.coarse_resolution
+        if m is not None and (m < c or m % c or (m // c) & (m // c - 1)):
+            raise ConfigError(f"template.mesh_resolution {m} / coarse_resolution {c}: expected None or a "
+                              "power-of-two multiple of coarse_resolution")
         if not 0 < self.skip_layer < self.depth:
             raise ConfigError(f"template.skip_layer {self.skip_layer}: expected 1..{self.depth - 1}")
         r, c = self.resolution, self.coarse_resolution
@@ -245,7 +266,8 @@ class TemplateConfig:
 
 
 def paper() -> TemplateConfig:
-    """The published settings (method §3.1): batch 8, 5000 + 625 points, 8000 steps, 512³."""
+    """The published settings (method §3.1): batch 8, 5000 + 625 points in the fixed ±1.8 m box, fresh
+    points and a Broyden solve every step, 8000 steps, the 256 mesh and 50 000 points from the 512 mesh."""
     return TemplateConfig()
 
 
@@ -260,12 +282,15 @@ def _small_network() -> TemplateConfig:
         batch_size=2,
         points_per_frame=1000,
         global_points_per_frame=125,
+        global_box="scaled",
         global_scale=1.2,
+        correspondences="pool",
         pool_points=20_000,
         hand_points=200,
         steps=3000,
         lr=1e-3,
         resolution=256,
+        mesh_resolution=None,
         coarse_resolution=64,
         num_points=50_000,
         checkpoint_every=500,
@@ -293,8 +318,9 @@ def tiny() -> TemplateConfig:
     """The CI smoke run (``fite demo --preset tiny``): a 4×64 network, 1500 steps (~8 ms each), 64³ extraction."""
     return TemplateConfig(
         width=64, depth=4, skip_layer=2, batch_size=2, points_per_frame=500, global_points_per_frame=60,
-        global_scale=1.2, pool_points=4000, hand_points=100, hand_pool=5000, steps=1500,
-        checkpoint_every=500, log_every=50, resolution=64, coarse_resolution=16, num_points=2000,
+        global_box="scaled", global_scale=1.2, correspondences="pool", pool_points=4000, hand_points=100,
+        hand_pool=5000, steps=1500, checkpoint_every=500, log_every=50, resolution=64, mesh_resolution=None,
+        coarse_resolution=16, num_points=2000,
     )
 
 

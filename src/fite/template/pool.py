@@ -86,9 +86,11 @@ def sample_points(fr: TrainFrame, n_local: int, n_global: int, cfg: TemplateConf
     v = torch.from_numpy(fr.v)
     idx = torch.randint(len(v), (n_local,), generator=generator)  # by vertex, as published
     local = v[idx] + cfg.local_sigma * torch.randn(n_local, 3, generator=generator, dtype=v.dtype)
+    u = torch.rand(n_global, 3, generator=generator, dtype=v.dtype) * 2 - 1
+    if cfg.global_box == "fixed":
+        return torch.cat([local, cfg.global_half_extent * u]).float()
     lo, hi = v.min(0).values, v.max(0).values
     half = cfg.global_scale * float((hi - lo).max()) / 2
-    u = torch.rand(n_global, 3, generator=generator, dtype=v.dtype) * 2 - 1
     return torch.cat([local, (lo + hi) / 2 + half * u]).float()
 
 
