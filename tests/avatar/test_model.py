@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import numpy as np
+import pytest
 import torch
 
 from fite.avatar.io import standin_template, subject_data
@@ -123,3 +125,40 @@ def test_avatar_losses_total_is_weighted_sum(avatar_body):
            + cfg.w_latent * t.latent + w_r / 5 * t.predef)
     torch.testing.assert_close(t.total, ref)
     torch.testing.assert_close(t.latent, (g**2).mean())
+
+
+def _train(paths, cfg, run_dir):
+    from fite.avatar.run import subject_datas
+    from fite.avatar.train import load_frames, train_avatar
+
+    subjects, datas = subject_datas([str(p) for p in paths], cfg, True, 0)
+    frames = [f for i, s in enumerate(subjects) for f in load_frames(s, i, cfg)]
+    return train_avatar(datas, frames, cfg, run_dir=run_dir, seed=0)
+
+
+def test_bfloat16_training_follows_float32(tiny_subjects, tiny_cfg, tmp_path):
+    """``train_precision="bfloat16"`` (autocast forward, float32 losses) trains the same networks: the
+    loss history stays within bfloat16's precision of float32's."""
+    import dataclasses
+
+    ref = np.array([h[2] for h in _train(tiny_subjects, tiny_cfg, tmp_path / "f32").history])
+    low = np.array([h[2] for h in _train(tiny_subjects, dataclasses.replace(tiny_cfg, train_precision="bfloat16"),
+                                         tmp_path / "bf16").history])
+    assert np.all(np.isfinite(low))
+    np.testing.assert_allclose(low, ref, rtol=0.05)
+    assert not np.array_equal(low, ref)  # the autocast really ran
+
+
+@pytest.mark.slow
+def test_compiled_training_is_float32_and_saves_plain_modules(tiny_subjects, tiny_cfg, tmp_path):
+    """``compile`` (torch.compile; minutes of compilation on a CPU) trains the same networks up to kernel
+    rounding, and the checkpoints keep the plain modules' keys."""
+    import dataclasses
+
+    from fite.avatar import io
+
+    ref = np.array([h[2] for h in _train(tiny_subjects, tiny_cfg, tmp_path / "f32").history])
+    comp = _train(tiny_subjects, dataclasses.replace(tiny_cfg, compile=True), tmp_path / "compiled").history
+    np.testing.assert_allclose(np.array([h[2] for h in comp]), ref, rtol=1e-4)
+    blob = io.load_checkpoint(io.latest_checkpoint(tmp_path / "compiled"))
+    assert not any(k.startswith("_orig_mod") for k in blob["model"])

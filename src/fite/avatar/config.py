@@ -30,6 +30,8 @@ FIT_KEYS = ("fit_iterations", "fit_lr", "fit_init")
 """Settings ``fite fit`` may change besides the inference ones."""
 
 
+PRECISIONS = ("float32", "bfloat16", "auto")
+"""Training precisions (``AvatarConfig.train_precision``)."""
 FRAMINGS = ("fit", "published")
 """Posmap placements (``AvatarConfig.posmap_framing``)."""
 
@@ -138,6 +140,14 @@ class AvatarConfig:
     """Steps between log.jsonl lines."""
     preview_every: int = 500
     """Steps between PNG previews of predictions (0: never)."""
+    train_precision: str = "float32"
+    """Network forward while training: ``float32`` (published), ``bfloat16`` (autocast; the outputs and the
+    losses stay float32) or ``auto`` (bfloat16 on a CUDA device with bf16 or a CPU with AMX / AVX512-BF16,
+    float32 elsewhere). No preset turns it on: on CPUs without bf16 it is slower, and on a GPU it is
+    unmeasured (``benchmarks/gpu_check.py`` times both)."""
+    compile: bool = False
+    """Train through ``torch.compile`` of the networks (the checkpoints keep the plain modules). No preset
+    turns it on (docs/gpu.md: what it cost and gained on a CPU)."""
     # ---------------------------------------------------------------- novel scan (§7.2)
     fit_iterations: int = 401
     """Feature-only optimisation steps against one scan."""
@@ -179,6 +189,7 @@ class AvatarConfig:
              "'corrected' for posmaps below 128² (the published reuse needs ≥ 6 levels)"),
             (self.method in METHODS, "method", f"one of {METHODS}"),
             (self.posmap_framing in FRAMINGS, "posmap_framing", f"one of {FRAMINGS}"),
+            (self.train_precision in PRECISIONS, "train_precision", f"one of {PRECISIONS}"),
         ]
         if self.method == "pop":
             checks += [

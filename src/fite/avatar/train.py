@@ -9,6 +9,7 @@ threads and in-process loading a resumed run reproduces the uninterrupted one ex
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import time
@@ -220,7 +221,7 @@ def train_avatar(
     elif main and log_path.exists():
         log_path.unlink()
     state.model.train()
-    forward = _forward(state, cfg, dist_ctx)
+    forward = _forward(state, cfg, dist_ctx, dev)
     scalars = ScalarLog(tensorboard, first_step=state.step + 1) if main and tensorboard is not None else None
     bar = tqdm(total=total, initial=state.step, disable=not (progress and main), desc="fite train",
                unit="step", dynamic_ncols=True)
@@ -271,18 +272,41 @@ def _learning_rates(optimiser: torch.optim.Optimizer) -> dict[str, float]:
     return {"lr": float(groups[0]["lr"]), "lr_geomfeat": float(groups[1]["lr"])}
 
 
-def _forward(state: TrainState, cfg: AvatarConfig, dist_ctx: DistContext | None):
-    """``forward(posmaps, grid, ids, p, M) → (output, g)``: the networks directly, or under DDP."""
+def _forward(state: TrainState, cfg: AvatarConfig, dist_ctx: DistContext | None, device: torch.device):
+    """``forward(posmaps, grid, ids, p, M) → (output, g)``: the networks directly (through
+    ``torch.compile`` with ``cfg.compile``), or under DDP; in bfloat16 autocast with
+    ``cfg.train_precision``, the outputs back in float32 for the losses."""
+    from fite.template.network import resolve_precision
+
+    low = resolve_precision(cfg.train_precision, device) == "bfloat16"
     if dist_ctx is None:
-        def forward(posmaps, grid, ids, p, M):
+        model = torch.compile(state.model) if cfg.compile else state.model
+
+        def inner(posmaps, grid, ids, p, M):
             g = state.features(ids)
-            return state.model(posmaps, grid, g, p, M), g
+            return model(posmaps, grid, g, p, M), g
+    else:
+        from fite._util.distributed import wrap_networks
 
-        return forward
-    from fite._util.distributed import wrap_networks
+        inner = wrap_networks(state.model, state.features, dist_ctx, unused=cfg.unet_wiring == "published"
+                              or (cfg.method == "fite" and not cfg.predeform))
+        if cfg.compile:
+            inner = torch.compile(inner)
+    if not low:
+        return inner
 
-    return wrap_networks(state.model, state.features, dist_ctx, unused=cfg.unet_wiring == "published"
-                         or (cfg.method == "fite" and not cfg.predeform))
+    def forward(posmaps, grid, ids, p, M):
+        with torch.autocast(device.type, dtype=torch.bfloat16):
+            out, g = inner(posmaps, grid, ids, p, M)
+        return as_float32(out), g
+
+    return forward
+
+
+def as_float32(out):
+    """An AvatarOutput with every tensor in float32 (after a bfloat16 autocast forward)."""
+    return dataclasses.replace(out, **{f.name: getattr(out, f.name).float() for f in dataclasses.fields(out)
+                                       if isinstance(getattr(out, f.name), Tensor)})
 
 
 def _term_values(terms, dist_ctx: DistContext | None) -> dict[str, float]:
