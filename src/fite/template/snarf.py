@@ -38,8 +38,8 @@ from fite.template.network import OccupancyNetwork, pose_condition
 from fite.template.pool import TrainFrame, sample_points
 from fite.template.train import aggregate_logits, frame_order, max_logits
 
-__all__ = ["SnarfSettings", "SnarfModel", "snarf_frames", "snarf_step", "train_snarf", "posed_logits",
-           "posed_mesh"]
+__all__ = ["SnarfSettings", "SnarfModel", "SnarfTraining", "snarf_frames", "snarf_train_frames", "snarf_step",
+           "train_snarf", "posed_logits", "posed_mesh"]
 
 NO_CANDIDATE_LOGIT = -16.0
 """Posed points without a converged candidate are outside (below the training clamp's ≈ −15.9)."""
@@ -125,6 +125,98 @@ def snarf_step(model: SnarfModel, frames: list[TrainFrame], items: list[int], co
     return loss, parts
 
 
+def snarf_train_frames(body: SkinnedBody, scans: list, settings: SnarfSettings,
+                       *, accuracy: float = 1.0) -> tuple[list[TrainFrame], Tensor]:
+    """Training frames from scan frames (``fite.data.ScanFrame`` with closed ``scan_v``/``scan_f``):
+    translation removed, winding-number queries built once, bone transforms relative to SNARF's
+    canonical pose (returned too). SNARF needs no skinning field."""
+    from fite.geometry.occupancy import OccupancyQuery
+
+    cp = body.canonical_pose(settings.leg_angle_deg).to(torch.float64)
+    out = []
+    for fr in scans:
+        pose = torch.as_tensor(fr.pose, dtype=torch.float64).reshape(body.num_joints, 3)
+        v = np.asarray(fr.scan_v, dtype=np.float64) - np.asarray(fr.transl, dtype=np.float64)
+        f = np.asarray(fr.scan_f, dtype=np.int64)
+        out.append(TrainFrame(v, f, pose, bone_transforms(body, pose, cp).float(),
+                              OccupancyQuery(v, f, accuracy=accuracy), fr.name))
+    return out, cp
+
+
+@dataclass
+class SnarfTraining:
+    """SNARF's training state (networks, Adam, the draw generator, the step) and one step of it; a
+    checkpoint of :meth:`state` restored by :meth:`load` continues the run exactly (fixed threads)."""
+
+    model: SnarfModel
+    optimiser: torch.optim.Optimizer
+    frames: list[TrainFrame]
+    canonical_pose: Tensor
+    cfg: TemplateConfig
+    settings: SnarfSettings
+    init_idx: list[int]
+    cond: Tensor
+    bone_x: Tensor
+    rest: Tensor
+    body_weights: Tensor
+    seed: int
+    generator: torch.Generator
+    side: float
+    step: int = 0
+
+    @classmethod
+    def start(cls, body: SkinnedBody, frames: list[TrainFrame], cfg: TemplateConfig, settings: SnarfSettings, *,
+              centre: Tensor, side: float, generator: torch.Generator) -> SnarfTraining:
+        """Fresh networks for ``frames`` (whose B are relative to SNARF's canonical pose)."""
+        cp = body.canonical_pose(settings.leg_angle_deg).to(torch.float64)
+        seed = int(torch.randint(2**31 - 1, (1,), generator=generator))
+        torch.manual_seed(seed)
+        model = SnarfModel(body.num_joints, cfg, settings, centre.float(), side)
+        joints = body.kinematics(cp[None].to(body.vertices.dtype)).joints[0].detach().float()
+        bone_x, _ = bone_points(joints, torch.as_tensor(body.parents), settings.bone_points_per_bone)
+        cond = pose_condition(torch.stack([f.pose for f in frames])).float() if frames else \
+            torch.zeros(0, 3 * (body.num_joints - 1))
+        return cls(model, torch.optim.Adam(model.parameters(), lr=cfg.lr), frames, cp, cfg, settings,
+                   init_joint_indices(body.joint_names, cfg.init_joints), cond, bone_x,
+                   body.posed_vertices(cp).detach().float(), body.weights.detach().float(), seed,
+                   torch.Generator().manual_seed(seed + 1), float(side))
+
+    @property
+    def bootstrap_steps(self) -> int:
+        """SNARF's bootstrap losses run for ``settings.bootstrap_steps`` (0: one pass over the frames)."""
+        return self.settings.bootstrap_steps or max(1, len(self.frames) // self.cfg.batch_size)
+
+    def step_once(self) -> dict:
+        """One optimiser step; returns its loss parts (``loss``, ``occ``, ``valid``, bootstrap terms)."""
+        cfg, st = self.cfg, self.settings
+        items = frame_order(len(self.frames), cfg.batch_size, self.step, self.seed)
+        boot = None
+        if self.step < self.bootstrap_steps:
+            pick = torch.randint(len(self.rest), (st.weight_prior_points,), generator=self.generator)
+            boot = {"bone_x": self.bone_x, "weights_x": self.rest[pick], "weights": self.body_weights[pick],
+                    "lambda_bone": st.bone_occupancy, "lambda_weights": st.weight_prior}
+        loss, parts = snarf_step(self.model, self.frames, items, self.cond[items], self.init_idx, cfg,
+                                 self.generator, bootstrap=boot)
+        self.optimiser.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(self.model.parameters(), cfg.grad_clip)
+        self.optimiser.step()
+        self.step += 1
+        return parts
+
+    def state(self) -> dict:
+        """What a checkpoint holds: networks, Adam, the generator, the seed and the step."""
+        return {"model": self.model.state_dict(), "optimiser": self.optimiser.state_dict(),
+                "generator": self.generator.get_state(), "seed": self.seed, "step": self.step}
+
+    def load(self, blob: dict) -> None:
+        """Restore :meth:`state` in place."""
+        self.model.load_state_dict(blob["model"])
+        self.optimiser.load_state_dict(blob["optimiser"])
+        self.generator.set_state(blob["generator"])
+        self.seed, self.step = int(blob["seed"]), int(blob["step"])
+
+
 def train_snarf(body: SkinnedBody, frames: list[TrainFrame], cfg: TemplateConfig, settings: SnarfSettings, *,
                 centre: Tensor, side: float, generator: torch.Generator, progress: bool = False
                 ) -> tuple[SnarfModel, Tensor, list]:
@@ -132,34 +224,13 @@ def train_snarf(body: SkinnedBody, frames: list[TrainFrame], cfg: TemplateConfig
     frame). Returns the model, the canonical pose and the loss rows (step, loss, occ, valid share)."""
     from tqdm import tqdm
 
-    tf, cp = snarf_frames(body, frames, settings)
-    init_idx = init_joint_indices(body.joint_names, cfg.init_joints)
-    seed = int(torch.randint(2**31 - 1, (1,), generator=generator))
-    torch.manual_seed(seed)
-    model = SnarfModel(body.num_joints, cfg, settings, centre.float(), side)
-    optimiser = torch.optim.Adam(model.parameters(), lr=cfg.lr)
-    cond_all = pose_condition(torch.stack([f.pose for f in tf])).float()
-    rest = body.posed_vertices(cp).detach().float()
-    body_w = body.weights.detach().float()
-    joints = body.kinematics(cp[None].to(body.vertices.dtype)).joints[0].detach().float()
-    bone_x, _ = bone_points(joints, torch.as_tensor(body.parents), settings.bone_points_per_bone)
-    boot_steps = settings.bootstrap_steps or max(1, len(tf) // cfg.batch_size)
-    gen = torch.Generator().manual_seed(seed + 1)
+    tf, _ = snarf_frames(body, frames, settings)
+    run = SnarfTraining.start(body, tf, cfg, settings, centre=centre, side=side, generator=generator)
     rows = []
-    for step in tqdm(range(cfg.steps), disable=not progress, desc="snarf"):
-        items = frame_order(len(tf), cfg.batch_size, step, seed)
-        boot = None
-        if step < boot_steps:
-            pick = torch.randint(len(rest), (settings.weight_prior_points,), generator=gen)
-            boot = {"bone_x": bone_x, "weights_x": rest[pick], "weights": body_w[pick],
-                    "lambda_bone": settings.bone_occupancy, "lambda_weights": settings.weight_prior}
-        loss, parts = snarf_step(model, tf, items, cond_all[items], init_idx, cfg, gen, bootstrap=boot)
-        optimiser.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
-        optimiser.step()
-        rows.append([step + 1, parts["loss"], parts["occ"], parts["valid"]])
-    return model, cp, rows
+    for _ in tqdm(range(cfg.steps), disable=not progress, desc="snarf"):
+        parts = run.step_once()
+        rows.append([run.step, parts["loss"], parts["occ"], parts["valid"]])
+    return run.model, run.canonical_pose, rows
 
 
 def posed_logits(model: SnarfModel, x_d: Tensor, B: Tensor, cond: Tensor, init_idx: list[int], cfg: TemplateConfig,
