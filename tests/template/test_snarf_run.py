@@ -49,3 +49,46 @@ def test_snarf_settings_are_checked_before_any_work(snarf_subject, tmp_path, cap
     assert main(["train", str(run), "--method", "snarf", "--preset", "paper", "--print-config"]) == 0
     printed = yaml.safe_load(capsys.readouterr().out)
     assert printed["snarf"]["steps"] == 100_000 and printed["snarf"]["leg_angle_deg"] == 30.0
+
+
+def _closed_subject(root, body, splits=(("train", 3), ("test", 2))):
+    """Frames with both what SNARF trains on (the closed posed body) and what the metrics read
+    (points and normals sampled on it)."""
+    from fite.data import ScanFrame, write_frame
+    from fite.geometry.sampling import sample_surface
+    from fite.testing import random_pose
+
+    root.mkdir(parents=True, exist_ok=True)
+    body.save(root / "body.npz")
+    rng = np.random.default_rng(0)
+    f = body.faces.numpy()
+    for split, count in splits:
+        for i in range(count):
+            pose = random_pose(body.num_joints, scale=0.3, rng=rng).numpy().reshape(-1, 3)
+            pose[0] = 0
+            v = body.posed_vertices(torch.from_numpy(pose)).numpy()
+            s = sample_surface(v, f, 800, rng=rng)
+            t = np.array([0.0, 0.1, 0.0])
+            write_frame(root / split / f"{i:04d}.npz",
+                        ScanFrame(pose=pose, transl=t, scan_v=v + t, scan_f=f, scan_pc=(s.points + t).astype(np.float32),
+                                  scan_n=s.normals.astype(np.float32), name=f"{i:04d}"))
+    return root
+
+
+def test_snarf_run_is_evaluated_as_a_table_row(tmp_path):
+    """``fite evaluate`` of a SNARF run: its posed surfaces (posed-grid root finding and marching cubes)
+    measured with the paper protocol beside the base (the posed body) and the naked body."""
+    subject = _closed_subject(tmp_path / "data" / "tights", tiny_body())
+    run = tmp_path / "runs" / "snarf"
+    assert main(["train", str(run), "--subjects", str(subject), "--method", "snarf", "--preset", "tiny",
+                 "--set", "snarf.steps=10", "--no-progress", "--threads", "1"]) == 0
+    assert main(["evaluate", str(run), "--split", "test", "--frames", "1", "--poisson-depth", "6", "--samples",
+                 "3000", "--minimal-body", "--no-progress"]) == 0
+    import json
+
+    res = json.loads((run / "report" / "metrics_test.json").read_text())["subjects"]["tights"]
+    assert res["num_frames"] == 1 and res["skipped"] == 0
+    assert np.isfinite(res["mean_chamfer_x1e5"]) and res["mean_chamfer_x1e5"] > 0
+    assert res["mean_base_chamfer_x1e5"] < 5  # the base is the posed body, and these scans are the body
+    table = (run / "report" / "metrics_test.md").read_text()
+    assert "snarf (avatar)" in table and "base (posed body at the points)" in table

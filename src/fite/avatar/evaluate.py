@@ -88,6 +88,8 @@ MAX_POISSON_DEPTH = 16
 """PoissonSettings' largest octree depth."""
 _FLOAT_FMT = ".10g"
 POP = "pop"
+BODY_BASED = (POP, "snarf")
+"""Methods without a template: their base output is the posed body."""
 """``method`` of a POP-baseline run: its base output is the posed body, so another run's base is preferred."""
 
 
@@ -483,33 +485,61 @@ def _load_runs(paths: Sequence[Path], overrides: list[str], device: torch.device
     Raises:
         ConfigError: a run given twice. DataError: runs whose subjects differ, or a run that cannot load.
     """
-    from fite.avatar.run import load_run, run_config
+    from fite.avatar.run import load_run
+    from fite.template.snarf_run import load_snarf_run
 
     seen = [p.resolve() for p in paths]
     for i, p in enumerate(seen):
         if p in seen[:i]:
             raise ConfigError(f"{paths[i]}: run given twice; compare different runs")
-    names = [[Subject(s).name for s in run_config(p, overrides=overrides)[1]["subjects"]] for p in paths]
+    names = [[Subject(s).name for s in _facts(p, overrides)["subjects"]] for p in paths]
     for p, n in zip(paths[1:], names[1:], strict=True):
         if n != names[0]:
             raise DataError(f"{paths[0]} has subjects {', '.join(names[0])} but {p} has {', '.join(n)}; "
                             "compared runs need the same subjects in the same order")
-    loaded = [load_run(p, overrides=overrides, device=device) for p in paths]
+    loaded = [load_snarf_run(p) if _is_snarf(p) else load_run(p, overrides=overrides, device=device) for p in paths]
     methods = [cfg.method for cfg, *_ in loaded]
-    rows = run_rows(paths, methods) if len(paths) > 1 else [SINGLE_ROWS["fite"]]
+    rows = run_rows(paths, methods) if len(paths) > 1 else [_single_row(methods[0])]
     return [_Run(p, *run, row) for p, run, row in zip(paths, loaded, rows, strict=True)]
 
 
+def _is_snarf(path: Path) -> bool:
+    """Whether the run folder holds a SNARF run (``config.yaml`` with ``method: snarf``)."""
+    from fite.avatar.run import RunFolder
+    from fite.template.snarf_run import load_snarf_config
+
+    cfg = RunFolder(Path(path)).config_path
+    return cfg.is_file() and load_snarf_config(cfg) is not None
+
+
+def _facts(path: Path, overrides: list[str]) -> dict:
+    """A run's recorded facts (subjects, preset, ...), whatever its method."""
+    from fite.avatar.run import RunFolder, run_config
+    from fite.template.snarf_run import load_snarf_config
+
+    if _is_snarf(path):
+        return load_snarf_config(RunFolder(Path(path)).config_path)[1]
+    return run_config(path, overrides=overrides)[1]
+
+
 def _base_run(runs: Sequence[_Run]) -> _Run:
-    """The run whose base output is the table's base: the first whose method is not "pop"."""
-    return next((r for r in runs if r.cfg.method != POP), runs[0])
+    """The run whose base output is the table's base: the first with a template (not POP, not SNARF)."""
+    return next((r for r in runs if r.cfg.method not in BODY_BASED), runs[0])
+
+
+def _single_row(method: str) -> TableRow:
+    """The avatar row of a single-run evaluation: "fite (avatar)", or the baseline's name."""
+    if method == "fite":
+        return SINGLE_ROWS["fite"]
+    return dataclasses.replace(SINGLE_ROWS["fite"], label=f"{method} (avatar)", short=method)
 
 
 def _base_row(runs: Sequence[_Run], base: _Run) -> TableRow:
     """The base row; with several runs its label says whose base it is."""
+    what = "posed body at the points" if base.cfg.method in BODY_BASED else "LBS-posed template"
     if len(runs) == 1:
-        return SINGLE_ROWS["base"]
-    what = "posed body at the points" if base.cfg.method == POP else "LBS-posed template"
+        return SINGLE_ROWS["base"] if base.cfg.method not in BODY_BASED else \
+            dataclasses.replace(SINGLE_ROWS["base"], label=f"base ({what})")
     return dataclasses.replace(SINGLE_ROWS["base"], label=f"base ({what} of {_run_name(base.path)})")
 
 
@@ -621,7 +651,7 @@ def _select(runs: Sequence[_Run], source: FrameSource, max_frames: int | None) -
         DataError: no frames (:meth:`FrameSource.frame_paths`), an unknown subject, or a frame file that
             lacks a field or cannot be read (naming the file).
     """
-    gt_cfg = dataclasses.replace(runs[0].cfg, scan_points=0)  # the whole scan is the ground truth
+    gt_cfg = AvatarConfig(scan_points=0)  # the whole scan is the ground truth (to_train_frame reads no other key)
     if source.subject is None:
         subjects = [Subject(p) for p in runs[0].extra["subjects"]]
         avatars = [[r.avatar(i) for r in runs] for i in range(len(subjects))]

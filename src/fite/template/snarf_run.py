@@ -24,8 +24,8 @@ from fite.template.snarf import SnarfSettings
 
 log = logging.getLogger(__name__)
 
-__all__ = ["SnarfConfig", "PRESETS", "RUN_KIND", "canonical_cube", "train_snarf_subject", "train_snarf_run",
-           "load_snarf_config", "load_snarf_model"]
+__all__ = ["SnarfConfig", "PRESETS", "RUN_KIND", "SnarfAvatar", "SnarfSubject", "canonical_cube",
+           "train_snarf_subject", "train_snarf_run", "load_snarf_config", "load_snarf_model", "load_snarf_run"]
 
 RUN_KIND = "snarf run"
 
@@ -79,6 +79,15 @@ class SnarfConfig:
     posed_coarse_resolution: int = 32
     output_points: int = 50_000
     """Points sampled on each posed surface for the metrics."""
+
+    @property
+    def method(self) -> str:
+        """The run's method, as AvatarConfig names it (``fite evaluate`` rows)."""
+        return "snarf"
+
+    @property
+    def novelty_gate(self) -> bool:
+        return False
 
     def template_config(self) -> TemplateConfig:
         """The stage-1 settings SNARF shares (network, sampling, Broyden, optimiser); no hand handling."""
@@ -334,3 +343,96 @@ def train_snarf_run(root: Path, cfg: SnarfConfig, facts: dict, *, resume: bool =
         with atomic_write(root / "report" / "train.json", "w") as f:
             json.dump(report, f, indent=2)
     return report
+
+
+# ----------------------------------------------------------------------------------- a trained run
+@dataclass(frozen=True)
+class SnarfSubject:
+    """One outfit as the evaluation sees a SNARF run: its body (the base output is the posed naked body,
+    area samples with their normals, as POP's base is the body).
+
+    Attributes:
+        name: the outfit. body: its body. points: (N, 3) float32 rest-body samples (pictures, reports).
+        faces: (N,) int64 face of each sample; bary: (N, 3) float32 its barycentric weights.
+    """
+
+    name: str
+    body: object
+    points: torch.Tensor
+    faces: torch.Tensor
+    bary: torch.Tensor
+    novelty: None = None
+
+    @classmethod
+    def of(cls, name: str, body, num_points: int) -> SnarfSubject:
+        from fite.geometry.sampling import sample_surface
+
+        v, f = body.vertices.detach().double().cpu().numpy(), body.faces.cpu().numpy()
+        s = sample_surface(v, f, num_points, rng=0)
+        return cls(name, body, torch.from_numpy(s.points).float(), torch.from_numpy(s.face_idx).long(),
+                   torch.from_numpy(s.bary).float())
+
+    def to(self, device) -> SnarfSubject:
+        return self  # SNARF's posed surfaces are found on the CPU
+
+    def base(self, pose: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The LBS-posed naked body at the samples and its face normals, (B, N, 3) each."""
+        v = self.body.posed_vertices(pose.double()).float()  # (B, V, 3)
+        corners = v[:, self.body.faces[self.faces]]  # (B, N, 3, 3)
+        x = (corners * self.bary[None, :, :, None]).sum(2)
+        n = torch.linalg.cross(corners[:, :, 1] - corners[:, :, 0], corners[:, :, 2] - corners[:, :, 0])
+        return x, torch.nn.functional.normalize(n, dim=-1)
+
+
+class SnarfAvatar:
+    """A trained SNARF run's outfits for ``fite evaluate``: ``predict_poses`` gives each pose's posed
+    surface (posed-space root finding on a grid, marching cubes, ``output_points`` area samples)."""
+
+    def __init__(self, cfg: SnarfConfig, trained: dict) -> None:
+        self.cfg = cfg
+        self.trained = trained  # outfit name → SnarfTraining
+
+    def predict_poses(self, sd: SnarfSubject, poses: torch.Tensor, transl: torch.Tensor, *, base: bool = False):
+        """(T, J, 3) poses and (T, 3) translations → ``fite.avatar.animate.Prediction`` (T, N, 3)."""
+        from fite.avatar.animate import Prediction
+        from fite.errors import DataError
+        from fite.geometry.sampling import sample_surface
+        from fite.template.correspondence import bone_transforms
+        from fite.template.network import pose_condition
+        from fite.template.snarf import posed_mesh
+
+        if base:
+            x, n = sd.base(poses.float())
+            return Prediction(x + transl[:, None].float(), n)
+        run, cfg = self.trained[sd.name], self.cfg
+        xs, ns = [], []
+        for pose, t in zip(poses.double(), transl.float(), strict=True):
+            B = bone_transforms(sd.body, pose, run.canonical_pose).float()
+            v = sd.body.posed_vertices(pose).detach().double().numpy()
+            lo, hi = v.min(0), v.max(0)
+            side = float((hi - lo).max()) * 1.3
+            try:
+                mesh = posed_mesh(run.model, B, pose_condition(pose[None]).float(), run.init_idx, run.cfg,
+                                  (lo + hi) / 2 - side / 2, side, resolution=cfg.posed_resolution,
+                                  coarse_resolution=cfg.posed_coarse_resolution)
+            except MeshError as e:
+                raise DataError(f"SNARF {sd.name}: no posed surface at this pose ({e}); train longer") from e
+            s = sample_surface(mesh.v, mesh.f, cfg.output_points, rng=0)
+            xs.append(torch.from_numpy(s.points).float() + t)
+            ns.append(torch.from_numpy(s.normals).float())
+        return Prediction(torch.stack(xs), torch.stack(ns))
+
+
+def load_snarf_run(root: Path):
+    """(settings, facts, SnarfAvatar, per-outfit features (None), SnarfSubjects) of a trained SNARF run, in
+    the shape ``fite.avatar.run.load_run`` gives for fite and POP."""
+    from fite.data import Subject
+
+    loaded = load_snarf_config(Path(root) / "config.yaml")
+    if loaded is None:
+        raise ConfigError(f"{root}: not a SNARF run")
+    cfg, facts = loaded
+    subjects = [Subject(p) for p in facts["subjects"]]
+    trained = {s.name: load_snarf_model(s, cfg, Path(root) / "snarf" / s.name) for s in subjects}
+    datas = [SnarfSubject.of(s.name, s.body, cfg.output_points) for s in subjects]
+    return cfg, facts, SnarfAvatar(cfg, trained), [None] * len(subjects), datas
