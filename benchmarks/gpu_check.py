@@ -2,7 +2,7 @@
 
 Usage::
 
-    python benchmarks/gpu_check.py [--device cuda] [--subject DIR] [--tiny] [--json OUT]
+    python benchmarks/gpu_check.py [--device cuda] [--subject DIR] [--tiny] [--variants] [--json OUT]
 
 Needs torch, numpy, scipy, numba, trimesh, libigl and pykdtree (no Anny, no pymeshlab): the default
 subject is fite's synthetic SMPL-like test body (24 joints) posed at random, its scans the posed body
@@ -18,7 +18,9 @@ mesh; ``--subject`` takes a subject folder prepared on a CPU instead (``body.npz
 - ``template``: a stage-1 step at the ``paper`` preset, with the published per-step correspondences and
   with fite's pool (network step only), seconds.
 - ``avatar``: a stage-2 training step at ``paper`` (batch 4, 256² posmaps, 50k points) and inference
-  frames/s at 50k points, for FITE and POP; ``peak_memory_gb`` (CUDA only); ``gpu_utilisation``:
+  frames/s at 50k points, for FITE and POP; with ``--variants`` also FITE's step with the bfloat16
+  autocast forward and through torch.compile (and the compilation's seconds), the two switches of
+  ``AvatarConfig`` that no preset turns on until they measurably pay; ``peak_memory_gb`` (CUDA only); ``gpu_utilisation``:
   nvidia-smi samples during the stage-2 steps (CUDA only).
 - ``projected_paper_run_h``: stages 0–2 of ``paper`` for three outfits of 60 training frames (+4
   calibration) from these step times (8000 template steps per outfit, 401 epochs of 192 frames / 4).
@@ -220,8 +222,10 @@ def _poses(body, batch: int, device) -> torch.Tensor:
     return random_pose(body.num_joints, batch=batch, scale=0.5, rng=np.random.default_rng(4)).float().to(device)
 
 
-def _avatar_method_times(subject_dir: Path, tiny: bool, device: torch.device, repeats: int, method: str) -> dict:
-    """One method's stage-2 training step (the preset's points) and inference (FITE at 50k points)."""
+def _avatar_method_times(subject_dir: Path, tiny: bool, device: torch.device, repeats: int, method: str,
+                         variants: bool = False) -> dict:
+    """One method's stage-2 training step (the preset's points) and inference (FITE at 50k points); with
+    ``variants``, FITE's step also in bfloat16 and compiled (:func:`_variant_times`)."""
     from fite.avatar.model import prepare_inputs
 
     cfg = _avatar_cfg(tiny, method)
@@ -243,12 +247,51 @@ def _avatar_method_times(subject_dir: Path, tiny: bool, device: torch.device, re
         return state.model(posmaps, grid, g, p, M).x
 
     t = time_median(_synced(infer), repeats=repeats)
-    return {"train_step_s": step, "batch": len(poses), "points": int(sd.points.shape[0]),
-            "inference_frames_per_s": len(poses) / t}
+    out = {"train_step_s": step, "batch": len(poses), "points": int(sd.points.shape[0]),
+           "inference_frames_per_s": len(poses) / t}
+    if variants and method == "fite":
+        out.update(_variant_times(subject_dir, tiny, device, repeats))
+    return out
 
 
-def _avatar_times(subject_dir: Path, tiny: bool, device: torch.device, repeats: int) -> dict:
-    return {m: _avatar_method_times(subject_dir, tiny, device, repeats, m) for m in ("fite", "pop")}
+def _variant_times(subject_dir: Path, tiny: bool, device: torch.device, repeats: int) -> dict:
+    """FITE's training step with the bfloat16 autocast forward and through torch.compile (the stage-2
+    ``train_precision`` and ``compile`` switches), with the seconds the compilation took."""
+    import time
+
+    from fite.avatar.losses import avatar_losses
+    from fite.avatar.model import prepare_inputs
+    from fite.avatar.train import training_forward
+
+    res = {}
+    for key, change in (("bf16_train_step_s", {"train_precision": "bfloat16"}),
+                        ("compiled_train_step_s", {"compile": True})):
+        cfg = dataclasses.replace(_avatar_cfg(tiny), **change)
+        body, sd, state = _avatar_parts(subject_dir, cfg, device)
+        poses = _poses(body, cfg.batch_size, device)
+        scans = _scans(sd, cfg.batch_size, 2000 if tiny else 40_000, device)
+        forward = training_forward(state, cfg, None, device)
+        ids = torch.zeros(len(poses), dtype=torch.long, device=device)
+
+        def step(cfg=cfg, sd=sd, state=state, poses=poses, scans=scans, forward=forward, ids=ids):
+            posmaps, grid, p, M = prepare_inputs([sd], ids.tolist(), poses)
+            out, g = forward(posmaps, grid, ids, p, M)
+            terms = avatar_losses(out, g, scans, cfg, 0)
+            state.optimiser.zero_grad(set_to_none=True)
+            terms.total.backward()
+            state.optimiser.step()
+
+        t0 = time.perf_counter()
+        _synced(step)()
+        first = time.perf_counter() - t0
+        res[key] = time_median(_synced(step), repeats=repeats, warmup=0)
+        if change.get("compile"):
+            res["compile_first_step_s"] = first
+    return res
+
+
+def _avatar_times(subject_dir: Path, tiny: bool, device: torch.device, repeats: int, variants: bool) -> dict:
+    return {m: _avatar_method_times(subject_dir, tiny, device, repeats, m, variants) for m in ("fite", "pop")}
 
 
 # ------------------------------------------------------------------------------------------ agreement
@@ -354,6 +397,8 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--tiny", action="store_true", help="tiny sizes (the test suite's CPU run)")
     ap.add_argument("--repeats", type=int, default=3, help="timed repeats per case (median)")
     ap.add_argument("--json", type=Path, help="also write the result to this file")
+    ap.add_argument("--variants", action="store_true",
+                    help="also time FITE's stage-2 step in bfloat16 and through torch.compile (minutes on a CPU)")
     args = ap.parse_args(argv)
     runtime.setup()
     device = runtime.resolve_device(args.device)
@@ -368,7 +413,7 @@ def main(argv: list[str] | None = None) -> dict:
             torch.cuda.reset_peak_memory_stats(device)
         result["template"] = _template_times(_Stage1(subject, _template_cfg(args.tiny), device), args.repeats)
         with _Utilisation() as util:
-            result["avatar"] = _avatar_times(subject, args.tiny, device, args.repeats)
+            result["avatar"] = _avatar_times(subject, args.tiny, device, args.repeats, args.variants)
         result["gpu_utilisation"] = util.summary()
         if device.type == "cuda":
             result["peak_memory_gb"] = torch.cuda.max_memory_allocated(device) / 1024**3

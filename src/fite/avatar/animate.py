@@ -62,7 +62,7 @@ def predict(model: AvatarNetworks, g: Tensor, sd: MethodSubject, poses: Tensor, 
     The networks run on the model's device (the inputs are taken there); the prediction is on the CPU.
     """
     if hasattr(model, "predict_poses"):  # a baseline that finds its own posed surfaces (SNARF)
-        return model.predict_poses(sd, poses, transl, base=base)
+        return Prediction(*model.predict_poses(sd, poses, transl, base=base))
     model.eval()
     dev = next(model.parameters()).device
     sd, g, poses, transl = sd.to(dev), g.to(dev), poses.to(dev), transl.to(dev)

@@ -221,7 +221,7 @@ def train_avatar(
     elif main and log_path.exists():
         log_path.unlink()
     state.model.train()
-    forward = _forward(state, cfg, dist_ctx, dev)
+    forward = training_forward(state, cfg, dist_ctx, dev)
     scalars = ScalarLog(tensorboard, first_step=state.step + 1) if main and tensorboard is not None else None
     bar = tqdm(total=total, initial=state.step, disable=not (progress and main), desc="fite train",
                unit="step", dynamic_ncols=True)
@@ -272,7 +272,7 @@ def _learning_rates(optimiser: torch.optim.Optimizer) -> dict[str, float]:
     return {"lr": float(groups[0]["lr"]), "lr_geomfeat": float(groups[1]["lr"])}
 
 
-def _forward(state: TrainState, cfg: AvatarConfig, dist_ctx: DistContext | None, device: torch.device):
+def training_forward(state: TrainState, cfg: AvatarConfig, dist_ctx: DistContext | None, device: torch.device):
     """``forward(posmaps, grid, ids, p, M) → (output, g)``: the networks directly (through
     ``torch.compile`` with ``cfg.compile``), or under DDP; in bfloat16 autocast with
     ``cfg.train_precision``, the outputs back in float32 for the losses."""

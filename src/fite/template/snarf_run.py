@@ -392,9 +392,9 @@ class SnarfAvatar:
         self.cfg = cfg
         self.trained = trained  # outfit name → SnarfTraining
 
-    def predict_poses(self, sd: SnarfSubject, poses: torch.Tensor, transl: torch.Tensor, *, base: bool = False):
-        """(T, J, 3) poses and (T, 3) translations → ``fite.avatar.animate.Prediction`` (T, N, 3)."""
-        from fite.avatar.animate import Prediction
+    def predict_poses(self, sd: SnarfSubject, poses: torch.Tensor, transl: torch.Tensor, *,
+                      base: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+        """(T, J, 3) poses and (T, 3) translations → points and unit normals (T, N, 3), translated."""
         from fite.errors import DataError
         from fite.geometry.sampling import sample_surface
         from fite.template.correspondence import bone_transforms
@@ -403,7 +403,7 @@ class SnarfAvatar:
 
         if base:
             x, n = sd.base(poses.float())
-            return Prediction(x + transl[:, None].float(), n)
+            return x + transl[:, None].float(), n
         run, cfg = self.trained[sd.name], self.cfg
         xs, ns = [], []
         for pose, t in zip(poses.double(), transl.float(), strict=True):
@@ -420,7 +420,7 @@ class SnarfAvatar:
             s = sample_surface(mesh.v, mesh.f, cfg.output_points, rng=0)
             xs.append(torch.from_numpy(s.points).float() + t)
             ns.append(torch.from_numpy(s.normals).float())
-        return Prediction(torch.stack(xs), torch.stack(ns))
+        return torch.stack(xs), torch.stack(ns)
 
 
 def load_snarf_run(root: Path):
