@@ -93,8 +93,15 @@ class Run:
         self.folder = RunFolder(Path(path))
         self.sets = settings_to_sets(settings)
         self.device = resolve_device(device)
-        self.config, self.facts, self.model, self._features, self._datas = load_run(
-            self.folder.root, overrides=self.sets, device=self.device)
+        if _is_snarf_run(self.folder):  # the SNARF baseline: one model per outfit, its own posed surfaces
+            from fite.template.snarf_run import load_snarf_run
+
+            if self.sets:
+                raise ConfigError(f"{self.folder.root}: a SNARF run takes no inference settings ({self.sets[0]})")
+            self.config, self.facts, self.model, self._features, self._datas = load_snarf_run(self.folder.root)
+        else:
+            self.config, self.facts, self.model, self._features, self._datas = load_run(
+                self.folder.root, overrides=self.sets, device=self.device)
         self._subject_cache: dict[str, tuple] = {}
 
     def __repr__(self) -> str:
@@ -228,6 +235,13 @@ class Run:
                              prepared=prep.record())
         self._subject_cache.pop(res.data.name, None)
         return res
+
+
+def _is_snarf_run(folder) -> bool:
+    """Whether a run folder holds a SNARF run (``config.yaml`` with ``method: snarf``)."""
+    from fite.template.snarf_run import load_snarf_config
+
+    return folder.config_path.is_file() and load_snarf_config(folder.config_path) is not None
 
 
 def load_run(path: str | Path, *, settings: Mapping[str, Any] | Sequence[str] | None = None,

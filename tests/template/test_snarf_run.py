@@ -92,3 +92,21 @@ def test_snarf_run_is_evaluated_as_a_table_row(tmp_path):
     assert res["mean_base_chamfer_x1e5"] < 5  # the base is the posed body, and these scans are the body
     table = (run / "report" / "metrics_test.md").read_text()
     assert "snarf (avatar)" in table and "base (posed body at the points)" in table
+
+
+def test_snarf_run_animates_through_the_api_and_the_command(tmp_path):
+    """``fite animate`` and ``fite.load_run`` of a SNARF run: its posed surfaces' samples per frame."""
+    import fite
+
+    subject = _closed_subject(tmp_path / "data" / "tights", tiny_body())
+    run = tmp_path / "runs" / "snarf"
+    assert main(["train", str(run), "--subjects", str(subject), "--method", "snarf", "--preset", "tiny",
+                 "--set", "snarf.steps=4", "--set", "output_points=500", "--no-progress", "--threads", "1"]) == 0
+    r = fite.load_run(run)
+    assert r.method == "snarf" and r.subjects == ["tights"]
+    anim = r.animate("tights", frames=1)
+    assert anim.points.shape == (1, 500, 3) and np.isfinite(anim.points).all()
+    np.testing.assert_allclose(np.linalg.norm(anim.normals, axis=-1), 1.0, atol=1e-5)
+    out = tmp_path / "anim"
+    assert main(["animate", str(run), "--subject", "tights", "--frames", "2", "--out", str(out), "--no-progress"]) == 0
+    assert len(list(out.glob("frame-*.ply"))) == 2 and (out / "animation.gif").is_file()
