@@ -110,3 +110,25 @@ def test_snarf_run_animates_through_the_api_and_the_command(tmp_path):
     out = tmp_path / "anim"
     assert main(["animate", str(run), "--subject", "tights", "--frames", "2", "--out", str(out), "--no-progress"]) == 0
     assert len(list(out.glob("frame-*.ply"))) == 2 and (out / "animation.gif").is_file()
+
+
+def test_snarf_run_beside_a_fite_run_in_one_table(tmp_path):
+    """``fite evaluate FITE_RUN SNARF_RUN``: one table, the base from the fite run (its template), a row
+    per run and the snarf / fite ratio."""
+    import json
+
+    from fite import testing
+
+    subject = _closed_subject(tmp_path / "data" / "tights", testing.smpl_like_body())
+    fite_run, snarf_run = tmp_path / "runs" / "fite", tmp_path / "runs" / "snarf"
+    assert main(["train", str(fite_run), "--subjects", str(subject), "--config", testing.config_file("avatar"),
+                 "--stand-in", "--no-progress", "--epochs", "1"]) == 0
+    assert main(["train", str(snarf_run), "--subjects", str(subject), "--method", "snarf", "--preset", "tiny",
+                 "--set", "snarf.steps=4", "--no-progress", "--threads", "1"]) == 0
+    assert main(["evaluate", str(fite_run), str(snarf_run), "--split", "test", "--frames", "1", "--poisson-depth",
+                 "6", "--samples", "3000", "--no-progress"]) == 0
+    table = (fite_run / "report" / "metrics_test_compare.md").read_text()
+    assert "snarf (runs/snarf)" in table and "fite (runs/fite)" in table and "LBS-posed template" in table
+    res = json.loads((fite_run / "report" / "metrics_test_compare.json").read_text())
+    assert res["settings"]["methods"] == ["fite", "snarf"]
+    assert (fite_run / "report" / "errors_test_compare.png").is_file()
