@@ -132,3 +132,4 @@ def test_snarf_run_beside_a_fite_run_in_one_table(tmp_path):
     res = json.loads((fite_run / "report" / "metrics_test_compare.json").read_text())
     assert res["settings"]["methods"] == ["fite", "snarf"]
     assert (fite_run / "report" / "errors_test_compare.png").is_file()
+    assert main(["evaluate", str(fite_run), str(snarf_run), "--print-config"]) == 0
