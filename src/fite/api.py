@@ -98,7 +98,8 @@ class Run:
 
             if self.sets:
                 raise ConfigError(f"{self.folder.root}: a SNARF run takes no inference settings ({self.sets[0]})")
-            self.config, self.facts, self.model, self._features, self._datas = load_snarf_run(self.folder.root)
+            self.config, self.facts, self.model, self._features, self._datas = load_snarf_run(
+                self.folder.root, device=self.device)
         else:
             self.config, self.facts, self.model, self._features, self._datas = load_run(
                 self.folder.root, overrides=self.sets, device=self.device)

@@ -497,7 +497,8 @@ def _load_runs(paths: Sequence[Path], overrides: list[str], device: torch.device
         if n != names[0]:
             raise DataError(f"{paths[0]} has subjects {', '.join(names[0])} but {p} has {', '.join(n)}; "
                             "compared runs need the same subjects in the same order")
-    loaded = [load_snarf_run(p) if _is_snarf(p) else load_run(p, overrides=overrides, device=device) for p in paths]
+    loaded = [load_snarf_run(p, device=device) if _is_snarf(p) else load_run(p, overrides=overrides, device=device)
+              for p in paths]
     methods = [cfg.method for cfg, *_ in loaded]
     rows = run_rows(paths, methods) if len(paths) > 1 else [_single_row(methods[0])]
     return [_Run(p, *run, row) for p, run, row in zip(paths, loaded, rows, strict=True)]

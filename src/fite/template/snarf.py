@@ -91,12 +91,15 @@ def snarf_step(model: SnarfModel, frames: list[TrainFrame], items: list[int], co
                cfg: TemplateConfig, generator: torch.Generator, *, bootstrap: dict | None = None) -> tuple[Tensor, dict]:
     """One step's loss: the aggregated occupancy BCE of fresh samples of frames ``items`` (pose
     conditions ``cond`` (len(items), D)), plus the bootstrap terms when ``bootstrap`` is given
-    (``bone_x``, ``weights_x``, ``weights``, ``lambda_bone``, ``lambda_weights``)."""
+    (``bone_x``, ``weights_x``, ``weights``, ``lambda_bone``, ``lambda_weights``). The points are drawn and
+    labelled on the CPU and solved on the device of the frames' transforms (the model's)."""
     xs, frame_of, owner, valid, labels, offset = [], [], [], [], [], 0
+    dev = cond.device
     for b, k in enumerate(items):
         fr = frames[k]
         pts = sample_points(fr, cfg.points_per_frame, cfg.global_points_per_frame, cfg, generator)
-        labels.append(torch.from_numpy(fr.occupancy.inside(pts.double().numpy())).float())
+        labels.append(torch.from_numpy(fr.occupancy.inside(pts.double().numpy())).float().to(dev))
+        pts = pts.to(dev)
         n, I = len(pts), len(init_idx)  # noqa: E741
         x0 = _starts(pts, fr.B, init_idx).reshape(-1, 3)
         x_c, ok = differentiable_correspondences(model.skinning, pts.repeat_interleave(I, 0), fr.B, x0,
@@ -104,8 +107,8 @@ def snarf_step(model: SnarfModel, frames: list[TrainFrame], items: list[int], co
                                                  divergence=cfg.divergence)
         xs.append(x_c)
         valid.append(ok)
-        owner.append(torch.arange(n).repeat_interleave(I) + offset)
-        frame_of.append(torch.full((n * I,), b, dtype=torch.int64))
+        owner.append(torch.arange(n, device=dev).repeat_interleave(I) + offset)
+        frame_of.append(torch.full((n * I,), b, dtype=torch.int64, device=dev))
         offset += n
     x_c, frame_of, owner, valid = torch.cat(xs), torch.cat(frame_of), torch.cat(owner), torch.cat(valid)
     logit = model.occupancy.flat(x_c, cond, frame_of)
@@ -115,7 +118,7 @@ def snarf_step(model: SnarfModel, frames: list[TrainFrame], items: list[int], co
     loss = occ
     if bootstrap is not None:
         bx = bootstrap["bone_x"]
-        bone_frames = torch.arange(len(items)).repeat_interleave(len(bx))
+        bone_frames = torch.arange(len(items), device=dev).repeat_interleave(len(bx))
         bl = model.occupancy.flat(bx.repeat(len(items), 1), cond, bone_frames)
         bone = F.binary_cross_entropy_with_logits(bl, torch.ones_like(bl))
         wp = weight_prior_loss(model.skinning, bootstrap["weights_x"], bootstrap["weights"])
@@ -166,19 +169,23 @@ class SnarfTraining:
 
     @classmethod
     def start(cls, body: SkinnedBody, frames: list[TrainFrame], cfg: TemplateConfig, settings: SnarfSettings, *,
-              centre: Tensor, side: float, generator: torch.Generator) -> SnarfTraining:
-        """Fresh networks for ``frames`` (whose B are relative to SNARF's canonical pose)."""
+              centre: Tensor, side: float, generator: torch.Generator,
+              device: torch.device | str = "cpu") -> SnarfTraining:
+        """Fresh networks for ``frames`` (whose B are relative to SNARF's canonical pose), initialised on
+        the CPU and moved with every tensor a step reads to ``device``."""
+        dev = torch.device(device)
         cp = body.canonical_pose(settings.leg_angle_deg).to(torch.float64)
         seed = int(torch.randint(2**31 - 1, (1,), generator=generator))
         torch.manual_seed(seed)
-        model = SnarfModel(body.num_joints, cfg, settings, centre.float(), side)
+        model = SnarfModel(body.num_joints, cfg, settings, centre.float(), side).to(dev)
+        frames = [dataclasses.replace(f, B=f.B.to(dev)) for f in frames]
         joints = body.kinematics(cp[None].to(body.vertices.dtype)).joints[0].detach().float()
         bone_x, _ = bone_points(joints, torch.as_tensor(body.parents), settings.bone_points_per_bone)
         cond = pose_condition(torch.stack([f.pose for f in frames])).float() if frames else \
             torch.zeros(0, 3 * (body.num_joints - 1))
         return cls(model, torch.optim.Adam(model.parameters(), lr=cfg.lr), frames, cp, cfg, settings,
-                   init_joint_indices(body.joint_names, cfg.init_joints), cond, bone_x,
-                   body.posed_vertices(cp).detach().float(), body.weights.detach().float(), seed,
+                   init_joint_indices(body.joint_names, cfg.init_joints), cond.to(dev), bone_x.to(dev),
+                   body.posed_vertices(cp).detach().float().to(dev), body.weights.detach().float().to(dev), seed,
                    torch.Generator().manual_seed(seed + 1), float(side))
 
     @property
@@ -192,10 +199,12 @@ class SnarfTraining:
         items = frame_order(len(self.frames), cfg.batch_size, self.step, self.seed)
         boot = None
         if self.step < self.bootstrap_steps:
-            pick = torch.randint(len(self.rest), (st.weight_prior_points,), generator=self.generator)
+            pick = torch.randint(len(self.rest), (st.weight_prior_points,), generator=self.generator).to(
+                self.rest.device)
             boot = {"bone_x": self.bone_x, "weights_x": self.rest[pick], "weights": self.body_weights[pick],
                     "lambda_bone": st.bone_occupancy, "lambda_weights": st.weight_prior}
-        loss, parts = snarf_step(self.model, self.frames, items, self.cond[items], self.init_idx, cfg,
+        loss, parts = snarf_step(self.model, self.frames, items, self.cond[torch.tensor(items, device=self.cond.device)],
+                                 self.init_idx, cfg,
                                  self.generator, bootstrap=boot)
         self.optimiser.zero_grad(set_to_none=True)
         loss.backward()
@@ -239,17 +248,19 @@ def posed_logits(model: SnarfModel, x_d: Tensor, B: Tensor, cond: Tensor, init_i
     transforms and (1, D) pose condition: the largest logit over each point's valid canonical
     candidates (−inf where none converged), for marching cubes in posed space."""
     out = []
+    dev = cond.device  # the model's
+    B = B.to(dev)
     with torch.no_grad():
         for s in range(0, len(x_d), chunk):
-            x = x_d[s: s + chunk].float()
+            x = x_d[s: s + chunk].float().to(dev)
             n, I = len(x), len(init_idx)  # noqa: E741
             x0 = _starts(x, B, init_idx).reshape(-1, 3)
             x_c, ok = differentiable_correspondences(model.skinning, x.repeat_interleave(I, 0), B, x0,
                                                      max_iterations=cfg.max_iterations,
                                                      convergence=cfg.convergence, divergence=cfg.divergence)
-            frame = torch.zeros(len(x_c), dtype=torch.int64)
+            frame = torch.zeros(len(x_c), dtype=torch.int64, device=dev)
             logit = model.occupancy.flat(x_c, cond, frame)
-            out.append(max_logits(logit, torch.arange(n).repeat_interleave(I), ok, n).numpy())
+            out.append(max_logits(logit, torch.arange(n, device=dev).repeat_interleave(I), ok, n).cpu().numpy())
     return np.concatenate(out)
 
 

@@ -199,10 +199,10 @@ def _canonical_mesh(run, body, cfg: SnarfConfig):
 
     def logit_fn(p: np.ndarray) -> np.ndarray:
         with torch.no_grad():
-            return np.concatenate([run.model.occupancy(torch.from_numpy(p[s:s + 65536])[None], cond)[0].numpy()
-                                   for s in range(0, len(p), 65536)])
+            return np.concatenate([run.model.occupancy(torch.from_numpy(p[s:s + 65536])[None].to(cond.device),
+                                                       cond)[0].cpu().numpy() for s in range(0, len(p), 65536)])
 
-    lower = (centre - side / 2).numpy()
+    lower = (centre - side / 2).cpu().numpy()
     try:
         return ex.extract_levelset(logit_fn, lower, side, resolution=min(cfg.posed_resolution, 128),
                                    coarse_resolution=min(cfg.posed_coarse_resolution, 32))
@@ -212,9 +212,9 @@ def _canonical_mesh(run, body, cfg: SnarfConfig):
 
 
 def train_snarf_subject(subject, cfg: SnarfConfig, out_dir: str | Path, *, seed: int = 0, resume: bool = False,
-                        progress: bool = True) -> dict:
-    """Train (or continue) one outfit's SNARF in ``out_dir`` from the subject's training scans; returns
-    ``{"steps", "train_seconds", "final_loss"}``."""
+                        progress: bool = True, device: torch.device | str = "cpu") -> dict:
+    """Train (or continue) one outfit's SNARF in ``out_dir`` from the subject's training scans, on
+    ``device``; returns ``{"steps", "train_seconds", "final_loss"}``."""
     from tqdm import tqdm
 
     from fite._util.checkpoints import latest_checkpoint, read_checkpoint, save_checkpoint
@@ -233,7 +233,7 @@ def train_snarf_subject(subject, cfg: SnarfConfig, out_dir: str | Path, *, seed:
     tf, _ = snarf_train_frames(body, scans, settings)
     centre, side = canonical_cube(body, settings.leg_angle_deg)
     run = SnarfTraining.start(body, tf, tcfg, settings, centre=centre, side=side,
-                              generator=torch.Generator().manual_seed(seed))
+                              generator=torch.Generator().manual_seed(seed), device=device)
     ckpt = latest_checkpoint(out_dir) if resume else None
     if ckpt is not None:
         blob = read_checkpoint(ckpt)
@@ -273,8 +273,9 @@ def train_snarf_subject(subject, cfg: SnarfConfig, out_dir: str | Path, *, seed:
     return {"steps": run.step, "train_seconds": round(secs, 1), "final_loss": losses[-1][1] if losses else None}
 
 
-def load_snarf_model(subject, cfg: SnarfConfig, out_dir: str | Path):
-    """The trained SNARF of one outfit (latest checkpoint of ``out_dir``), as a SnarfTraining in eval use."""
+def load_snarf_model(subject, cfg: SnarfConfig, out_dir: str | Path, *, device: torch.device | str = "cpu"):
+    """The trained SNARF of one outfit (latest checkpoint of ``out_dir``) on ``device``, as a SnarfTraining
+    in eval use."""
     from fite._util.checkpoints import latest_checkpoint, read_checkpoint
     from fite.errors import DataError
     from fite.template.snarf import SnarfTraining
@@ -285,7 +286,7 @@ def load_snarf_model(subject, cfg: SnarfConfig, out_dir: str | Path):
     body, settings = subject.body, cfg.settings()
     centre, side = canonical_cube(body, settings.leg_angle_deg)
     run = SnarfTraining.start(body, [], cfg.template_config(), settings, centre=centre, side=side,
-                              generator=torch.Generator().manual_seed(0))
+                              generator=torch.Generator().manual_seed(0), device=device)
     run.load(read_checkpoint(ckpt))
     run.model.eval()
     return run
@@ -315,7 +316,7 @@ def load_snarf_config(path: Path) -> tuple[SnarfConfig, dict] | None:
 
 
 def train_snarf_run(root: Path, cfg: SnarfConfig, facts: dict, *, resume: bool = False, fresh: bool = False,
-                    progress: bool = True, echo=print) -> dict:
+                    progress: bool = True, echo=print, device: torch.device | str = "cpu") -> dict:
     """Train every outfit of ``facts["subjects"]`` one after the other in ``root/snarf/<name>/``; writes
     ``config.yaml`` and ``report/train.json`` (steps and seconds per outfit) and returns that report."""
     import json
@@ -336,7 +337,7 @@ def train_snarf_run(root: Path, cfg: SnarfConfig, facts: dict, *, resume: bool =
             echo(f"fite train: SNARF of {s.name}, {cfg.steps} steps, batch {cfg.batch_size} × "
                  f"({cfg.points_per_frame} + {cfg.global_points_per_frame}) points")
             report[s.name] = train_snarf_subject(s, cfg, root / "snarf" / s.name, seed=int(facts["seed"]),
-                                                 resume=resume, progress=progress)
+                                                 resume=resume, progress=progress, device=device)
             echo(f"fite train: SNARF of {s.name}: {report[s.name]['steps']} steps in "
                  f"{report[s.name]['train_seconds']:.0f} s -> {root / 'snarf' / s.name}")
         (root / "report").mkdir(parents=True, exist_ok=True)
@@ -412,7 +413,8 @@ class SnarfAvatar:
             lo, hi = v.min(0), v.max(0)
             side = float((hi - lo).max()) * 1.3
             try:
-                mesh = posed_mesh(run.model, B, pose_condition(pose[None]).float(), run.init_idx, run.cfg,
+                mesh = posed_mesh(run.model, B, pose_condition(pose[None]).float().to(run.cond.device),
+                                  run.init_idx, run.cfg,
                                   (lo + hi) / 2 - side / 2, side, resolution=cfg.posed_resolution,
                                   coarse_resolution=cfg.posed_coarse_resolution)
             except MeshError as e:
@@ -423,9 +425,9 @@ class SnarfAvatar:
         return torch.stack(xs), torch.stack(ns)
 
 
-def load_snarf_run(root: Path):
-    """(settings, facts, SnarfAvatar, per-outfit features (None), SnarfSubjects) of a trained SNARF run, in
-    the shape ``fite.avatar.run.load_run`` gives for fite and POP."""
+def load_snarf_run(root: Path, *, device: torch.device | str = "cpu"):
+    """(settings, facts, SnarfAvatar, per-outfit features (None), SnarfSubjects) of a trained SNARF run with
+    its networks on ``device``, in the shape ``fite.avatar.run.load_run`` gives for fite and POP."""
     from fite.data import Subject
 
     loaded = load_snarf_config(Path(root) / "config.yaml")
@@ -433,6 +435,6 @@ def load_snarf_run(root: Path):
         raise ConfigError(f"{root}: not a SNARF run")
     cfg, facts = loaded
     subjects = [Subject(p) for p in facts["subjects"]]
-    trained = {s.name: load_snarf_model(s, cfg, Path(root) / "snarf" / s.name) for s in subjects}
+    trained = {s.name: load_snarf_model(s, cfg, Path(root) / "snarf" / s.name, device=device) for s in subjects}
     datas = [SnarfSubject.of(s.name, s.body, cfg.output_points) for s in subjects]
     return cfg, facts, SnarfAvatar(cfg, trained), [None] * len(subjects), datas

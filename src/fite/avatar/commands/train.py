@@ -159,9 +159,8 @@ def _train_snarf(args: argparse.Namespace, run_folder) -> int:
         return 0
     stage_args.refuse_silent_rerun(run_folder.has_checkpoints() or any(
         (run_folder.root / "snarf").glob("*/checkpoints/step-*.pt")), args, run_folder.root)
-    where = runtime.device_of(args)
-    print(f"fite train: method snarf, settings {source}" + (
-        f"; on the CPU: SNARF's learned-skinning search has no {where.type} path yet" if where.type != "cpu" else ""))
+    device = runtime.device_of(args)
+    print(f"fite train: method snarf, settings {source}; device {device}")
     train_snarf_run(run_folder.root, cfg, facts, resume=args.resume, fresh=args.fresh,
-                    progress=not args.no_progress)
+                    progress=not args.no_progress, device=device)
     return 0
