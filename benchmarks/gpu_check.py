@@ -22,6 +22,8 @@ mesh; ``--subject`` takes a subject folder prepared on a CPU instead (``body.npz
   autocast forward and through torch.compile (and the compilation's seconds), the two switches of
   ``AvatarConfig`` that no preset turns on until they measurably pay; ``peak_memory_gb`` (CUDA only); ``gpu_utilisation``:
   nvidia-smi samples during the stage-2 steps (CUDA only).
+- ``snarf``: a SNARF training step at its ``paper`` preset (SNARF's CAPE settings) and its first step's
+  loss on the CPU against the device's;
 - ``projected_paper_run_h``: stages 0–2 of ``paper`` for three outfits of 60 training frames (+4
   calibration) from these step times (8000 template steps per outfit, 401 epochs of 192 frames / 4).
 
@@ -294,6 +296,33 @@ def _avatar_times(subject_dir: Path, tiny: bool, device: torch.device, repeats: 
     return {m: _avatar_method_times(subject_dir, tiny, device, repeats, m, variants) for m in ("fite", "pop")}
 
 
+# ------------------------------------------------------------------------------------------ SNARF
+def _snarf_times(subject_dir: Path, tiny: bool, device: torch.device, repeats: int) -> dict:
+    """A SNARF training step at its ``paper`` preset (``tiny``: the tests' preset) on ``device``, and the
+    same first step's loss on the CPU and on the device (relative difference)."""
+    from fite.data import NEEDS, Subject
+    from fite.template.snarf import SnarfTraining, snarf_train_frames
+    from fite.template.snarf_run import PRESETS, canonical_cube
+
+    cfg = PRESETS["tiny" if tiny else "paper"]()
+    subject = Subject(subject_dir)
+    scans = list(subject.iter_frames("train", needs=NEEDS["template"]))
+    settings = dataclasses.replace(cfg.settings(), bootstrap_steps=1)
+    tf, _ = snarf_train_frames(subject.body, scans, settings)
+    centre, side = canonical_cube(subject.body, settings.leg_angle_deg)
+
+    def start(dev):
+        return SnarfTraining.start(subject.body, tf, cfg.template_config(), settings, centre=centre, side=side,
+                                   generator=torch.Generator().manual_seed(0), device=dev)
+
+    first = {dev.type: start(dev).step_once()["loss"] for dev in {torch.device("cpu"), device}}
+    run = start(device)
+    run.step_once()  # past the bootstrap: the steady step
+    step = time_median(_synced(run.step_once), repeats=repeats)
+    return {"train_step_s": step, "batch": cfg.batch_size, "points": cfg.points_per_frame + cfg.global_points_per_frame,
+            "first_loss_relative": abs(first[device.type] - first["cpu"]) / abs(first["cpu"])}
+
+
 # ------------------------------------------------------------------------------------------ agreement
 def _agreement(subject_dir: Path, tiny: bool, device: torch.device) -> dict:
     """Same weights and inputs on the CPU and on ``device``."""
@@ -415,6 +444,7 @@ def main(argv: list[str] | None = None) -> dict:
         with _Utilisation() as util:
             result["avatar"] = _avatar_times(subject, args.tiny, device, args.repeats, args.variants)
         result["gpu_utilisation"] = util.summary()
+        result["snarf"] = _snarf_times(subject, args.tiny, device, args.repeats)
         if device.type == "cuda":
             result["peak_memory_gb"] = torch.cuda.max_memory_allocated(device) / 1024**3
         from fite.skinning import SkinningConfig, solve_skinning_field

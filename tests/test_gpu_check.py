@@ -33,6 +33,7 @@ def test_gpu_check_runs_its_tiny_case_on_the_cpu(tmp_path, capsys):
     for method in ("fite", "pop"):
         assert res["avatar"][method]["train_step_s"] > 0 and res["avatar"][method]["inference_frames_per_s"] > 0
     assert res["gpu_utilisation"] is None and "peak_memory_gb" not in res
+    assert res["snarf"]["train_step_s"] > 0 and res["snarf"]["first_loss_relative"] == 0.0
     assert math.isfinite(res["projected_paper_run_h"]) and res["projected_paper_run_h"] > 0
 
 
