@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from fite.errors import ConfigError, MeshError
+from fite.errors import ConfigError, MeshError, NonFiniteError
 from fite.template.config import INIT_JOINTS, TemplateConfig
 from fite.template.snarf import SnarfSettings
 
@@ -170,11 +170,13 @@ def _picture(path: Path, run, body, tf, cfg: SnarfConfig) -> None:
     from fite.viz.camera import parse_views
 
     front, side = parse_views("front,side")[:2]
-    imgs, labels = [], []
+    imgs, labels, missing = [], [], []
     canon = _canonical_mesh(run, body, cfg)
     if canon is not None:
         imgs += [render_mesh(canon.v, canon.f, front, size=256), render_mesh(canon.v, canon.f, side, size=256)]
         labels += ["SNARF canonical (front)", "(side)"]
+    else:
+        missing.append("canonical")
     fr = tf[0]
     lo, hi = fr.v.min(0), fr.v.max(0)
     span = float((hi - lo).max()) * 1.2
@@ -185,9 +187,11 @@ def _picture(path: Path, run, body, tf, cfg: SnarfConfig) -> None:
         labels.append(f"{fr.name} posed")
     except MeshError as e:  # a short run may have no posed surface yet
         log.info("SNARF posed surface of %s not extracted: %s", fr.name, e)
+        missing.append("posed")
     imgs.append(render_mesh(fr.v, fr.f, front, size=256))
     labels.append(f"{fr.name} scan")
-    save_png(path, contact_sheet(imgs, ncols=4, labels=labels, title="SNARF"))
+    title = "SNARF" + (f" (no {' or '.join(missing)} surface yet: the occupancy has no 0 crossing)" if missing else "")
+    save_png(path, contact_sheet(imgs, ncols=4, labels=labels, title=title))
 
 
 def _canonical_mesh(run, body, cfg: SnarfConfig):
@@ -253,8 +257,8 @@ def train_snarf_subject(subject, cfg: SnarfConfig, out_dir: str | Path, *, seed:
     while run.step < cfg.steps:
         parts = run.step_once()
         if not np.isfinite(parts["loss"]):
-            raise FloatingPointError(f"SNARF {subject.name}: loss {parts['loss']} at step {run.step}; resume "
-                                     "from the last checkpoint with a lower lr (--set lr=...)")
+            raise NonFiniteError(f"SNARF {subject.name}: loss {parts['loss']} at step {run.step}; resume "
+                                 "from the last checkpoint with a lower lr (--set snarf.lr=...)")
         losses.append([run.step, parts["loss"], parts["occ"], parts["valid"]])
         bar.update(1)
         if run.step % cfg.log_every == 0 or run.step == cfg.steps:
