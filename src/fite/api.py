@@ -89,11 +89,12 @@ class Run:
                  device: str | torch.device = "auto") -> None:
         from fite.avatar.run import RunFolder, load_run
         from fite.runtime import resolve_device
+        from fite.template.snarf_run import is_snarf_run
 
         self.folder = RunFolder(Path(path))
         self.sets = settings_to_sets(settings)
         self.device = resolve_device(device)
-        if _is_snarf_run(self.folder):  # the SNARF baseline: one model per outfit, its own posed surfaces
+        if is_snarf_run(self.folder.root):  # the SNARF baseline: one model per outfit, its own posed surfaces
             from fite.template.snarf_run import load_snarf_run
 
             if self.sets:
@@ -236,13 +237,6 @@ class Run:
                              prepared=prep.record())
         self._subject_cache.pop(res.data.name, None)
         return res
-
-
-def _is_snarf_run(folder) -> bool:
-    """Whether a run folder holds a SNARF run (``config.yaml`` with ``method: snarf``)."""
-    from fite.template.snarf_run import load_snarf_config
-
-    return folder.config_path.is_file() and load_snarf_config(folder.config_path) is not None
 
 
 def load_run(path: str | Path, *, settings: Mapping[str, Any] | Sequence[str] | None = None,

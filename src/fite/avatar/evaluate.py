@@ -486,7 +486,7 @@ def _load_runs(paths: Sequence[Path], overrides: list[str], device: torch.device
         ConfigError: a run given twice. DataError: runs whose subjects differ, or a run that cannot load.
     """
     from fite.avatar.run import load_run
-    from fite.template.snarf_run import load_snarf_run
+    from fite.template.snarf_run import is_snarf_run, load_snarf_run
 
     seen = [p.resolve() for p in paths]
     for i, p in enumerate(seen):
@@ -497,28 +497,19 @@ def _load_runs(paths: Sequence[Path], overrides: list[str], device: torch.device
         if n != names[0]:
             raise DataError(f"{paths[0]} has subjects {', '.join(names[0])} but {p} has {', '.join(n)}; "
                             "compared runs need the same subjects in the same order")
-    loaded = [load_snarf_run(p, device=device) if _is_snarf(p) else load_run(p, overrides=overrides, device=device)
+    loaded = [load_snarf_run(p, device=device) if is_snarf_run(p) else load_run(p, overrides=overrides, device=device)
               for p in paths]
     methods = [cfg.method for cfg, *_ in loaded]
     rows = run_rows(paths, methods) if len(paths) > 1 else [_single_row(methods[0])]
     return [_Run(p, *run, row) for p, run, row in zip(paths, loaded, rows, strict=True)]
 
 
-def _is_snarf(path: Path) -> bool:
-    """Whether the run folder holds a SNARF run (``config.yaml`` with ``method: snarf``)."""
-    from fite.avatar.run import RunFolder
-    from fite.template.snarf_run import load_snarf_config
-
-    cfg = RunFolder(Path(path)).config_path
-    return cfg.is_file() and load_snarf_config(cfg) is not None
-
-
 def _facts(path: Path, overrides: list[str]) -> dict:
     """A run's recorded facts (subjects, preset, ...), whatever its method."""
     from fite.avatar.run import RunFolder, run_config
-    from fite.template.snarf_run import load_snarf_config
+    from fite.template.snarf_run import is_snarf_run, load_snarf_config
 
-    if _is_snarf(path):
+    if is_snarf_run(path):
         return load_snarf_config(RunFolder(Path(path)).config_path)[1]
     return run_config(path, overrides=overrides)[1]
 

@@ -25,7 +25,7 @@ from fite.template.snarf import SnarfSettings
 log = logging.getLogger(__name__)
 
 __all__ = ["SnarfConfig", "PRESETS", "RUN_KIND", "SnarfAvatar", "SnarfSubject", "canonical_cube",
-           "train_snarf_subject", "train_snarf_run", "load_snarf_config", "load_snarf_model", "load_snarf_run"]
+           "train_snarf_subject", "train_snarf_run", "is_snarf_run", "load_snarf_config", "load_snarf_model", "load_snarf_run"]
 
 RUN_KIND = "snarf run"
 
@@ -317,6 +317,12 @@ def load_snarf_config(path: Path) -> tuple[SnarfConfig, dict] | None:
     cfg = replace_from(SnarfConfig(), blob.pop("snarf", {}) or {}, where=str(path)).validate()
     blob.pop("method")
     return cfg, blob
+
+
+def is_snarf_run(root: str | Path) -> bool:
+    """Whether the run folder ``root`` holds a SNARF run (its ``config.yaml`` says ``method: snarf``)."""
+    config = Path(root) / "config.yaml"
+    return config.is_file() and load_snarf_config(config) is not None
 
 
 def train_snarf_run(root: Path, cfg: SnarfConfig, facts: dict, *, resume: bool = False, fresh: bool = False,

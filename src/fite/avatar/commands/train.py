@@ -115,10 +115,10 @@ def _is_snarf(args: argparse.Namespace, run_folder) -> bool:
     """``--method snarf``, or ``--resume`` of a run whose config says SNARF."""
     if args.method == "snarf":
         return True
-    if args.method is None and args.resume and run_folder.config_path.is_file():
-        from fite.template.snarf_run import load_snarf_config
+    if args.method is None and args.resume:
+        from fite.template.snarf_run import is_snarf_run
 
-        return load_snarf_config(run_folder.config_path) is not None
+        return is_snarf_run(run_folder.root)
     return False
 
 
