@@ -119,7 +119,9 @@ class SnarfConfig:
         try:
             self.template_config()
         except ConfigError as e:
-            raise ConfigError(str(e).replace("template.", "snarf.")) from None
+            text = str(e).replace("template.resolution", "snarf.posed_resolution").replace(
+                "coarse_resolution", "posed_coarse_resolution").replace("template.", "snarf.")
+            raise ConfigError(text) from None
         return self
 
 
