@@ -89,17 +89,18 @@ class Run:
                  device: str | torch.device = "auto") -> None:
         from fite.avatar.run import RunFolder, load_run
         from fite.runtime import resolve_device
-        from fite.template.snarf_run import is_snarf_run
+        from fite.template.implicit_runs import implicit_method, run_method
 
         self.folder = RunFolder(Path(path))
         self.sets = settings_to_sets(settings)
         self.device = resolve_device(device)
-        if is_snarf_run(self.folder.root):  # the SNARF baseline: one model per outfit, its own posed surfaces
-            from fite.template.snarf_run import load_snarf_run
-
+        implicit = run_method(self.folder.root)
+        if implicit is not None:  # SNARF or SCANimate: one model per outfit, its own posed surfaces
+            method = implicit_method(implicit)
             if self.sets:
-                raise ConfigError(f"{self.folder.root}: a SNARF run takes no inference settings ({self.sets[0]})")
-            self.config, self.facts, self.model, self._features, self._datas = load_snarf_run(
+                raise ConfigError(f"{self.folder.root}: a {method.label} run takes no inference settings "
+                                  f"({self.sets[0]})")
+            self.config, self.facts, self.model, self._features, self._datas = method.load_run(
                 self.folder.root, device=self.device)
         else:
             self.config, self.facts, self.model, self._features, self._datas = load_run(

@@ -196,6 +196,32 @@ def write_template_subject(root, body: SkinnedBody, *, frames: int = 3, resoluti
     return root
 
 
+def write_closed_subject(root, body: SkinnedBody, splits=(("train", 3), ("test", 2))):
+    """A subject whose frames carry both what the implicit baselines train on (the closed posed body) and
+    what the metrics read (800 points and normals sampled on it); ``splits`` names (split, count)."""
+    from pathlib import Path
+
+    from fite.data import ScanFrame, write_frame
+    from fite.geometry.sampling import sample_surface
+
+    root = Path(root)
+    root.mkdir(parents=True, exist_ok=True)
+    body.save(root / "body.npz")
+    rng = np.random.default_rng(0)
+    f = body.faces.numpy()
+    for split, count in splits:
+        for i in range(count):
+            pose = random_pose(body.num_joints, scale=0.3, rng=rng).numpy().reshape(-1, 3)
+            pose[0] = 0
+            v = body.posed_vertices(torch.from_numpy(pose)).numpy()
+            s = sample_surface(v, f, 800, rng=rng)
+            t = np.array([0.0, 0.1, 0.0])
+            write_frame(root / split / f"{i:04d}.npz",
+                        ScanFrame(pose=pose, transl=t, scan_v=v + t, scan_f=f, scan_pc=(s.points + t).astype(np.float32),
+                                  scan_n=s.normals.astype(np.float32), name=f"{i:04d}"))
+    return root
+
+
 def template_config(**overrides):
     """Stage-1 settings for tests: a 4×32 network and 6 steps, seconds end to end on :func:`tiny_body`."""
     from fite.template.config import TemplateConfig

@@ -8,7 +8,7 @@ import torch
 import yaml
 
 from fite.cli import main
-from fite.testing import tiny_body, write_template_subject
+from fite.testing import tiny_body, write_closed_subject, write_template_subject
 
 
 @pytest.fixture
@@ -51,34 +51,10 @@ def test_snarf_settings_are_checked_before_any_work(snarf_subject, tmp_path, cap
     assert printed["snarf"]["steps"] == 100_000 and printed["snarf"]["leg_angle_deg"] == 30.0
 
 
-def _closed_subject(root, body, splits=(("train", 3), ("test", 2))):
-    """Frames with both what SNARF trains on (the closed posed body) and what the metrics read
-    (points and normals sampled on it)."""
-    from fite.data import ScanFrame, write_frame
-    from fite.geometry.sampling import sample_surface
-    from fite.testing import random_pose
-
-    root.mkdir(parents=True, exist_ok=True)
-    body.save(root / "body.npz")
-    rng = np.random.default_rng(0)
-    f = body.faces.numpy()
-    for split, count in splits:
-        for i in range(count):
-            pose = random_pose(body.num_joints, scale=0.3, rng=rng).numpy().reshape(-1, 3)
-            pose[0] = 0
-            v = body.posed_vertices(torch.from_numpy(pose)).numpy()
-            s = sample_surface(v, f, 800, rng=rng)
-            t = np.array([0.0, 0.1, 0.0])
-            write_frame(root / split / f"{i:04d}.npz",
-                        ScanFrame(pose=pose, transl=t, scan_v=v + t, scan_f=f, scan_pc=(s.points + t).astype(np.float32),
-                                  scan_n=s.normals.astype(np.float32), name=f"{i:04d}"))
-    return root
-
-
 def test_snarf_run_is_evaluated_as_a_table_row(tmp_path):
     """``fite evaluate`` of a SNARF run: its posed surfaces (posed-grid root finding and marching cubes)
     measured with the paper protocol beside the base (the posed body) and the naked body."""
-    subject = _closed_subject(tmp_path / "data" / "tights", tiny_body())
+    subject = write_closed_subject(tmp_path / "data" / "tights", tiny_body())
     run = tmp_path / "runs" / "snarf"
     assert main(["train", str(run), "--subjects", str(subject), "--method", "snarf", "--preset", "tiny",
                  "--set", "snarf.steps=10", "--no-progress", "--threads", "1"]) == 0
@@ -98,7 +74,7 @@ def test_snarf_run_animates_through_the_api_and_the_command(tmp_path):
     """``fite animate`` and ``fite.load_run`` of a SNARF run: its posed surfaces' samples per frame."""
     import fite
 
-    subject = _closed_subject(tmp_path / "data" / "tights", tiny_body())
+    subject = write_closed_subject(tmp_path / "data" / "tights", tiny_body())
     run = tmp_path / "runs" / "snarf"
     assert main(["train", str(run), "--subjects", str(subject), "--method", "snarf", "--preset", "tiny",
                  "--set", "snarf.steps=4", "--set", "output_points=500", "--no-progress", "--threads", "1"]) == 0
@@ -119,7 +95,7 @@ def test_snarf_run_beside_a_fite_run_in_one_table(tmp_path):
 
     from fite import testing
 
-    subject = _closed_subject(tmp_path / "data" / "tights", testing.smpl_like_body())
+    subject = write_closed_subject(tmp_path / "data" / "tights", testing.smpl_like_body())
     fite_run, snarf_run = tmp_path / "runs" / "fite", tmp_path / "runs" / "snarf"
     assert main(["train", str(fite_run), "--subjects", str(subject), "--config", testing.config_file("avatar"),
                  "--stand-in", "--no-progress", "--epochs", "1"]) == 0

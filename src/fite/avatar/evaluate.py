@@ -88,7 +88,7 @@ MAX_POISSON_DEPTH = 16
 """PoissonSettings' largest octree depth."""
 _FLOAT_FMT = ".10g"
 POP = "pop"
-BODY_BASED = (POP, "snarf")
+BODY_BASED = (POP, "snarf", "scanimate")
 """Methods without a template: their base output is the posed body."""
 """``method`` of a POP-baseline run: its base output is the posed body, so another run's base is preferred."""
 
@@ -486,7 +486,7 @@ def _load_runs(paths: Sequence[Path], overrides: list[str], device: torch.device
         ConfigError: a run given twice. DataError: runs whose subjects differ, or a run that cannot load.
     """
     from fite.avatar.run import load_run
-    from fite.template.snarf_run import is_snarf_run, load_snarf_run
+    from fite.template.implicit_runs import load_implicit_run
 
     seen = [p.resolve() for p in paths]
     for i, p in enumerate(seen):
@@ -497,8 +497,7 @@ def _load_runs(paths: Sequence[Path], overrides: list[str], device: torch.device
         if n != names[0]:
             raise DataError(f"{paths[0]} has subjects {', '.join(names[0])} but {p} has {', '.join(n)}; "
                             "compared runs need the same subjects in the same order")
-    loaded = [load_snarf_run(p, device=device) if is_snarf_run(p) else load_run(p, overrides=overrides, device=device)
-              for p in paths]
+    loaded = [load_implicit_run(p, device=device) or load_run(p, overrides=overrides, device=device) for p in paths]
     methods = [cfg.method for cfg, *_ in loaded]
     rows = run_rows(paths, methods) if len(paths) > 1 else [_single_row(methods[0])]
     return [_Run(p, *run, row) for p, run, row in zip(paths, loaded, rows, strict=True)]
@@ -507,15 +506,16 @@ def _load_runs(paths: Sequence[Path], overrides: list[str], device: torch.device
 def _facts(path: Path, overrides: list[str]) -> dict:
     """A run's recorded facts (subjects, preset, ...), whatever its method."""
     from fite.avatar.run import RunFolder, run_config
-    from fite.template.snarf_run import is_snarf_run, load_snarf_config
+    from fite.template.implicit_runs import implicit_method, run_method
 
-    if is_snarf_run(path):
-        return load_snarf_config(RunFolder(Path(path)).config_path)[1]
+    method = run_method(path)
+    if method is not None:
+        return implicit_method(method).load_config(RunFolder(Path(path)).config_path)[1]
     return run_config(path, overrides=overrides)[1]
 
 
 def _base_run(runs: Sequence[_Run]) -> _Run:
-    """The run whose base output is the table's base: the first with a template (not POP, not SNARF)."""
+    """The run whose base output is the table's base: the first with a template (not POP, SNARF or SCANimate)."""
     return next((r for r in runs if r.cfg.method not in BODY_BASED), runs[0])
 
 

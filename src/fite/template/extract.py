@@ -53,6 +53,7 @@ def extract_levelset(
     coarse_resolution: int,
     level: float = 0.0,
     fill_boxes: list[tuple[np.ndarray, np.ndarray]] | None = None,
+    keep: str = "largest",
 ) -> ExtractedMesh:
     """Iso-surface of a greater-inside field over a cube, coarse to fine.
 
@@ -62,9 +63,11 @@ def extract_levelset(
         resolution: finest cells per axis; coarse_resolution: first level's (power-of-two ratio).
         fill_boxes: axis-aligned (lo, hi) boxes in which every slice across x is filled to the convex
             hull of its inside grid points (:func:`fill_slices_convex`) before marching cubes.
+        keep: ``largest`` keeps the largest component by area; ``all`` keeps what marching cubes made
+            (a baseline's floating pieces count against it in the metrics).
 
     Returns:
-        ExtractedMesh (largest component by area, outward faces).
+        ExtractedMesh (outward faces; the largest component by area unless ``keep="all"``).
 
     Raises:
         MeshError: when the field has no crossing of ``level`` in the cube.
@@ -111,7 +114,8 @@ def extract_levelset(
     v, f, _, _ = marching_cubes(vals, level=level, gradient_direction="ascent", method="lewiner")
     v = lower + v.astype(np.float64) * (side / R)
     f = f.astype(np.int64)
-    v, f = largest_component(v, f)
+    if keep == "largest":
+        v, f = largest_component(v, f)
     if signed_volume(v, f) < 0:
         f = f[:, ::-1].copy()
     return ExtractedMesh(v, f, count, R)

@@ -99,12 +99,12 @@ def _print_configs(runs: list[Path], overrides: list[str]) -> int:
     """``--print-config``: the run's settings; of several runs, one YAML document per run."""
     from fite.avatar.commands._common import print_run_config
     from fite.avatar.run import run_config
-    from fite.template.snarf_run import is_snarf_run
+    from fite.template.implicit_runs import run_method
 
     for path in runs:
         if len(runs) > 1:
             print(f"--- # {path}")  # noqa: T201
-        if is_snarf_run(path):  # a SNARF run: its file as written
+        if run_method(path) is not None:  # an implicit baseline's run: its file as written
             print((Path(path) / "config.yaml").read_text(encoding="utf-8"), end="")  # noqa: T201
             continue
         print_run_config(*run_config(path, overrides=overrides))

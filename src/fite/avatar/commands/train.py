@@ -12,11 +12,11 @@ from fite._util import stage_args
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("run", type=Path, help="run folder (runs/<name>)")
     p.add_argument("--subjects", nargs="+", help="subject folders (data/a data/b ...)")
-    p.add_argument("--method", choices=("fite", "pop", "snarf"),
+    p.add_argument("--method", choices=("fite", "pop", "snarf", "scanimate"),
                    help="fite (default); the POP baseline on the body's UV posmaps (needs no template; "
                         "its published constants replace FITE's where they differ: docs/baselines.md); or "
-                        "the SNARF baseline (one model per outfit with a learned skinning; its own settings, "
-                        "--set snarf.KEY=VALUE)")
+                        "an implicit baseline, one model per outfit with its own learned skinning and its own "
+                        "settings: snarf (--set snarf.KEY=VALUE) or scanimate (--set scanimate.KEY=VALUE)")
     stage_args.add_config_arguments(p, "avatar")
     stage_args.add_run_arguments(p, fresh="delete what an earlier training wrote in the run folder first",
                       resume="continue from the latest checkpoint with the run's own settings "
@@ -57,8 +57,9 @@ def run(args: argparse.Namespace) -> int:
     if args.threads:
         runtime.set_threads(args.threads)
     run_folder = RunFolder(args.run)
-    if _is_snarf(args, run_folder):
-        return _train_snarf(args, run_folder)
+    implicit = _implicit_method(args, run_folder)
+    if implicit is not None:
+        return _train_implicit(args, run_folder, implicit)
     sets = [*args.set, *([f"epochs={args.epochs}"] if args.epochs is not None else [])]
     if args.resume and run_folder.is_run:
         cfg, facts = C.load_config(run_folder.config_path)
@@ -111,56 +112,57 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _is_snarf(args: argparse.Namespace, run_folder) -> bool:
-    """``--method snarf``, or ``--resume`` of a run whose config says SNARF."""
-    if args.method == "snarf":
-        return True
+def _implicit_method(args: argparse.Namespace, run_folder) -> str | None:
+    """``--method snarf|scanimate``, or ``--resume`` of a run whose config names one; else None."""
+    from fite.template.implicit_runs import IMPLICIT_METHODS, run_method
+
+    if args.method in IMPLICIT_METHODS:
+        return args.method
     if args.method is None and args.resume:
-        from fite.template.snarf_run import is_snarf_run
-
-        return is_snarf_run(run_folder.root)
-    return False
+        return run_method(run_folder.root)
+    return None
 
 
-def _train_snarf(args: argparse.Namespace, run_folder) -> int:
-    """``fite train RUN --method snarf``: one SNARF per outfit (``fite.template.snarf_run``)."""
+def _train_implicit(args: argparse.Namespace, run_folder, name: str) -> int:
+    """``fite train RUN --method snarf|scanimate``: one model per outfit (``fite.template.implicit_runs``)."""
     from fite import runtime
     from fite._util.settings import parse_sets, replace_from
     from fite.avatar.run import run_facts
     from fite.errors import ConfigError
-    from fite.template.snarf_run import PRESETS, load_snarf_config, train_snarf_run
+    from fite.template.implicit_runs import implicit_method
 
+    method = implicit_method(name)
     if args.epochs is not None or args.nproc or args.stand_in or args.evaluate:
-        raise ConfigError("--method snarf: --epochs, --nproc, --stand-in and --evaluate are fite/POP options; "
-                          "use --set snarf.steps=N and `fite evaluate`")
+        raise ConfigError(f"--method {name}: --epochs, --nproc, --stand-in and --evaluate are fite/POP options; "
+                          f"use --set {name}.KEY=VALUE and `fite evaluate`")
     if args.threads:
         runtime.set_threads(args.threads)
     if args.resume and run_folder.config_path.is_file():
-        loaded = load_snarf_config(run_folder.config_path)
+        loaded = method.load_config(run_folder.config_path)
         if loaded is None:
-            raise ConfigError(f"{run_folder.config_path}: the run was not trained with method snarf; --resume "
+            raise ConfigError(f"{run_folder.config_path}: the run was not trained with method {name}; --resume "
                               "cannot switch it (--fresh starts over)")
         cfg, facts = loaded
         sets = parse_sets(args.set)
-        cfg = replace_from(cfg, {**{k: v for k, v in sets.items() if k != "snarf"}, **sets.get("snarf", {})},
+        cfg = replace_from(cfg, {**{k: v for k, v in sets.items() if k != name}, **sets.get(name, {})},
                            where="--set").validate()
         source = f"{run_folder.config_path}" + (f" + {len(args.set)} --set" if args.set else "")
     else:
-        resolved = stage_args.resolve_config(args, "snarf", PRESETS, command="train")
+        resolved = stage_args.resolve_config(args, name, method.presets, command="train")
         if args.print_config:
-            stage_args.print_config(resolved, "snarf")
+            stage_args.print_config(resolved, name)
             return 0
         if not args.subjects:
             raise ConfigError("--subjects: at least one subject folder is needed")
         cfg, source = resolved.cfg, resolved.source
         facts = run_facts(args.subjects, preset=resolved.preset, stand_in=False, seed=args.seed)
     if args.print_config:
-        stage_args.print_config(stage_args.Resolved(cfg, facts["preset"], source), "snarf")
+        stage_args.print_config(stage_args.Resolved(cfg, facts["preset"], source), name)
         return 0
-    stage_args.refuse_silent_rerun(run_folder.has_checkpoints() or any(
-        (run_folder.root / "snarf").glob("*/checkpoints/step-*.pt")), args, run_folder.root)
+    stage_args.refuse_silent_rerun(run_folder.has_checkpoints() or bool(method.checkpoints(run_folder.root)), args,
+                                   run_folder.root)
     device = runtime.device_of(args)
-    print(f"fite train: method snarf, settings {source}; device {device}")
-    train_snarf_run(run_folder.root, cfg, facts, resume=args.resume, fresh=args.fresh,
-                    progress=not args.no_progress, device=device)
+    print(f"fite train: method {name}, settings {source}; device {device}")
+    method.train_run(run_folder.root, cfg, facts, resume=args.resume, fresh=args.fresh,
+                     progress=not args.no_progress, device=device)
     return 0

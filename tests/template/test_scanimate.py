@@ -1,0 +1,191 @@
+"""SCANimate's pieces against independent computations, and ``fite train RUN --method scanimate`` end to end."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+import yaml
+
+from fite.cli import main
+from fite.template.scanimate import (
+    LocalPoseSDF,
+    ScanimateSettings,
+    _sdf_and_gradient,
+    canonicalise,
+    pose_quaternions,
+    repose,
+    traverse_map,
+)
+from fite.testing import tiny_body, write_template_subject
+
+
+def _random_rigid(J: int, rng: np.random.Generator) -> torch.Tensor:
+    from fite.body.rotations import axis_angle_to_matrix
+
+    B = torch.eye(4, dtype=torch.float64).repeat(J, 1, 1)
+    B[:, :3, :3] = axis_angle_to_matrix(torch.from_numpy(rng.normal(0, 0.6, (J, 3))))
+    B[:, :3, 3] = torch.from_numpy(rng.normal(0, 0.2, (J, 3)))
+    return B
+
+
+def test_canonicalise_inverts_the_blended_transform_and_normals_follow_the_rotation():
+    rng = np.random.default_rng(0)
+    J, P = 5, 200
+    B = _random_rigid(J, rng)
+    w = torch.softmax(torch.from_numpy(rng.normal(0, 2, (P, J))), -1)
+    x_c = torch.from_numpy(rng.normal(0, 0.5, (P, 3)))
+    x_p = repose(w, B, x_c)
+    # brute force: each point's blended matrix, inverted by numpy
+    T = np.einsum("pj,jab->pab", w.numpy(), B.numpy())
+    expect = np.stack([np.linalg.solve(T[i], np.r_[x_p[i].numpy(), 1.0])[:3] for i in range(P)])
+    back, _ = canonicalise(w, B, x_p)
+    np.testing.assert_allclose(back.numpy(), expect, atol=1e-9)
+    np.testing.assert_allclose(back.numpy(), x_c.numpy(), atol=1e-9)
+    # one bone (a rigid transform): canonical normals are the inverse rotation of the posed ones
+    one = torch.zeros(P, J, dtype=torch.float64)
+    one[:, 2] = 1.0
+    n_p = torch.nn.functional.normalize(torch.from_numpy(rng.normal(size=(P, 3))), dim=-1)
+    _, n_c = canonicalise(one, B, repose(one, B, x_c), n_p)
+    np.testing.assert_allclose(n_c.numpy(), (B[2, :3, :3].T @ n_p.T).T.numpy(), atol=1e-9)
+
+
+def test_traverse_map_reaches_the_joints_within_n_steps_of_the_tree():
+    parents = np.array([-1, 0, 1, 2, 3, 0, 5])  # a chain 0-1-2-3-4 and a branch 0-5-6
+    m = traverse_map(parents, 2)
+    # breadth-first distances, computed independently of the matrix powers
+    J = len(parents)
+    nbr = {j: set() for j in range(J)}
+    for j, p in enumerate(parents):
+        if p >= 0:
+            nbr[j].add(p)
+            nbr[p].add(j)
+    for a in range(J):
+        dist, frontier = {a: 0}, [a]
+        while frontier:
+            frontier = [n for f in frontier for n in nbr[f] if n not in dist and not dist.update({n: dist[f] + 1})]
+        reach = {b for b, d in dist.items() if d <= 2}
+        assert set(np.flatnonzero(m[a].numpy() > 0)) == reach
+        np.testing.assert_allclose(m[a].sum().item(), 1.0, atol=1e-6)
+
+
+def test_pose_quaternions_are_zero_at_rest_and_match_a_known_rotation():
+    pose = torch.zeros(4, 3, dtype=torch.float64)
+    assert pose_quaternions(pose).abs().max() == 0
+    pose[2] = torch.tensor([np.pi / 2, 0, 0])
+    q = pose_quaternions(pose)
+    assert q.shape == (3, 4)
+    np.testing.assert_allclose(q[1].numpy(), [np.cos(np.pi / 4) - 1, np.sin(np.pi / 4), 0, 0], atol=1e-6)
+
+
+def test_sdf_starts_near_the_geometric_sphere_for_every_pose():
+    """IGR's geometric init: about |x − c| − r (negative at the centre, positive at the cube's corners),
+    and the same field for every pose (the pose columns start at zero)."""
+    torch.manual_seed(0)
+    s = ScanimateSettings(sdf_width=256, sdf_depth=4, sdf_skip=3, init_radius=0.5)
+    centre, side = torch.tensor([0.1, 0.9, 0.0]), 2.0
+    sdf = LocalPoseSDF(4, np.array([-1, 0, 0, 1]), s, centre=centre, side=side)
+    x = centre + 2 * torch.rand(2000, 3) - 1
+    w = torch.softmax(torch.randn(2000, 4), -1)
+    with torch.no_grad():
+        f_rest = sdf(x, sdf.pose_feature(w, torch.zeros(3, 4)))
+        f_posed = sdf(x, sdf.pose_feature(w, torch.randn(3, 4) * 0.3))
+        corners = centre + torch.tensor([[a, b, c] for a in (-1, 1) for b in (-1, 1) for c in (-1, 1)], dtype=torch.float32)
+        f_corner = sdf(corners, torch.zeros(8, 12))
+        f_centre = sdf(centre[None], torch.zeros(1, 12))
+    torch.testing.assert_close(f_posed, f_rest, rtol=0, atol=1e-6)
+    sphere = (x - centre).norm(dim=-1) - 0.5 * side / 2
+    assert np.corrcoef(f_rest.numpy(), sphere.numpy())[0, 1] > 0.9
+    assert f_centre.item() < 0 < f_corner.min().item()
+
+
+def test_sdf_gradient_through_the_local_pose_feature_matches_finite_differences():
+    """The Eikonal and normal terms' gradient includes the path through the forward weights."""
+    from fite.template.scanimate import ScanimateModel
+
+    torch.manual_seed(0)
+    body = tiny_body()
+    s = ScanimateSettings(skin_width=16, skin_depth=2, latent_dim=4, sdf_width=32, sdf_depth=3, sdf_skip=2)
+    model = ScanimateModel(body, s, 1, centre=torch.tensor([0.0, 0.6, 0.0]), side=1.6).double()
+    with torch.no_grad():  # give the pose feature weight, so the weights' path matters
+        v = model.sdf.layers[0].parametrizations.weight.original1
+        v[:, -model.sdf.pose_dim:] = 0.3 * torch.randn_like(v[:, -model.sdf.pose_dim:])
+    q = (torch.randn(body.num_joints - 1, 4) * 0.3).double()
+    x = (torch.rand(20, 3) - 0.5).double() + torch.tensor([0.0, 0.6, 0.0], dtype=torch.float64)
+    _, g = _sdf_and_gradient(model, x, q)
+
+    def f_of(p):
+        return model.sdf(p, model.sdf.pose_feature(model.forward_skin(p), q))
+
+    eps = 1e-6
+    fd = torch.stack([(f_of(x + eps * e) - f_of(x - eps * e)) / (2 * eps) for e in torch.eye(3, dtype=x.dtype)], -1)
+    torch.testing.assert_close(g.detach(), fd, rtol=1e-5, atol=1e-7)
+    assert (g.detach() - fd).abs().max() < 1e-6 * max(1.0, fd.abs().max().item())
+
+
+@pytest.fixture
+def scanimate_subject(tmp_path):
+    return write_template_subject(tmp_path / "data" / "tights", tiny_body(), frames=3)
+
+
+def test_scanimate_run_trains_checkpoints_resumes_exactly_and_reports(scanimate_subject, tmp_path):
+    run = tmp_path / "runs" / "scanimate"
+    args = ["train", str(run), "--subjects", str(scanimate_subject), "--method", "scanimate", "--preset", "tiny",
+            "--set", "checkpoint_every=4", "--no-progress", "--threads", "1"]
+    assert main(args) == 0
+    cfg = yaml.safe_load((run / "config.yaml").read_text())
+    assert cfg["method"] == "scanimate" and cfg["scanimate"]["sdf_epochs"] == 6 and cfg["preset"] == "tiny"
+    out = run / "scanimate" / "tights"
+    # 3 frames, batch 2: one step per epoch, 2 + 2 + 6 steps
+    report = json.loads((run / "report" / "train.json").read_text())["tights"]
+    assert report["phase_steps"] == [2, 2, 6] and report["steps"] == 10
+    ckpts = sorted((out / "checkpoints").glob("step-*.pt"))
+    assert [c.name for c in ckpts] == ["step-000000004.pt", "step-000000008.pt", "step-000000010.pt"]
+    for name in ("canonical.png", "loss.png", "diagnostics.json"):
+        assert (out / name).is_file()
+    diag = json.loads((out / "diagnostics.json").read_text())
+    assert np.isfinite(diag["cycle_point_mean_mm"]) and diag["cycle_weights_l1"] >= 0
+    phases = [json.loads(x)["phase"] for x in (out / "log.jsonl").read_text().splitlines()]
+    assert phases == ["skinning", "cycle", "sdf", "sdf", "sdf"]  # steps 2, 4, 6, 8 and 10
+    full = torch.load(ckpts[-1], weights_only=True)
+    ckpts[-1].unlink()
+    assert main(["train", str(run), "--resume", "--no-progress", "--threads", "1"]) == 0  # its own method
+    again = torch.load(ckpts[-1], weights_only=True)
+    for k in full["model"]:
+        torch.testing.assert_close(again["model"][k], full["model"][k], rtol=0, atol=0)
+    assert main(args) == 2  # checkpoints there: --resume or --fresh
+
+
+def test_scanimate_settings_are_checked_before_any_work(scanimate_subject, tmp_path, capsys):
+    run = tmp_path / "runs" / "bad"
+    assert main(["train", str(run), "--subjects", str(scanimate_subject), "--method", "scanimate", "--set",
+                 "scanimate.sdf_skip=9"]) == 2
+    assert "scanimate.sdf_skip 9" in capsys.readouterr().err
+    assert not run.exists()
+    assert main(["train", str(run), "--method", "scanimate", "--preset", "paper", "--print-config"]) == 0
+    printed = yaml.safe_load(capsys.readouterr().out)["scanimate"]
+    assert (printed["skin_epochs"], printed["cycle_epochs"], printed["sdf_epochs"]) == (100, 500, 4000)
+    assert printed["lr"] == 4e-3 and printed["batch_size"] == 2 and printed["sdf_width"] == 512
+
+
+def test_scanimate_run_is_evaluated_and_animated(tmp_path):
+    """``fite evaluate`` gives a SCANimate row beside the base (the posed body); ``fite.load_run`` animates it."""
+    import fite
+    from fite.testing import write_closed_subject
+
+    subject = write_closed_subject(tmp_path / "data" / "tights", tiny_body())
+    run = tmp_path / "runs" / "scanimate"
+    assert main(["train", str(run), "--subjects", str(subject), "--method", "scanimate", "--preset", "tiny",
+                 "--set", "output_points=500", "--no-progress", "--threads", "1"]) == 0
+    assert main(["evaluate", str(run), "--split", "test", "--frames", "1", "--poisson-depth", "6", "--samples",
+                 "3000", "--minimal-body", "--no-progress"]) == 0
+    res = json.loads((run / "report" / "metrics_test.json").read_text())["subjects"]["tights"]
+    assert res["num_frames"] == 1 and np.isfinite(res["mean_chamfer_x1e5"])
+    assert res["mean_base_chamfer_x1e5"] < 5  # the base is the posed body, and these scans are the body
+    assert "scanimate (avatar)" in (run / "report" / "metrics_test.md").read_text()
+    r = fite.load_run(run)
+    assert r.method == "scanimate"
+    anim = r.animate("tights", frames=1)
+    assert anim.points.shape == (1, 500, 3) and np.isfinite(anim.points).all()
