@@ -150,6 +150,11 @@ class LocalPoseSDF(nn.Module):
         self.scale = 2.0 / float(side)
         d_in = 3 + self.pose_dim
         w, self.skip = int(s.sdf_width), int(s.sdf_skip)
+        if w <= d_in:
+            from fite.errors import ConfigError
+
+            raise ConfigError(f"scanimate.sdf_width {w}: expected more than the SDF's input, 3 + 4(J - 1) = {d_in} "
+                              f"values for this body's {J} joints")
         dims_in = [d_in] + [w] * int(s.sdf_depth)
         dims_out = [w] * int(s.sdf_depth) + [1]
         dims_out[self.skip - 1] = w - d_in

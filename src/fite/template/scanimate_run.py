@@ -146,8 +146,8 @@ def demo() -> ScanimateConfig:
 
 
 def tiny() -> ScanimateConfig:
-    """The CI smoke run: 32/64-wide networks, 300 points per term, 2 + 2 + 6 epochs, 32³ grids."""
-    return dataclasses.replace(paper(), skin_width=32, latent_dim=8, sdf_width=64, scan_points=300,
+    """The CI smoke run: 32/128-wide networks, 300 points per term, 2 + 2 + 6 epochs, 32³ grids."""
+    return dataclasses.replace(paper(), skin_width=32, latent_dim=8, sdf_width=128, scan_points=300,
                                body_points=300, box_points=200, edge_points=300, boundary_points=100,
                                scan_samples=3000, skin_epochs=2, cycle_epochs=2, sdf_epochs=6, checkpoint_every=5,
                                log_every=2, resolution=32, coarse_resolution=16, output_points=2000)
