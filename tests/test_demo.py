@@ -32,14 +32,16 @@ def test_presets_validate_and_budgets():
 def test_stage_commands_parse(tmp_path):
     """Every command line the demo runs is accepted by the fite parser (flags and choices)."""
     parser = build_parser()
-    cfg = dataclasses.replace(preset("demo"), baselines=("pop",))
+    cfg = dataclasses.replace(preset("demo"), baselines=("pop", "snarf", "scanimate"))
     cmds = stage_commands(cfg, tmp_path)
     for name, lines in cmds.items():
         for cmd in lines:
             args = parser.parse_args(cmd)
             assert args.command == cmd[0], name
-    assert [c[0] for c in cmds["baselines"]] == ["train", "evaluate", "evaluate"]
-    assert "--method" in cmds["baselines"][0] and str(tmp_path / "baselines" / "pop") in cmds["baselines"][1]
+    assert [c[0] for c in cmds["baselines"]] == ["train", "train", "train", "evaluate", "evaluate"]
+    for k, m in enumerate(("pop", "snarf", "scanimate")):
+        line = cmds["baselines"][k]
+        assert line[line.index("--method") + 1] == m and str(tmp_path / "baselines" / m) in line
     assert stage_commands(preset("demo"), tmp_path)["baselines"] == []
     # a BVH motion: retargeted once by `fite motion`, scanned by `fite synth --motion`
     bvh = dataclasses.replace(cfg, synth=dataclasses.replace(cfg.synth, motion="/data/cmu_131_01.bvh"))
@@ -87,7 +89,8 @@ def test_demo_tiny_end_to_end(tmp_path):
     from fite.cli import main
 
     root = tmp_path / "demo"
-    assert main(["demo", "--preset", "tiny", "--out", str(root), "--no-progress", "--baselines", "pop"]) == 0
+    assert main(["demo", "--preset", "tiny", "--out", str(root), "--no-progress", "--baselines", "pop",
+                 "scanimate"]) == 0
     for stage in STAGES:
         assert (root / "stages" / f"{stage}.json").is_file(), stage
     rep = root / "report"
@@ -111,8 +114,9 @@ def test_demo_tiny_end_to_end(tmp_path):
         for outfit in preset("tiny").synth.outfits:
             row = both["subjects"][outfit]
             assert math.isfinite(row["mean_pop_chamfer_x1e5"]) and math.isfinite(row["mean_fite_chamfer_x1e5"])
+            assert math.isfinite(row["mean_scanimate_chamfer_x1e5"])
             assert row["mean_fite_chamfer_x1e5"] == pytest.approx(m["subjects"][outfit]["mean_chamfer_x1e5"])
-        assert f"{split}: fite beside pop" in index
+        assert f"{split}: fite beside pop, scanimate" in index
     from fite.avatar.config import load_config
 
     pop, fite = load_config(root / "baselines" / "pop" / "config.yaml")[0], load_config(root / "config.yaml")[0]
@@ -120,7 +124,8 @@ def test_demo_tiny_end_to_end(tmp_path):
     checks = json.loads((rep / "pictures.json").read_text())
     assert len(checks) >= 12 and all(c["ok"] for c in checks), [c for c in checks if not c["ok"]]
     # A re-run skips every finished stage; one without the baselines is other settings, refused.
-    assert main(["demo", "--preset", "tiny", "--out", str(root), "--no-progress", "--baselines", "pop"]) == 0
+    assert main(["demo", "--preset", "tiny", "--out", str(root), "--no-progress", "--baselines", "pop",
+                 "scanimate"]) == 0
     assert main(["demo", "--preset", "tiny", "--out", str(root), "--no-progress"]) == 2
     assert Path(rep / "pictures.png").is_file()
     # The quickstart notebook runs on this run, cell by cell, with its parameters pointed at it.

@@ -32,7 +32,7 @@ STAGES = ("body", "synth", "skinning", "template", "train", "animate", "evaluate
 """The demo's stages, in order."""
 
 
-BASELINES = ("pop",)
+BASELINES = ("pop", "snarf", "scanimate")
 """Methods the demo can train beside fite (``FiteConfig.baselines``)."""
 
 
@@ -98,7 +98,7 @@ class FiteConfig:
     evaluation: EvaluationSettings = field(default_factory=EvaluationSettings)
     baselines: tuple[str, ...] = ()
     """Baseline methods trained on the same subjects, data and budget as fite and evaluated beside it
-    (``pop``); off by default: the ``baselines`` stage's time is outside the budget."""
+    (``pop``, ``snarf``, ``scanimate``); off by default: the ``baselines`` stage's time is outside the budget."""
     budget_minutes: dict[str, float] = field(default_factory=dict)
     """Time budget per stage (minutes on 2 cores); empty: no budget."""
 

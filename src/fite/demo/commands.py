@@ -19,8 +19,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                       resume="continue: skip the finished stages (the default)")
     p.add_argument("--stop-after", choices=STAGES, default=None, help="stop after this stage")
     p.add_argument("--baselines", nargs="+", choices=BASELINES, metavar="METHOD",
-                   help="also train these methods (pop) on the same data and budget and evaluate them beside "
-                        "fite (the baselines stage; outside the time budget). Same as --set baselines=pop")
+                   help="also train these methods (pop, snarf, scanimate) on the same data and evaluate them "
+                        "beside fite in one table (the baselines stage; outside the time budget). POP shares "
+                        "fite's settings; SNARF and SCANimate take their own preset of the same name. Same as "
+                        "--set baselines=pop,scanimate")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -302,31 +302,38 @@ def _pick(n: int, k: int, generator: torch.Generator, device) -> Tensor:
 
 def skinning_losses(model: ScanimateModel, fr: ScanimateFrame, rest_body: Tensor, body_weights: Tensor,
                     s: ScanimateSettings, generator: torch.Generator, *, cycle: bool) -> dict[str, Tensor]:
-    """One frame's skinning-phase terms (unweighted): ``body``, ``scan``, ``edge``, ``wedge``,
-    ``sparsity``, ``latent`` and, with ``cycle``, ``cycle``."""
+    """One frame's skinning-phase terms (unweighted): ``body_p``/``body_c`` and ``scan_p``/``scan_c`` (the
+    inverse and the forward net against the body's weights), ``edge``, ``wedge``, ``sparsity``, ``latent``
+    and, with ``cycle``, ``cycle``."""
     dev = fr.points.device
     code = model.codes(torch.tensor([fr.index], device=dev))[0]
     bi = _pick(len(rest_body), s.body_points, generator, dev)
     w_bp = model.inverse(fr.body_posed[bi], code.expand(len(bi), -1))
     w_bc = model.forward_skin(rest_body[bi])
-    body = ((w_bp - body_weights[bi]) ** 2).sum(-1).mean() + ((w_bc - body_weights[bi]) ** 2).sum(-1).mean()
+    body_p = ((w_bp - body_weights[bi]) ** 2).sum(-1).mean()
+    body_c = ((w_bc - body_weights[bi]) ** 2).sum(-1).mean()
     si = _pick(len(fr.points), s.scan_points, generator, dev)
     x_p, prior = fr.points[si], fr.prior[si]
     w_p = model.inverse(x_p, code.expand(len(si), -1))
     x_c, _ = canonicalise(w_p, fr.B, x_p)
     w_c = model.forward_skin(x_c)
-    scan = ((w_p - prior) ** 2).sum(-1).mean() + ((w_c - prior) ** 2).sum(-1).mean()
+    scan_p = ((w_p - prior) ** 2).sum(-1).mean()
+    scan_c = ((w_c - prior) ** 2).sum(-1).mean()
     ei = _pick(len(fr.edges), s.edge_points, generator, dev)
     ends = fr.verts[fr.edges[ei].reshape(-1)]  # (2E, 3): both ends of each edge, interleaved
     w_e = model.inverse(ends, code.expand(len(ends), -1))
     c_e, _ = canonicalise(w_e, fr.B, ends)
     posed_len = (ends[0::2] - ends[1::2]).norm(dim=-1)
     canon_len = (c_e[0::2] - c_e[1::2]).norm(dim=-1)
-    edge = ((canon_len - posed_len) ** 2).mean() / max(float(posed_len.mean()) ** 2, 1e-12)
+    # relative squared change of each edge, capped at 1: where the blended transform is near-singular
+    # (weights mixing bones that point apart) a canonical edge can be metres long and its gradient
+    # would swamp every other term
+    rel = ((canon_len - posed_len) / posed_len.clamp_min(1e-6)) ** 2
+    edge = rel.clamp(max=1.0).mean()
     wf = model.forward_skin(c_e)
     wedge = ((w_e[0::2] - w_e[1::2]) ** 2).sum(-1).mean() + ((wf[0::2] - wf[1::2]) ** 2).sum(-1).mean()
     sparsity = (w_p + 1e-8).pow(s.sparsity_power).sum(-1).mean()
-    out = {"body": body, "scan": scan, "edge": edge, "wedge": wedge, "sparsity": sparsity,
+    out = {"body_p": body_p, "body_c": body_c, "scan_p": scan_p, "scan_c": scan_c, "edge": edge, "wedge": wedge, "sparsity": sparsity,
            "latent": (code ** 2).sum()}
     if cycle:
         out["cycle"] = (w_c - w_p).abs().sum(-1).mean()
@@ -453,8 +460,9 @@ class ScanimateTraining:
                    "posemap": s.w_posemap}
             opt, params = self.sdf_optimiser, list(self.model.sdf.parameters())
         else:
-            lam = {"body": s.w_body, "scan": s.w_scan, "edge": s.w_edge, "wedge": s.w_edge,
-                   "sparsity": s.w_sparsity, "latent": s.w_latent, "cycle": s.w_cycle}
+            lam = {"body_p": s.w_body, "body_c": s.w_body, "scan_p": s.w_scan, "scan_c": s.w_scan,
+                   "edge": s.w_edge, "wedge": s.w_edge, "sparsity": s.w_sparsity, "latent": s.w_latent,
+                   "cycle": s.w_cycle}
             opt, params = self.skin_optimiser, self.model.skinning_parameters()
         loss = sum(lam[k] * v for k, v in sums.items())
         opt.zero_grad(set_to_none=True)
