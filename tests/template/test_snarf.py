@@ -23,7 +23,6 @@ from fite.template.snarf import (
     posed_logits,
     snarf_frames,
     snarf_step,
-    train_snarf,
 )
 from fite.testing import tiny_body
 
@@ -63,8 +62,13 @@ def test_occupancy_loss_reaches_the_skinning_network():
 
 @pytest.mark.slow
 def test_snarf_training_moves_towards_the_body():
-    """150 joint steps on the tiny body (measured: BCE 5.72 → 0.48, weight error 0.041, posed accuracy
-    0.67 where the untrained all-inside sphere scores 0.5). A short run: the template stays coarse."""
+    """75 bootstrap steps then 75 joint steps on the tiny body. The weight error is measured where the
+    bootstrap ends (measured 0.010 with 1 thread, 0.007 with 2; untrained 0.45): after it the occupancy alone
+    moves the weights, by an amount that depends on the thread count's rounding (0.04 with 2 threads,
+    0.15 with 1 at step 150). The BCE falls by more than 85% and the posed accuracy beats the untrained
+    all-inside sphere's 0.5. A short run: the template stays coarse."""
+    from fite.template.snarf import SnarfTraining
+
     body = tiny_body()
     frames = _frames(body)
     cfg = dataclasses.replace(TemplateConfig(), width=32, depth=4, skip_layer=2, steps=150, batch_size=2,
@@ -73,14 +77,23 @@ def test_snarf_training_moves_towards_the_body():
                               global_box="scaled")
     settings = SnarfSettings(skin_width=32, skin_depth=3, bootstrap_steps=75, weight_prior_points=200)
     centre = torch.from_numpy(body.vertices.numpy().mean(0))
-    model, cp, rows = train_snarf(body, frames, cfg, settings, centre=centre, side=1.6,
-                                  generator=torch.Generator().manual_seed(1))
-    occ = np.array([r[2] for r in rows])
-    assert occ[-10:].mean() < 0.15 * occ[:5].mean(), (occ[:5], occ[-10:])
+    tf, cp = snarf_frames(body, frames, settings)
+    run = SnarfTraining.start(body, tf, cfg, settings, centre=centre, side=1.6,
+                              generator=torch.Generator().manual_seed(1))
     rest = body.posed_vertices(cp).detach().float()
-    with torch.no_grad():
-        w_err = float(weight_prior_loss(model.skinning, rest, body.weights.float()))
-    assert w_err < 0.06, w_err  # the bootstrap drew the learned weights towards the body's
+
+    def weight_error() -> float:
+        with torch.no_grad():
+            return float(weight_prior_loss(run.model.skinning, rest, body.weights.float()))
+
+    untrained = weight_error()
+    occ = [run.step_once()["occ"] for _ in range(settings.bootstrap_steps)]
+    w_err = weight_error()
+    assert w_err < 0.06 and w_err < 0.2 * untrained, (w_err, untrained)  # the bootstrap drew them to the body's
+    occ += [run.step_once()["occ"] for _ in range(cfg.steps - settings.bootstrap_steps)]
+    occ = np.array(occ)
+    assert occ[-10:].mean() < 0.15 * occ[:5].mean(), (occ[:5], occ[-10:])
+    model = run.model
     tf, _ = snarf_frames(body, frames, settings)
     fr = tf[0]
     n = vertex_normals(fr.v, fr.f)
