@@ -189,3 +189,24 @@ def test_scanimate_run_is_evaluated_and_animated(tmp_path):
     assert r.method == "scanimate"
     anim = r.animate("tights", frames=1)
     assert anim.points.shape == (1, 500, 3) and np.isfinite(anim.points).all()
+
+
+@pytest.mark.slow
+def test_scanimate_learns_the_tiny_body(tmp_path):
+    """50 + 50 + 300 epochs on 4 frames of the tiny body (2 steps per epoch: 800 steps): the trained
+    skinning closes the cycle on the scan to millimetres, and the posed zero level set lies on the scan
+    and covers it (RMS distances both ways)."""
+    import dataclasses
+
+    from fite.data import Subject
+    from fite.template.scanimate_run import tiny, train_scanimate_subject
+
+    subject = Subject(write_template_subject(tmp_path / "data" / "tights", tiny_body(), frames=4))
+    cfg = dataclasses.replace(tiny(), skin_epochs=50, cycle_epochs=50, sdf_epochs=300, checkpoint_every=10_000,
+                              log_every=100)
+    torch.set_num_threads(1)
+    report = train_scanimate_subject(subject, cfg, tmp_path / "out", progress=False)
+    d = report["diagnostics"]
+    assert d["cycle_point_mean_mm"] < 15, d
+    surface = [s["surface_to_scan_rms_mm"] for s in d["surface"]]
+    assert len(surface) == 3 and max(surface) < 25, d

@@ -133,17 +133,18 @@ def paper() -> ScanimateConfig:
 
 
 def cpu_small() -> ScanimateConfig:
-    """Tens of minutes per outfit on 2 CPU cores: 128-wide skinning nets, a 4×256 SDF, 2000 points per
-    term, 40 + 40 + 150 epochs (the inverse skinning, which only its frame code tells the pose, needs the
-    most), 128³ canonical grids and 10 000 points per posed surface."""
+    """About an hour per outfit on 2 CPU cores: 128-wide skinning nets, a 4×256 SDF, 2000 points per
+    term, 40 + 40 + 40 epochs (the inverse skinning, which only its frame code tells the pose, learns
+    slowest; an SDF step differentiates the spatial gradient and costs several skinning steps), 128³
+    canonical grids and 10 000 points per posed surface."""
     return dataclasses.replace(paper(), skin_width=128, sdf_width=256, scan_points=2000, body_points=2000,
-                               box_points=1000, edge_points=2000, skin_epochs=40, cycle_epochs=40, sdf_epochs=150,
+                               box_points=1000, edge_points=2000, skin_epochs=40, cycle_epochs=40, sdf_epochs=40,
                                checkpoint_every=250, resolution=128, output_points=10_000)
 
 
 def demo() -> ScanimateConfig:
-    """The demo's size: ``cpu-small`` with 15 + 15 + 60 epochs."""
-    return dataclasses.replace(cpu_small(), skin_epochs=15, cycle_epochs=15, sdf_epochs=60, checkpoint_every=200)
+    """The demo's size: ``cpu-small`` with 15 + 15 + 15 epochs."""
+    return dataclasses.replace(cpu_small(), skin_epochs=15, cycle_epochs=15, sdf_epochs=15, checkpoint_every=200)
 
 
 def tiny() -> ScanimateConfig:
