@@ -195,7 +195,8 @@ def test_scanimate_run_is_evaluated_and_animated(tmp_path):
 def test_scanimate_learns_the_tiny_body(tmp_path):
     """50 + 50 + 300 epochs on 4 frames of the tiny body (2 steps per epoch: 800 steps): the trained
     skinning closes the cycle on the scan to millimetres, and the posed zero level set lies on the scan
-    and covers it (RMS distances both ways)."""
+    and covers it (RMS distances both ways). Measured: cycle 4.9 mm mean (p95 21 mm), surface to scan
+    12.6-13.2 mm, scan to surface 8.5-9.5 mm."""
     import dataclasses
 
     from fite.data import Subject
@@ -209,4 +210,5 @@ def test_scanimate_learns_the_tiny_body(tmp_path):
     d = report["diagnostics"]
     assert d["cycle_point_mean_mm"] < 15, d
     surface = [s["surface_to_scan_rms_mm"] for s in d["surface"]]
-    assert len(surface) == 3 and max(surface) < 25, d
+    cover = [s["scan_to_surface_rms_mm"] for s in d["surface"]]
+    assert len(surface) == 3 and max(surface) < 25 and max(cover) < 20, d
