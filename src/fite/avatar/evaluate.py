@@ -789,7 +789,7 @@ def evaluate_runs(run_dirs: Sequence[str | Path], *, split: str = "test", max_fr
                           cache=str(out / "measure_cache") if cache else None)
     bar.close()
     results, renders, at = [], [], 0
-    names = ["fite"] if len(runs) == 1 else [r.row.short for r in runs]
+    names = [runs[0].cfg.method] if len(runs) == 1 else [r.row.short for r in runs]
     for sel in selected:
         res = _subject_metrics(sel, flat[at:at + len(sel.frames)], rows)
         at += len(sel.frames)
