@@ -337,31 +337,23 @@ def load_scanimate_model(subject, cfg: ScanimateConfig, out_dir: str | Path, *, 
 
 def save_scanimate_config(path: Path, cfg: ScanimateConfig, facts: dict) -> None:
     """``config.yaml`` of a SCANimate run: the run facts, ``method: scanimate`` and the settings."""
-    import yaml
+    from fite.template.implicit_runs import save_method_config
 
-    from fite._util.io import atomic_write
-    from fite._util.settings import to_plain
-
-    with atomic_write(path, "w") as f:
-        yaml.safe_dump({**facts, "method": "scanimate", "scanimate": to_plain(cfg)}, f, sort_keys=False)
+    save_method_config(path, "scanimate", cfg, facts)
 
 
 def load_scanimate_config(path: Path) -> tuple[ScanimateConfig, dict] | None:
     """(settings, facts) of a SCANimate run's ``config.yaml``; None when the file is another method's."""
-    from fite._util.settings import read_yaml_mapping, replace_from
+    from fite.template.implicit_runs import load_method_config
 
-    blob = read_yaml_mapping(path, "run settings")
-    if blob.get("method") != "scanimate":
-        return None
-    cfg = replace_from(ScanimateConfig(), blob.pop("scanimate", {}) or {}, where=str(path)).validate()
-    blob.pop("method")
-    return cfg, blob
+    return load_method_config(path, "scanimate", ScanimateConfig())
 
 
 def is_scanimate_run(root: str | Path) -> bool:
     """Whether the run folder ``root`` holds a SCANimate run."""
-    config = Path(root) / "config.yaml"
-    return config.is_file() and load_scanimate_config(config) is not None
+    from fite.template.implicit_runs import run_method
+
+    return run_method(root) == "scanimate"
 
 
 def train_scanimate_run(root: Path, cfg: ScanimateConfig, facts: dict, *, resume: bool = False,
@@ -369,31 +361,15 @@ def train_scanimate_run(root: Path, cfg: ScanimateConfig, facts: dict, *, resume
                         device: torch.device | str = "cpu") -> dict:
     """Train every outfit of ``facts["subjects"]`` in ``root/scanimate/<name>/``; writes ``config.yaml`` and
     ``report/train.json`` (steps, seconds and diagnostics per outfit) and returns that report."""
-    from fite._util.io import atomic_write
-    from fite._util.owned import owned_folder
-    from fite.data import Subject
-    from fite.errors import DataError
+    from fite.template.implicit_runs import train_each_outfit
 
-    subjects = [Subject(p) for p in facts["subjects"]]
-    names = [s.name for s in subjects]
-    if len(set(names)) != len(names):
-        raise DataError(f"--subjects: subject names must be unique; got {names}")
-    with owned_folder(root, RUN_KIND, legacy_marker="config.yaml", fresh=fresh):
-        save_scanimate_config(root / "config.yaml", cfg, facts)
-        report = {}
-        for s in subjects:
-            echo(f"fite train: SCANimate of {s.name}, {cfg.skin_epochs} + {cfg.cycle_epochs} + {cfg.sdf_epochs} "
-                 f"epochs, batch {cfg.batch_size}")
-            report[s.name] = train_scanimate_subject(s, cfg, root / "scanimate" / s.name, seed=int(facts["seed"]),
-                                                     resume=resume, progress=progress, device=device)
-            d = report[s.name]["diagnostics"]
-            echo(f"fite train: SCANimate of {s.name}: {report[s.name]['steps']} steps in "
-                 f"{report[s.name]['train_seconds']:.0f} s; cycle error {d['cycle_point_mean_mm']:.2f} mm "
-                 f"-> {root / 'scanimate' / s.name}")
-        (root / "report").mkdir(parents=True, exist_ok=True)
-        with atomic_write(root / "report" / "train.json", "w") as f:
-            json.dump(report, f, indent=2)
-    return report
+    return train_each_outfit(
+        root, "scanimate", RUN_KIND, cfg, facts, train_scanimate_subject,
+        lambda s: (f"SCANimate of {s.name}, {cfg.skin_epochs} + {cfg.cycle_epochs} + {cfg.sdf_epochs} epochs, "
+                   f"batch {cfg.batch_size}"),
+        lambda r: (f"SCANimate: {r['steps']} steps in {r['train_seconds']:.0f} s; cycle error "
+                   f"{r['diagnostics']['cycle_point_mean_mm']:.2f} mm"),
+        resume=resume, fresh=fresh, progress=progress, echo=echo, device=device)
 
 
 class ScanimateAvatar:

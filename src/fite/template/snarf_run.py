@@ -300,62 +300,37 @@ def load_snarf_model(subject, cfg: SnarfConfig, out_dir: str | Path, *, device: 
 
 def save_snarf_config(path: Path, cfg: SnarfConfig, facts: dict) -> None:
     """``config.yaml`` of a SNARF run: the run facts, ``method: snarf`` and the settings (``snarf``)."""
-    import yaml
+    from fite.template.implicit_runs import save_method_config
 
-    from fite._util.io import atomic_write
-    from fite._util.settings import to_plain
-
-    with atomic_write(path, "w") as f:
-        yaml.safe_dump({**facts, "method": "snarf", "snarf": to_plain(cfg)}, f, sort_keys=False)
+    save_method_config(path, "snarf", cfg, facts)
 
 
 def load_snarf_config(path: Path) -> tuple[SnarfConfig, dict] | None:
     """(settings, facts) of a SNARF run's ``config.yaml``; None when the file is another method's."""
-    from fite._util.settings import read_yaml_mapping, replace_from
+    from fite.template.implicit_runs import load_method_config
 
-    blob = read_yaml_mapping(path, "run settings")
-    if blob.get("method") != "snarf":
-        return None
-    cfg = replace_from(SnarfConfig(), blob.pop("snarf", {}) or {}, where=str(path)).validate()
-    blob.pop("method")
-    return cfg, blob
+    return load_method_config(path, "snarf", SnarfConfig())
 
 
 def is_snarf_run(root: str | Path) -> bool:
     """Whether the run folder ``root`` holds a SNARF run (its ``config.yaml`` says ``method: snarf``)."""
-    config = Path(root) / "config.yaml"
-    return config.is_file() and load_snarf_config(config) is not None
+    from fite.template.implicit_runs import run_method
+
+    return run_method(root) == "snarf"
 
 
 def train_snarf_run(root: Path, cfg: SnarfConfig, facts: dict, *, resume: bool = False, fresh: bool = False,
                     progress: bool = True, echo=print, device: torch.device | str = "cpu") -> dict:
     """Train every outfit of ``facts["subjects"]`` one after the other in ``root/snarf/<name>/``; writes
     ``config.yaml`` and ``report/train.json`` (steps and seconds per outfit) and returns that report."""
-    import json
+    from fite.template.implicit_runs import train_each_outfit
 
-    from fite._util.io import atomic_write
-    from fite._util.owned import owned_folder
-    from fite.data import Subject
-    from fite.errors import DataError
-
-    subjects = [Subject(p) for p in facts["subjects"]]
-    names = [s.name for s in subjects]
-    if len(set(names)) != len(names):
-        raise DataError(f"--subjects: subject names must be unique; got {names}")
-    with owned_folder(root, RUN_KIND, legacy_marker="config.yaml", fresh=fresh):
-        save_snarf_config(root / "config.yaml", cfg, facts)
-        report = {}
-        for s in subjects:
-            echo(f"fite train: SNARF of {s.name}, {cfg.steps} steps, batch {cfg.batch_size} × "
-                 f"({cfg.points_per_frame} + {cfg.global_points_per_frame}) points")
-            report[s.name] = train_snarf_subject(s, cfg, root / "snarf" / s.name, seed=int(facts["seed"]),
-                                                 resume=resume, progress=progress, device=device)
-            echo(f"fite train: SNARF of {s.name}: {report[s.name]['steps']} steps in "
-                 f"{report[s.name]['train_seconds']:.0f} s -> {root / 'snarf' / s.name}")
-        (root / "report").mkdir(parents=True, exist_ok=True)
-        with atomic_write(root / "report" / "train.json", "w") as f:
-            json.dump(report, f, indent=2)
-    return report
+    return train_each_outfit(
+        root, "snarf", RUN_KIND, cfg, facts, train_snarf_subject,
+        lambda s: (f"SNARF of {s.name}, {cfg.steps} steps, batch {cfg.batch_size} × "
+                   f"({cfg.points_per_frame} + {cfg.global_points_per_frame}) points"),
+        lambda r: f"SNARF: {r['steps']} steps in {r['train_seconds']:.0f} s",
+        resume=resume, fresh=fresh, progress=progress, echo=echo, device=device)
 
 
 # ----------------------------------------------------------------------------------- a trained run
