@@ -27,7 +27,7 @@ from fite.template.scanimate import ScanimateSettings
 log = logging.getLogger(__name__)
 
 __all__ = ["ScanimateConfig", "PRESETS", "RUN_KIND", "ScanimateAvatar", "train_scanimate_subject",
-           "train_scanimate_run", "is_scanimate_run", "load_scanimate_config", "load_scanimate_run"]
+           "train_scanimate_run", "load_scanimate_config", "load_scanimate_run"]
 
 RUN_KIND = "scanimate run"
 
@@ -335,25 +335,11 @@ def load_scanimate_model(subject, cfg: ScanimateConfig, out_dir: str | Path, *, 
     return run
 
 
-def save_scanimate_config(path: Path, cfg: ScanimateConfig, facts: dict) -> None:
-    """``config.yaml`` of a SCANimate run: the run facts, ``method: scanimate`` and the settings."""
-    from fite.template.implicit_runs import save_method_config
-
-    save_method_config(path, "scanimate", cfg, facts)
-
-
 def load_scanimate_config(path: Path) -> tuple[ScanimateConfig, dict] | None:
     """(settings, facts) of a SCANimate run's ``config.yaml``; None when the file is another method's."""
     from fite.template.implicit_runs import load_method_config
 
     return load_method_config(path, "scanimate", ScanimateConfig())
-
-
-def is_scanimate_run(root: str | Path) -> bool:
-    """Whether the run folder ``root`` holds a SCANimate run."""
-    from fite.template.implicit_runs import run_method
-
-    return run_method(root) == "scanimate"
 
 
 def train_scanimate_run(root: Path, cfg: ScanimateConfig, facts: dict, *, resume: bool = False,

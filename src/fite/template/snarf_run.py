@@ -25,7 +25,7 @@ from fite.template.snarf import SnarfSettings
 log = logging.getLogger(__name__)
 
 __all__ = ["SnarfConfig", "PRESETS", "RUN_KIND", "SnarfAvatar", "SnarfSubject", "canonical_cube",
-           "train_snarf_subject", "train_snarf_run", "is_snarf_run", "load_snarf_config", "load_snarf_model", "load_snarf_run"]
+           "train_snarf_subject", "train_snarf_run", "load_snarf_config", "load_snarf_model", "load_snarf_run"]
 
 RUN_KIND = "snarf run"
 
@@ -298,25 +298,11 @@ def load_snarf_model(subject, cfg: SnarfConfig, out_dir: str | Path, *, device: 
     return run
 
 
-def save_snarf_config(path: Path, cfg: SnarfConfig, facts: dict) -> None:
-    """``config.yaml`` of a SNARF run: the run facts, ``method: snarf`` and the settings (``snarf``)."""
-    from fite.template.implicit_runs import save_method_config
-
-    save_method_config(path, "snarf", cfg, facts)
-
-
 def load_snarf_config(path: Path) -> tuple[SnarfConfig, dict] | None:
     """(settings, facts) of a SNARF run's ``config.yaml``; None when the file is another method's."""
     from fite.template.implicit_runs import load_method_config
 
     return load_method_config(path, "snarf", SnarfConfig())
-
-
-def is_snarf_run(root: str | Path) -> bool:
-    """Whether the run folder ``root`` holds a SNARF run (its ``config.yaml`` says ``method: snarf``)."""
-    from fite.template.implicit_runs import run_method
-
-    return run_method(root) == "snarf"
 
 
 def train_snarf_run(root: Path, cfg: SnarfConfig, facts: dict, *, resume: bool = False, fresh: bool = False,
