@@ -66,6 +66,7 @@ from fite.data import NEEDS, Subject, read_frame
 from fite.data.subject import SPLITS
 from fite.errors import ConfigError, DataError, ShapeError
 from fite.geometry.knn import KDTree
+from fite.template.implicit_runs import IMPLICIT_METHODS
 
 log = logging.getLogger(__name__)
 
@@ -88,9 +89,9 @@ MAX_POISSON_DEPTH = 16
 """PoissonSettings' largest octree depth."""
 _FLOAT_FMT = ".10g"
 POP = "pop"
-BODY_BASED = (POP, "snarf", "scanimate")
-"""Methods without a template: their base output is the posed body."""
 """``method`` of a POP-baseline run: its base output is the posed body, so another run's base is preferred."""
+BODY_BASED = (POP, *IMPLICIT_METHODS)
+"""Methods without a template (POP, SNARF, SCANimate): their base output is the posed body."""
 
 
 @dataclass(frozen=True)
