@@ -443,6 +443,8 @@ class ScanimateTraining:
     def step_once(self) -> dict:
         """One optimiser step of the current phase; returns its loss parts (``loss``, ``phase`` and each term)."""
         s, phase = self.settings, self.phase
+        for p in self.model.skinning_parameters():  # frozen in the SDF phase: no gradients computed for them
+            p.requires_grad_(phase != "sdf")
         sums: dict[str, Tensor] = {}
         items = self._items()
         for k in items:
