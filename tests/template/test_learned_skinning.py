@@ -1,6 +1,7 @@
 """Learned forward skinning (SNARF): the implicit-function gradient of the correspondences against
-central finite differences of re-solved roots, the spatial Jacobian against finite differences, and the
-bootstrap targets against their definitions."""
+central finite differences of re-solved roots, the spatial Jacobian against finite differences, the
+hierarchical softmax against a joint-by-joint walk down the tree, and the bootstrap targets against
+their definitions."""
 
 from __future__ import annotations
 
@@ -14,6 +15,7 @@ from fite.template.learned_skinning import (
     SkinningNetwork,
     bone_points,
     differentiable_correspondences,
+    hierarchical_softmax,
     skin_forward,
     spatial_jacobian,
     weight_prior_loss,
@@ -30,16 +32,55 @@ def _bones(J: int, seed: int) -> torch.Tensor:
     return B
 
 
-def _net(J: int = 3) -> SkinningNetwork:
+TREE = torch.tensor([-1, 0, 0, 1, 1, 2, 0])
+"""A root with three children, one of them with two children (leaves), one with one."""
+
+
+def _net(J: int = 3, *, hierarchical: bool = False) -> SkinningNetwork:
     torch.manual_seed(0)
-    return SkinningNetwork(J, width=16, depth=2, soft_blend=5.0, scale=2.0).double()
+    parents = TREE[:J] if hierarchical else None
+    return SkinningNetwork(J, width=16, depth=2, soft_blend=5.0, scale=2.0, parents=parents).double()
 
 
-def test_weights_are_a_partition_of_unity():
-    net = _net(4)
+def _walk(z: torch.Tensor, parents: list[int]) -> torch.Tensor:
+    """The hierarchical softmax's definition, one point and one joint at a time."""
+    J = len(parents)
+    children = {j: [c for c in range(J) if parents[c] == j] for j in range(J)}
+    w = torch.zeros(J, dtype=z.dtype)
+    reach = {0: 1.0}
+    for j in range(J):  # parents precede children
+        kids = children[j]
+        if not kids:
+            w[j] = reach[j]
+            continue
+        go = torch.sigmoid(z[j])
+        w[j] = reach[j] * (1 - go)
+        share = torch.softmax(z[kids], 0)
+        for c, sh in zip(kids, share, strict=True):
+            reach[c] = reach[j] * go * sh
+    return w
+
+
+@pytest.mark.parametrize("hierarchical", [False, True])
+def test_weights_are_a_partition_of_unity(hierarchical):
+    net = _net(4 if not hierarchical else 7, hierarchical=hierarchical)
     w = net(torch.randn(50, 3, dtype=torch.float64))
-    assert w.shape == (50, 4) and bool((w >= 0).all())
+    assert w.shape == (50, net.num_joints) and bool((w >= 0).all())
     assert torch.allclose(w.sum(1), torch.ones(50, dtype=torch.float64))
+    assert net.out.out_features == net.num_joints + hierarchical  # SNARF's spare output
+
+
+def test_hierarchical_softmax_matches_a_walk_down_the_tree():
+    g = torch.Generator().manual_seed(3)
+    z = 4.0 * torch.randn(20, len(TREE) + 1, generator=g, dtype=torch.float64)
+    z[0, :] = 60.0  # large logits: the log-space form stays finite
+    z[1, 1:4] = -80.0
+    w = hierarchical_softmax(z, TREE)
+    expect = torch.stack([_walk(zi, TREE.tolist()) for zi in z])
+    assert torch.isfinite(w).all()
+    assert torch.allclose(w, expect, rtol=1e-10, atol=1e-14)
+    zz = z[:3].clone().requires_grad_(True)
+    assert torch.autograd.gradcheck(lambda t: hierarchical_softmax(t, TREE), (zz,))
 
 
 def test_spatial_jacobian_matches_finite_differences():
@@ -56,10 +97,10 @@ def _roots(net: SkinningNetwork, x_d, B, x0):
     return differentiable_correspondences(net, x_d, B, x0, max_iterations=200, convergence=1e-12)
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
-def test_implicit_gradient_matches_finite_differences(seed):
+@pytest.mark.parametrize("seed,hierarchical", [(0, False), (1, False), (2, False), (0, True)])
+def test_implicit_gradient_matches_finite_differences(seed, hierarchical):
     """d(x_c)/dφ along random parameter directions, IFT vs central differences (goal ≤ 1e-3 relative)."""
-    net, B = _net(), _bones(3, 10 + seed)
+    net, B = _net(hierarchical=hierarchical), _bones(3, 10 + seed)
     g = torch.Generator().manual_seed(seed)
     x_true = 0.3 * torch.randn(30, 3, generator=g, dtype=torch.float64)
     with torch.no_grad():

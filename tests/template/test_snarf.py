@@ -49,7 +49,7 @@ def test_occupancy_loss_reaches_the_skinning_network():
                               global_box="scaled")
     settings = SnarfSettings(skin_width=16, skin_depth=2)
     torch.manual_seed(0)
-    model = SnarfModel(body.num_joints, cfg, settings, torch.zeros(3), 1.6)
+    model = SnarfModel(body.parents, cfg, settings, torch.zeros(3), 1.6)
     tf, _ = snarf_frames(body, frames, settings)
     cond = pose_condition(torch.stack([f.pose for f in tf])).float()
     init_idx = init_joint_indices(body.joint_names, cfg.init_joints)

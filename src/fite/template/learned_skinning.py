@@ -1,7 +1,8 @@
 """A learned forward skinning field and differentiable canonical correspondences (SNARF, method §7.1).
 
-SNARF replaces FITE's fixed diffused field by an MLP w_φ(x_c) (4 × 128 Softplus layers, one logit per
-bone, soft-blend × 20 and a softmax over bones) trained jointly with the occupancy network. A posed
+SNARF replaces FITE's fixed diffused field by an MLP w_φ(x_c) (4 × 128 Softplus layers, J + 1 logits,
+soft-blend × 20 and a hierarchical softmax over the kinematic tree, :func:`hierarchical_softmax`) trained
+jointly with the occupancy network. A posed
 point's canonical correspondence x_c solves f(x_c; φ) = Σ_j w_φ,j(x_c) B_j [x_c; 1] = x_d; it is found
 by the same multi-start Broyden search as FITE's (:func:`fite.template.correspondence.broyden`), and its
 gradient with respect to φ follows from the implicit function theorem: f(x_c(φ); φ) = x_d for all φ
@@ -19,30 +20,84 @@ from torch.nn import functional as F
 
 from fite.template.correspondence import broyden
 
-__all__ = ["SkinningNetwork", "skin_forward", "spatial_jacobian", "differentiable_correspondences",
+__all__ = ["SOFTMAX_MODES", "hierarchical_softmax", "tree_ancestry", "SkinningNetwork", "skin_forward", "spatial_jacobian", "differentiable_correspondences",
            "bone_points", "weight_prior_loss"]
 
 
+SOFTMAX_MODES = ("hierarchical", "flat")
+
+
+def hierarchical_softmax(logits: Tensor, parents: Tensor, ancestry: Tensor | None = None) -> Tensor:
+    """Weights over the kinematic tree: (P, ≥J) logits → (P, J), non-negative, rows summing to one.
+
+    The whole weight starts at the root; each joint j with children keeps a share 1 − σ(z_j) of what
+    reaches it and passes σ(z_j) on, split between its children by a softmax of their logits; a leaf
+    keeps all it gets. So a point's weight concentrates along one path of the tree from the start,
+    which is what SNARF adopts it for (faster convergence than a flat softmax). Columns beyond J (SNARF's
+    spare output) are not read. Computed in log space, one matrix product over the tree's paths
+    (``ancestry``: :func:`tree_ancestry` of ``parents``, computed here when not given).
+    """
+    J = len(parents)
+    z = logits[:, :J]
+    par = parents.to(torch.int64).to(z.device)
+    child = torch.nonzero(par >= 0)[:, 0]
+    has_child = torch.zeros(J, dtype=torch.bool, device=z.device)
+    has_child[par[child]] = True
+    # log of each non-root joint's share among its siblings (softmax within the group of one parent)
+    zc = z[:, child]
+    group = par[child].expand(len(z), -1)
+    gmax = torch.full_like(z, -torch.inf).scatter_reduce(1, group, zc, "amax", include_self=True)
+    shifted = zc - gmax.gather(1, group).detach()
+    gsum = torch.zeros_like(z).scatter_add(1, group, shifted.exp())
+    log_share = shifted - gsum.gather(1, group).log()
+    step = torch.zeros_like(z)
+    step[:, child] = F.logsigmoid(z[:, par[child]]) + log_share
+    A = tree_ancestry(parents) if ancestry is None else ancestry
+    log_reach = step @ A.to(z)  # Σ over the path root → j of each step's log share
+    keep = torch.where(has_child, F.logsigmoid(-z), torch.zeros_like(z))
+    return (log_reach + keep).exp()
+
+
+def tree_ancestry(parents: Tensor) -> Tensor:
+    """(J, J) 0/1 matrix A[k, j] = 1 where k is j or one of its ancestors (parents precede children)."""
+    J = len(parents)
+    A = torch.eye(J, dtype=torch.float64)
+    for j in range(J):  # over joints, once per network
+        p = int(parents[j])
+        if p >= 0:
+            A[:, j] += A[:, p]
+    return A
+
+
 class SkinningNetwork(nn.Module):
-    """Skinning weights of canonical points: an MLP, soft-blend × ``soft_blend``, softmax over bones.
+    """Skinning weights of canonical points: an MLP, soft-blend × ``soft_blend``, a softmax over bones.
 
     Args:
         num_joints: J, the body's bones.
         width, depth: hidden layers (SNARF: 4 × 128, Softplus β = 100).
         soft_blend: the logits' scale before the softmax (SNARF: 20).
         centre, scale: canonical inputs are fed as (x − centre) · scale.
+        parents: (J,) the kinematic tree; given, the network has J + 1 outputs (SNARF's 25 for SMPL's 24
+            bones) and a :func:`hierarchical_softmax`; None: J outputs and a flat softmax.
     """
 
     def __init__(self, num_joints: int, *, width: int = 128, depth: int = 4, soft_blend: float = 20.0,
-                 centre: Tensor | None = None, scale: float = 1.0) -> None:
+                 centre: Tensor | None = None, scale: float = 1.0, parents: Tensor | None = None) -> None:
         super().__init__()
         dims = [3] + [int(width)] * int(depth)
         self.hidden = nn.ModuleList(nn.Linear(a, b) for a, b in zip(dims[:-1], dims[1:], strict=True))
-        self.out = nn.Linear(dims[-1], int(num_joints))
+        self.out = nn.Linear(dims[-1], int(num_joints) + (parents is not None))
         self.act = nn.Softplus(beta=100)
         self.soft_blend = float(soft_blend)
         self.num_joints = int(num_joints)
         self.register_buffer("centre", torch.zeros(3) if centre is None else centre.detach().reshape(3).float())
+        self.hierarchical = parents is not None
+        if parents is not None and len(parents) != self.num_joints:
+            raise ValueError(f"parents has {len(parents)} entries; expected {self.num_joints}")
+        tree = torch.zeros(0, dtype=torch.int64) if parents is None else parents.detach().to(torch.int64).cpu()
+        self.register_buffer("parents", tree, persistent=False)
+        self.register_buffer("ancestry", tree_ancestry(tree).float() if parents is not None else torch.zeros(0),
+                             persistent=False)
         self.scale = float(scale)
 
     def forward(self, x: Tensor) -> Tensor:
@@ -50,7 +105,10 @@ class SkinningNetwork(nn.Module):
         h = (x - self.centre.to(x.dtype)) * self.scale
         for layer in self.hidden:
             h = self.act(layer(h))
-        return F.softmax(self.soft_blend * self.out(h), dim=-1)
+        logits = self.soft_blend * self.out(h)
+        if not self.hierarchical:
+            return F.softmax(logits, dim=-1)
+        return hierarchical_softmax(logits, self.parents, self.ancestry)
 
     def query(self, x: Tensor) -> Tensor:
         """Weights without gradients, in the interface of the Broyden search (``FieldSampler.query``)."""

@@ -52,6 +52,8 @@ class SnarfSettings:
     skin_width: int = 128
     skin_depth: int = 4
     skin_soft_blend: float = 20.0
+    skin_softmax: str = "hierarchical"
+    """``hierarchical`` (SNARF: J + 1 outputs, a softmax down the kinematic tree) or ``flat`` (J outputs)."""
     leg_angle_deg: float = 30.0
     """SNARF's canonical pose: legs spread by this about the body's forward axis."""
     bootstrap_steps: int = 0
@@ -66,12 +68,15 @@ class SnarfSettings:
 class SnarfModel(nn.Module):
     """The two networks trained together: ``occupancy`` (stage 1's MLP) and ``skinning``."""
 
-    def __init__(self, num_joints: int, cfg: TemplateConfig, settings: SnarfSettings, centre: Tensor,
+    def __init__(self, parents: Tensor, cfg: TemplateConfig, settings: SnarfSettings, centre: Tensor,
                  side: float) -> None:
         super().__init__()
+        num_joints = len(parents)
         self.occupancy = OccupancyNetwork(num_joints, cfg, centre=centre, side=side)
+        tree = parents if settings.skin_softmax == "hierarchical" else None
         self.skinning = SkinningNetwork(num_joints, width=settings.skin_width, depth=settings.skin_depth,
-                                        soft_blend=settings.skin_soft_blend, centre=centre, scale=2.0 / side)
+                                        soft_blend=settings.skin_soft_blend, centre=centre, scale=2.0 / side,
+                                        parents=tree)
 
 
 def snarf_frames(body: SkinnedBody, frames: list[TrainFrame], settings: SnarfSettings) -> tuple[list[TrainFrame], Tensor]:
@@ -177,7 +182,7 @@ class SnarfTraining:
         cp = body.canonical_pose(settings.leg_angle_deg).to(torch.float64)
         seed = int(torch.randint(2**31 - 1, (1,), generator=generator))
         torch.manual_seed(seed)
-        model = SnarfModel(body.num_joints, cfg, settings, centre.float(), side).to(dev)
+        model = SnarfModel(body.parents, cfg, settings, centre.float(), side).to(dev)
         frames = [dataclasses.replace(f, B=f.B.to(dev)) for f in frames]
         joints = body.kinematics(cp[None].to(body.vertices.dtype)).joints[0].detach().float()
         bone_x, _ = bone_points(joints, torch.as_tensor(body.parents), settings.bone_points_per_bone)

@@ -20,6 +20,7 @@ import torch
 
 from fite.errors import ConfigError, MeshError, NonFiniteError
 from fite.template.config import INIT_JOINTS, TemplateConfig
+from fite.template.learned_skinning import SOFTMAX_MODES
 from fite.template.snarf import SnarfSettings
 
 log = logging.getLogger(__name__)
@@ -46,6 +47,8 @@ class SnarfConfig:
     skin_width: int = 128
     skin_depth: int = 4
     skin_soft_blend: float = 20.0
+    skin_softmax: str = "hierarchical"
+    """SNARF's hierarchical softmax down the kinematic tree (J + 1 outputs), or ``flat`` (J outputs)."""
     leg_angle_deg: float = 30.0
     """SNARF's canonical pose: legs spread 30°."""
     # ---------------------------------------------------------------- sampling (SNARF CAPE)
@@ -104,7 +107,8 @@ class SnarfConfig:
 
     def settings(self) -> SnarfSettings:
         return SnarfSettings(skin_width=self.skin_width, skin_depth=self.skin_depth,
-                             skin_soft_blend=self.skin_soft_blend, leg_angle_deg=self.leg_angle_deg,
+                             skin_soft_blend=self.skin_soft_blend, skin_softmax=self.skin_softmax,
+                             leg_angle_deg=self.leg_angle_deg,
                              bootstrap_steps=self.bootstrap_steps, bone_occupancy=self.bone_occupancy,
                              weight_prior=self.weight_prior, weight_prior_points=self.weight_prior_points)
 
@@ -114,6 +118,8 @@ class SnarfConfig:
                      "weight_prior_points"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"snarf.{name} {getattr(self, name)}: expected >= 1")
+        if self.skin_softmax not in SOFTMAX_MODES:
+            raise ConfigError(f"snarf.skin_softmax {self.skin_softmax!r}: expected one of {', '.join(SOFTMAX_MODES)}")
         if not 0 <= self.leg_angle_deg <= 45:
             raise ConfigError(f"snarf.leg_angle_deg {self.leg_angle_deg}: expected 0 to 45 degrees")
         try:
