@@ -139,6 +139,37 @@ def random_pose(
     return torch.from_numpy(rng.uniform(-scale, scale, size=shape) / np.sqrt(3))
 
 
+def dense_body(b: SkinnedBody, max_edge: float = 0.03) -> SkinnedBody:
+    """``b`` with its long triangles split to ``max_edge`` edges (weights interpolated barycentrically),
+    so that its vertices sample its surface evenly, as a scanned body's do."""
+    v, f = b.vertices.numpy(), b.faces.numpy()
+    v2, f2, src = trimesh.remesh.subdivide_to_size(v, f, max_edge=max_edge, return_index=True)
+    w = b.weights.numpy()
+    corners = v2[f2].reshape(-1, 3)
+    bary = trimesh.triangles.points_to_barycentric(np.repeat(v[f[src]], 3, axis=0), corners)
+    w_corner = np.einsum("nk,nkj->nj", bary, np.repeat(w[f[src]], 3, axis=0))
+    w2 = np.zeros((len(v2), w.shape[1]))
+    w2[f2.reshape(-1)] = w_corner
+    w2 = np.clip(w2, 0.0, None)
+    w2 /= w2.sum(1, keepdims=True)
+    return dataclasses.replace(b, vertices=torch.from_numpy(v2), faces=torch.from_numpy(f2.astype(np.int64)),
+                               weights=torch.from_numpy(w2), _hash=[]).validate()
+
+
+def procedural_poses(body: SkinnedBody, n: int, seed: int, motion: str = "range-of-motion") -> torch.Tensor:
+    """``n`` frames of a procedural motion (by default the range of motion: arms up, forward and crossed,
+    bends, twists, knee raises, squats) picked at random, with 0.05 rad of noise; the root unrotated."""
+    from fite.motion.procedural import procedural_motion
+
+    seq = procedural_motion(motion, body, seconds=12.0, fps=5.0)
+    g = torch.Generator().manual_seed(seed)
+    pick = torch.randperm(len(seq.poses), generator=g)[:n]
+    pose = seq.poses[pick].to(torch.float64) + 0.05 * torch.randn(n, body.num_joints, 3, generator=g,
+                                                                   dtype=torch.float64)
+    pose[:, 0] = 0.0
+    return pose
+
+
 def _tf_at(t) -> np.ndarray:
     m = np.eye(4)
     m[:3, 3] = t

@@ -3,6 +3,7 @@
 ``fite import {scans,cape,resynth}``: bring real data into ``data/<subject>/`` (the subject folder layout).
 
     fite import scans SRC --body body.npz --out data/<subject> [--close]
+    fite import scans SRC --fit-body [--body anny|SMPL.pkl|body.npz] [--gender female] [--height 1.7] --out data/<subject>
     fite import cape CAPE_ROOT --subject 00096 --outfit longshort --smpl-model SMPL_MALE.pkl --out data/00096_longshort
     fite import resynth SRC_DIR --smplx-model SMPLX_FEMALE.npz [--params DIR] --out data/<subject>
 """
@@ -21,7 +22,9 @@ scan_v/scan_f, --num-points surface points scan_pc/scan_n) and subject.json (sou
 per-frame checks). Importers:
 
   scans    a folder of posed meshes <stem>.ply|.obj, each with <stem>.npz or <stem>.json holding
-           'pose' (J,3) or (J*3,) and 'transl' (3,), plus the subject's body.npz (`fite body`).
+           'pose' (J,3) or (J*3,) and 'transl' (3,), plus the subject's body.npz (`fite body`);
+           or, with --fit-body, raw scans alone (meshes or point clouds, any placement, metres or
+           millimetres): fite fits the body's shape and a pose per scan itself.
   cape     the CAPE dataset's raw release (from the CAPE dataset download page, registration
            needed): its sequences/ and minimal_body_shape/ folders, plus an SMPL model file
            (SMPL_MALE/SMPL_FEMALE .pkl or .npz from the official SMPL download page).
@@ -71,10 +74,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                                    "<stem>.json pose files ('pose' (J,3)/(J*3,) relative to the body's rest "
                                    "pose, 'transl' (3,)): scan = LBS(body, pose) + transl. J must be the "
                                    "body's joint count. Needs the subject's body.npz (`fite body`).")
-    p.add_argument("src", type=Path, help="folder of meshes and pose files")
-    p.add_argument("--body", required=True, type=Path, help="the subject's body.npz (any SkinnedBody)")
+    p.add_argument("src", type=Path, help="folder of meshes and pose files (with --fit-body: scans alone)")
+    p.add_argument("--body", help="the subject's body.npz (any SkinnedBody); with --fit-body also 'anny' (the "
+                                  "default: its shape is fitted) or an SMPL-family model file (its betas are fitted)")
     p.add_argument("--close", action="store_true",
                    help="close open meshes by screened Poisson (else an open mesh is an error)")
+    g = p.add_argument_group("body fitting (--fit-body)")
+    g.add_argument("--fit-body", action="store_true",
+                   help="fit one body shape and a pose + translation per scan (no pose files needed)")
+    g.add_argument("--gender", help="anny: female, male, neutral or a value in [0, 1] (default: fitted, from neutral)")
+    g.add_argument("--height", type=float, metavar="M", help="the subject's height in metres, when known")
+    g.add_argument("--up", choices=("y", "z"), help="the scans' up axis (default: detected)")
+    g.add_argument("--units", choices=("m", "mm"), help="the scans' units (default: detected)")
+    g.add_argument("--unordered", action="store_true",
+                   help="the scans are not a sequence (no smoothness between consecutive frames)")
+    g.add_argument("--fit-iterations", type=int, default=300, help="joint shape + pose steps (default 300)")
     _common(p)
 
     p = sub.add_parser("cape", help="the CAPE raw release (SMPL registrations)",
@@ -125,6 +139,52 @@ def _settings(args):
                           resume=args.resume, overwrite=args.fresh)
 
 
+GENDERS = {"female": 1.0, "male": 0.0, "neutral": 0.5}
+
+
+def _shape_space(args):
+    """The shape space --fit-body fits and its label: anny (phenotype), an SMPL model (betas) or a
+    fixed body.npz (poses only)."""
+    from fite.body.shape_space import ANNY_FITTED, AnnyShapeSpace, LinearShapeSpace
+
+    spec = args.body or "anny"
+    if spec == "anny":
+        phenotype, fitted = {}, list(ANNY_FITTED)
+        if args.gender is not None:
+            try:
+                value = GENDERS[args.gender] if args.gender in GENDERS else float(args.gender)
+            except ValueError:
+                raise ConfigError(f"--gender {args.gender}: expected female, male, neutral or a number in [0, 1]") from None
+            if not 0.0 <= value <= 1.0:
+                raise ConfigError(f"--gender {args.gender}: expected a number in [0, 1]")
+            phenotype["gender"] = value
+            fitted.remove("gender")
+        else:
+            phenotype["gender"] = 0.5  # fitted from neutral, where the gradient is largest
+        return AnnyShapeSpace(phenotype, fitted), "anny"
+    path = Path(spec)
+    if not path.is_file():
+        raise DataError(f"--body {spec}: not found; expected anny, an SMPL-family model file or a body.npz")
+    if args.gender is not None:
+        raise ConfigError("--gender applies to --body anny; an SMPL model file has its gender, a body.npz its shape")
+    from fite.body import SkinnedBody, read_smpl_model
+
+    if path.suffix.lower() == ".npz" and "shapedirs" not in _npz_keys(path):
+        return LinearShapeSpace.fixed(SkinnedBody.load(path)), str(path)
+    return LinearShapeSpace.from_smpl(read_smpl_model(path)), str(path)
+
+
+def _npz_keys(path: Path) -> list[str]:
+    """The array names of an npz file, read without loading (or unpickling) any of them."""
+    import numpy as np
+
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return list(z.files)
+    except (OSError, ValueError) as e:
+        raise DataError(f"{path}: not a readable npz file ({e})") from e
+
+
 def run(args: argparse.Namespace) -> int:
     from fite.data.importers import _layout
     from fite.data.importers.fit import FitSettings
@@ -133,13 +193,28 @@ def run(args: argparse.Namespace) -> int:
     frames = _layout.parse_frames(args.frames)
     progress = not getattr(args, "no_progress", False)
     kw = {"frames": frames, "settings": settings, "progress": progress}
-    if args.importer == "scans":
+    if args.importer == "scans" and args.fit_body:
+        from fite.data.importers.body_fit import BodyFitSettings
+        from fite.data.importers.raw_scans import SHEET_FILE, import_raw_scans
+
+        space, label = _shape_space(args)
+        fit = BodyFitSettings(ordered=not args.unordered, iterations=args.fit_iterations, height_m=args.height,
+                              seed=getattr(args, "seed", 0)).validate()
+        result, fitted = import_raw_scans(args.src, space, args.out, fit=fit, up=args.up, units=args.units,
+                                          body_source=label,
+                                          split=_layout.parse_split(args.split, test_every=args.test_every), **kw)
+        what = (f"scans from {args.src}, body fitted ({label}; scan → body {fitted.scan_to_body_mm.mean():.1f} mm, "
+                f"body → scan {fitted.body_to_scan_mm.mean():.1f} mm mean; {args.out / SHEET_FILE})")
+    elif args.importer == "scans":
         from fite.body import SkinnedBody
         from fite.data.importers.scans import import_scans
 
-        if not args.body.is_file():
-            raise DataError(f"{args.body}: body file not found; expected a body.npz (see `fite body`)")
-        result = import_scans(args.src, SkinnedBody.load(args.body), args.out, body_path=str(args.body),
+        if args.body is None:
+            raise ConfigError("fite import scans: --body body.npz is needed (or --fit-body to fit one)")
+        body = Path(args.body)
+        if not body.is_file():
+            raise DataError(f"{body}: body file not found; expected a body.npz (see `fite body`)")
+        result = import_scans(args.src, SkinnedBody.load(body), args.out, body_path=str(body),
                               split=_layout.parse_split(args.split, test_every=args.test_every), **kw)
         what = f"scans from {args.src}"
     elif args.importer == "cape":

@@ -1,0 +1,278 @@
+"""Raw scans without poses: read, put in fite's frame (Y up, metres), fit a body, write a subject.
+
+``fite import scans DIR --fit-body`` reads every ``.ply``/``.obj`` in DIR (meshes, open or closed, or
+point clouds with or without normals, any vertex order), detects or takes the up axis and the units,
+fits one body shape and a pose per frame (:mod:`fite.data.importers.body_fit`) and writes the subject
+folder: the fitted body, frames with the fitted pose and the scan in the subject's frame, per-frame
+fit residuals in ``subject.json`` and a contact sheet of each frame's body inside its translucent scan.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from fite._util.owned import owned_folder
+from fite.data.frame import ScanFrame
+from fite.data.importers._layout import (
+    DEFAULT_SETTINGS,
+    DEFAULT_SPLIT,
+    IMPORT_KIND,
+    ImportResult,
+    ImportSettings,
+    SourceFrame,
+    SplitSpec,
+    write_subject,
+)
+from fite.data.importers._mesh import closed_mesh, poisson_points
+from fite.data.importers.body_fit import (
+    DEFAULT_BODY_FIT,
+    BodyFit,
+    BodyFitSettings,
+    FitScan,
+    fit_body,
+)
+from fite.data.subject import INFO_FILE
+from fite.errors import DataError
+from fite.geometry.knn import KDTree
+from fite.geometry.sampling import sample_surface
+from fite.viz import save_png
+
+__all__ = ["RawScan", "read_raw_scan", "list_raw_scans", "detect_frame", "to_fit_scan",
+           "import_raw_scans", "fit_contact_sheet", "UP_AXES", "UNITS", "SHEET_FILE"]
+
+SUFFIXES = (".ply", ".obj")
+UP_AXES = ("y", "z")
+UNITS = {"m": 1.0, "mm": 1e-3}
+SHEET_FILE = "body_fit.png"
+"""The contact sheet of the fit, in the subject folder."""
+FIT_SAMPLES = 20_000
+"""Oriented points drawn on each scan for the fit."""
+PERSON_M = (0.5, 2.6)
+"""Heights (metres) a scanned person may have: what unit detection accepts."""
+_Z_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])  # (x, y, z) z-up -> (x, z, -y) y-up
+
+
+@dataclass(frozen=True)
+class RawScan:
+    """One raw scan as read: (V, 3) float64 vertices, (F, 3) int64 faces or None (a point cloud), and
+    (V, 3) normals or None."""
+
+    name: str
+    path: Path
+    vertices: np.ndarray
+    faces: np.ndarray | None
+    normals: np.ndarray | None
+
+
+def list_raw_scans(src: str | os.PathLike) -> list[Path]:
+    """The ``.ply``/``.obj`` files of ``src``, sorted by name (the sequence order)."""
+    src = Path(src)
+    if not src.is_dir():
+        raise DataError(f"{src}: scan folder not found")
+    files = sorted(p for p in src.iterdir() if p.suffix.lower() in SUFFIXES and p.is_file())
+    if not files:
+        raise DataError(f"{src}: no .ply or .obj scans found")
+    stems = [p.stem for p in files]
+    dup = sorted({s for s in stems if stems.count(s) > 1})
+    if dup:
+        raise DataError(f"{src}: stems {', '.join(dup)} have both a .ply and an .obj file; keep one")
+    return files
+
+
+def read_raw_scan(path: Path) -> RawScan:
+    """A mesh or point cloud file, vertex order kept; DataError naming the file when it is unusable."""
+    import trimesh
+
+    try:
+        obj = trimesh.load(path, process=False)
+    except Exception as e:  # trimesh raises many kinds for bad files
+        raise DataError(f"{path}: not a readable mesh or point cloud ({type(e).__name__}: {e})") from e
+    if isinstance(obj, trimesh.Scene):
+        geoms = list(obj.geometry.values())
+        if len(geoms) != 1:
+            raise DataError(f"{path}: holds {len(geoms)} objects; expected one scan")
+        obj = geoms[0]
+    v = np.asarray(getattr(obj, "vertices", np.zeros((0, 3))), dtype=np.float64)
+    faces = np.asarray(obj.faces, dtype=np.int64) if isinstance(obj, trimesh.Trimesh) and len(obj.faces) else None
+    if v.ndim != 2 or v.shape[1] != 3 or len(v) < 100:
+        raise DataError(f"{path}: {len(v)} points; expected a scan of at least 100 points")
+    if not np.isfinite(v).all():
+        raise DataError(f"{path}: vertices contain NaN or Inf")
+    if faces is not None and (faces.min() < 0 or faces.max() >= len(v)):
+        raise DataError(f"{path}: faces index outside the {len(v)} vertices")
+    normals = None
+    if faces is None:
+        raw = obj.metadata.get("_ply_raw", {}).get("vertex", {}).get("data") if hasattr(obj, "metadata") else None
+        if raw is not None and all(k in raw.dtype.names for k in ("nx", "ny", "nz")):
+            normals = np.stack([raw["nx"], raw["ny"], raw["nz"]], 1).astype(np.float64)
+            if not np.isfinite(normals).all():
+                normals = None
+    return RawScan(path.stem, path, v, faces, normals)
+
+
+def detect_frame(scans: list[RawScan], *, up: str | None = None, units: str | None = None) -> tuple[np.ndarray, float, dict]:
+    """The rotation (3, 3) to Y up and the scale to metres shared by every scan, and what was decided.
+
+    Up: the given axis, else whichever of y and z spans more in most scans (a standing person).
+    Units: the given ones, else metres when the up extent is a person's height in metres and
+    millimetres when it is one in millimetres.
+    """
+    ext = np.stack([np.ptp(s.vertices, axis=0) for s in scans])  # (F, 3)
+    if up is None:
+        up = "z" if np.median(ext[:, 2]) > 1.15 * np.median(ext[:, 1]) else "y"
+        up_how = "detected"
+    else:
+        up_how = "given"
+    if up not in UP_AXES:
+        raise DataError(f"--up {up}: expected one of {', '.join(UP_AXES)}")
+    R = np.eye(3) if up == "y" else _Z_UP
+    height = float(np.median(ext[:, 1 if up == "y" else 2]))
+    if units is None:
+        found = [u for u, k in UNITS.items() if PERSON_M[0] <= height * k <= PERSON_M[1]]
+        if not found:
+            raise DataError(f"{scans[0].path.parent}: the scans span {height:.4g} units along {up}; expected a "
+                            f"person {PERSON_M[0]}–{PERSON_M[1]} m tall in metres or millimetres (or pass --units, "
+                            "--up)")
+        units, units_how = found[0], "detected"
+    else:
+        units_how = "given"
+    if units not in UNITS:
+        raise DataError(f"--units {units}: expected one of {', '.join(UNITS)}")
+    scale = UNITS[units]
+    if not PERSON_M[0] <= height * scale <= PERSON_M[1]:
+        raise DataError(f"{scans[0].path.parent}: the scans are {height * scale:.3g} m tall in {units} along {up}; "
+                        f"expected {PERSON_M[0]}–{PERSON_M[1]} m (check --units and --up)")
+    info = {"up": up, "up_from": up_how, "units": units, "units_from": units_how, "scan_height_m": height * scale}
+    return R, scale, info
+
+
+def _pca_normals(points: np.ndarray, k: int = 12) -> np.ndarray:
+    """Unit normals of a point cloud: the least-variance direction of each point's k neighbours."""
+    _, idx = KDTree(points).query(points, k=k)
+    nb = points[idx] - points[idx].mean(1, keepdims=True)
+    cov = np.einsum("nki,nkj->nij", nb, nb)
+    _, vecs = np.linalg.eigh(cov)
+    return vecs[:, :, 0]
+
+
+def _orient_outward(points: np.ndarray, normals: np.ndarray, *, per_point: bool) -> np.ndarray:
+    """Normals turned away from the vertical axis through the scan's centre: all together when they
+    were already consistent (a mesh, a cloud with normals), one by one when they were not (PCA)."""
+    c = points.mean(0)
+    radial = points - c
+    radial[:, 1] = 0.0
+    dots = (normals * radial).sum(1)
+    if per_point:
+        return np.where(dots[:, None] < 0, -normals, normals)
+    return -normals if np.median(dots) < 0 else normals
+
+
+def to_fit_scan(scan: RawScan, R: np.ndarray, scale: float, *, rng: np.random.Generator) -> FitScan:
+    """Oriented points of a scan in fite's frame for the fit: area samples of a mesh, or the cloud."""
+    v = scale * scan.vertices @ R.T
+    if scan.faces is not None:
+        s = sample_surface(v, scan.faces, FIT_SAMPLES, rng=rng)
+        pts, nrm = s.points, _orient_outward(s.points, s.normals, per_point=False)
+    else:
+        pick = rng.choice(len(v), min(len(v), FIT_SAMPLES), replace=False)
+        pts = v[pick]
+        if scan.normals is not None:
+            n = scan.normals[pick] @ R.T
+            nrm = _orient_outward(pts, n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12),
+                                  per_point=False)
+        else:
+            nrm = _orient_outward(pts, _pca_normals(v)[pick], per_point=True)
+    return FitScan(scan.name, np.ascontiguousarray(pts, dtype=np.float64), np.ascontiguousarray(nrm, dtype=np.float64))
+
+
+def import_raw_scans(
+    src: str | os.PathLike,
+    space,
+    out: str | os.PathLike,
+    *,
+    fit: BodyFitSettings = DEFAULT_BODY_FIT,
+    up: str | None = None,
+    units: str | None = None,
+    frames: slice | None = None,
+    split: SplitSpec = DEFAULT_SPLIT,
+    settings: ImportSettings = DEFAULT_SETTINGS,
+    body_source: str | None = None,
+    progress: bool = False,
+) -> tuple[ImportResult, BodyFit]:
+    """Fit a body to the raw scans of ``src`` and write the subject folder ``out``.
+
+    Args:
+        src: folder of ``.ply``/``.obj`` scans (meshes or point clouds), sorted by name.
+        space: the body's :class:`fite.body.shape_space.ShapeSpace`.
+        out: the subject folder.
+        fit: the fit's settings.
+        up, units: ``y|z`` and ``m|mm``, or None to detect them.
+        frames, split, settings: as for every importer (``settings.close`` closes open meshes).
+        body_source: what the body is (anny, a model file), for subject.json.
+        progress: show progress bars.
+    """
+    files = list_raw_scans(src)
+    files = files[frames] if frames is not None else files
+    raws = [read_raw_scan(p) for p in files]
+    R, scale, frame_info = detect_frame(raws, up=up, units=units)
+    rng = np.random.default_rng(settings.seed)
+    scans = [to_fit_scan(r, R, scale, rng=rng) for r in raws]
+    result = fit_body(space, scans, fit, progress=progress)
+    body = space.body(result.shape)
+    by_name = {r.name: (i, r) for i, r in enumerate(raws)}
+
+    def make_frame(f: SourceFrame, rng: np.random.Generator) -> tuple[ScanFrame, dict]:
+        i, raw = by_name[f.name]
+        v = scale * raw.vertices @ R.T
+        if raw.faces is not None:
+            v, faces, closed = closed_mesh(v, raw.faces, settings=settings, where=str(raw.path), rng=rng)
+        else:
+            sc = scans[i]
+            v, faces = poisson_points(sc.points, sc.normals, depth=settings.poisson_depth, where=str(raw.path))
+            closed = True
+        frame = ScanFrame(pose=result.poses[i].numpy(), transl=result.transl[i].numpy(), scan_v=v, scan_f=faces,
+                          name=raw.name)
+        facts = {"closed_by_poisson": closed, "fit_scan_to_body_mm": round(float(result.scan_to_body_mm[i]), 2),
+                 "fit_body_to_scan_mm": round(float(result.body_to_scan_mm[i]), 2),
+                 "fit_body_outside_share": round(float(result.outside_share[i]), 4), "fit_start": result.start[i]}
+        return frame, facts
+
+    extra = {"body_fit": {"body": body_source, **space.describe(result.shape), **frame_info,
+                          "settings": asdict(fit), "final_energy": result.history[-1] if result.history else None}}
+    source = {"importer": "scans", "folder": str(Path(src).resolve()), "body": body_source, "fitted_body": True,
+              "frames_found": len(files)}
+    sources = [SourceFrame(name=r.name, path=r.path) for r in raws]
+    imported = write_subject(out, body, sources, make_frame, split=split, settings=settings, source=source,
+                             extra=extra, progress=progress)
+    with owned_folder(out, IMPORT_KIND, legacy_marker=INFO_FILE):
+        save_png(Path(out) / SHEET_FILE, fit_contact_sheet(body, result, scans))
+    return imported, result
+
+
+def fit_contact_sheet(body, fit: BodyFit, scans: list[FitScan], *, max_frames: int = 12,
+                      size: int = 256) -> np.ndarray:
+    """Front and side of evenly spaced frames: the fitted body (blue) inside the translucent scan."""
+    from fite.viz import View, contact_sheet, frame_views, render_mesh, render_points
+
+    F = len(scans)
+    pick = np.unique(np.linspace(0, F - 1, min(F, max_frames)).round().astype(int))
+    with torch.no_grad():
+        verts = body.posed_vertices(fit.poses[pick], fit.transl[pick]).numpy()
+    faces = body.faces.numpy()
+    imgs, labels = [], []
+    views = [View.named("front"), View.named("side")]
+    for k, i in enumerate(pick):
+        sc = scans[i]
+        framing = frame_views([verts[k], sc.points], views, size)
+        for view in views:
+            b = render_mesh(verts[k], faces, view, size=size, framing=framing, colors=(0.35, 0.55, 0.9))
+            c = render_points(sc.points, sc.normals, view=view, size=size, framing=framing)
+            imgs.append((0.5 * b.astype(np.float32) + 0.5 * c.astype(np.float32)).astype(np.uint8))
+            labels.append(f"{sc.name} {view.name}: {fit.scan_to_body_mm[i]:.0f} / {fit.body_to_scan_mm[i]:.0f} mm")
+    return contact_sheet(imgs, ncols=4, labels=labels,
+                         title="fitted body inside the scan; scan → body / body → scan mean distance")
