@@ -85,6 +85,7 @@ def test_fit_recovers_poses_of_turned_and_moved_scans(body):
     assert len(fit.start) == 3 and fit.history[-1] < fit.history[0]
 
 
+@pytest.mark.slow
 def test_fit_recovers_a_shape_parameter(body):
     """A linear space whose one direction scales the body about its pelvis: the true scale is found from
     skin-tight scans (with cloth over it, any smaller body also fits inside: the scale is then a bound)."""
