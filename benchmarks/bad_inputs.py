@@ -297,6 +297,30 @@ def _scan_case(mutate: Callable[[Path, Fixtures], None], *, extra: tuple[str, ..
     return setup
 
 
+def _raw_case(write: Callable[[Path], None], *, extra: tuple[str, ...] = ()
+              ) -> Callable[[Path, Fixtures], list[str]]:
+    def setup(d: Path, fx: Fixtures) -> list[str]:
+        src = d / "raw"
+        src.mkdir()
+        write(src)
+        return ["import", "scans", str(src), "--fit-body", "--out", str(d / "out"), "--no-progress", *extra]
+    return setup
+
+
+def _cloud(path: Path, points: np.ndarray) -> None:
+    import trimesh
+
+    trimesh.PointCloud(points).export(path)
+
+
+def _column(height: float, n: int = 400) -> np.ndarray:
+    """Points of an upright column ``height`` units tall: a scan's size without its shape."""
+    rng = np.random.default_rng(0)
+    p = rng.uniform(-0.2, 0.2, (n, 3))
+    p[:, 1] = rng.uniform(0.0, height, n)
+    return p
+
+
 def _yaml(text: str | None) -> Callable[[Path, Fixtures], list[str]]:
     def setup(d: Path, fx: Fixtures) -> list[str]:
         path = d / "c.yaml"
@@ -459,6 +483,18 @@ def _cases() -> list[Case]:
                                                                            "--body", str(fx.body_path), "--out",
                                                                            str(d / "o"), "--no-progress"])[1]))
     add(C(g, "--num-points 0", _scan_case(lambda s, fx: None, extra=("--num-points", "0"))))
+    # ---------------------------------------------------------------- raw scans, body fitted
+    g = "raw scans (fite import scans --fit-body)"
+    add(C(g, "a 20-point cloud", _raw_case(lambda s: _cloud(s / "000.ply", np.random.default_rng(0).normal(size=(20, 3))))))
+    add(C(g, "a 6 m tall scan", _raw_case(lambda s: _cloud(s / "000.ply", _column(6.0)))))
+    add(C(g, "metres given for millimetres", _raw_case(lambda s: _cloud(s / "000.ply", 1000 * _column(1.7)),
+                                                       extra=("--units", "m"))))
+    add(C(g, "two objects in one OBJ", _raw_case(lambda s: (s / "000.obj").write_text(
+        "o a\nv 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\no b\nv 0 0 1\nv 1 0 1\nv 0 1 1\nf 4 5 6\n"))))
+    add(C(g, "--body file missing", _raw_case(lambda s: _cloud(s / "000.ply", _column(1.7)),
+                                              extra=("--body", "missing.pkl"))))
+    add(C(g, "--gender 2", _raw_case(lambda s: _cloud(s / "000.ply", _column(1.7)), extra=("--gender", "2"))))
+    add(C(g, "--height in cm", _raw_case(lambda s: _cloud(s / "000.ply", _column(1.7)), extra=("--height", "170"))))
     # ---------------------------------------------------------------- YAML configs
     g = "YAML config (fite train --config)"
     add(C(g, "file missing", _yaml(None)))
