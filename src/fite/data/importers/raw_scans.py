@@ -36,16 +36,16 @@ from fite.data.importers.body_fit import (
     FitScan,
     fit_body,
 )
+from fite.data.importers.scans import mesh_files
 from fite.data.subject import INFO_FILE
 from fite.errors import DataError
 from fite.geometry.knn import KDTree
 from fite.geometry.sampling import sample_surface
 from fite.viz import save_png
 
-__all__ = ["RawScan", "read_raw_scan", "list_raw_scans", "detect_frame", "to_fit_scan",
+__all__ = ["RawScan", "read_raw_scan", "detect_frame", "to_fit_scan",
            "import_raw_scans", "fit_contact_sheet", "UP_AXES", "UNITS", "SHEET_FILE"]
 
-SUFFIXES = (".ply", ".obj")
 UP_AXES = ("y", "z")
 UNITS = {"m": 1.0, "mm": 1e-3}
 SHEET_FILE = "body_fit.png"
@@ -67,21 +67,6 @@ class RawScan:
     vertices: np.ndarray
     faces: np.ndarray | None
     normals: np.ndarray | None
-
-
-def list_raw_scans(src: str | os.PathLike) -> list[Path]:
-    """The ``.ply``/``.obj`` files of ``src``, sorted by name (the sequence order)."""
-    src = Path(src)
-    if not src.is_dir():
-        raise DataError(f"{src}: scan folder not found")
-    files = sorted(p for p in src.iterdir() if p.suffix.lower() in SUFFIXES and p.is_file())
-    if not files:
-        raise DataError(f"{src}: no .ply or .obj scans found")
-    stems = [p.stem for p in files]
-    dup = sorted({s for s in stems if stems.count(s) > 1})
-    if dup:
-        raise DataError(f"{src}: stems {', '.join(dup)} have both a .ply and an .obj file; keep one")
-    return files
 
 
 def read_raw_scan(path: Path) -> RawScan:
@@ -216,7 +201,7 @@ def import_raw_scans(
         body_source: what the body is (anny, a model file), for subject.json.
         progress: show progress bars.
     """
-    files = list_raw_scans(src)
+    files = mesh_files(src)
     files = files[frames] if frames is not None else files
     raws = [read_raw_scan(p) for p in files]
     R, scale, frame_info = detect_frame(raws, up=up, units=units)

@@ -34,16 +34,26 @@ MESH_SUFFIXES = (".ply", ".obj")
 POSE_SUFFIXES = (".npz", ".json")
 
 
-def list_scan_frames(src: str | os.PathLike) -> list[SourceFrame]:
-    """The meshes of ``src`` (sorted by stem), each with its pose file; DataError when one lacks it."""
+def mesh_files(src: str | os.PathLike) -> list[Path]:
+    """The ``.ply``/``.obj`` files of ``src`` sorted by name (the sequence order); DataError for a missing
+    or empty folder, or a stem with both a .ply and an .obj."""
     src = Path(src)
     if not src.is_dir():
         raise DataError(f"{src}: scan folder not found")
-    meshes = sorted(p for p in src.iterdir() if p.suffix.lower() in MESH_SUFFIXES and p.is_file())
-    if not meshes:
+    files = sorted(p for p in src.iterdir() if p.suffix.lower() in MESH_SUFFIXES and p.is_file())
+    if not files:
         raise DataError(f"{src}: no .ply or .obj meshes found")
+    stems = [p.stem for p in files]
+    dup = sorted({s for s in stems if stems.count(s) > 1})
+    if dup:
+        raise DataError(f"{src}: stems {', '.join(dup)} have both a .ply and an .obj mesh; keep one")
+    return files
+
+
+def list_scan_frames(src: str | os.PathLike) -> list[SourceFrame]:
+    """The meshes of ``src`` (sorted by stem), each with its pose file; DataError when one lacks it."""
     frames = []
-    for mesh in meshes:
+    for mesh in mesh_files(src):
         poses = [mesh.with_suffix(s) for s in POSE_SUFFIXES if mesh.with_suffix(s).is_file()]
         if not poses:
             raise DataError(
@@ -53,10 +63,6 @@ def list_scan_frames(src: str | os.PathLike) -> list[SourceFrame]:
         if len(poses) > 1:
             raise DataError(f"{mesh}: both {poses[0].name} and {poses[1].name} exist; keep one")
         frames.append(SourceFrame(name=mesh.stem, path=mesh))
-    stems = [f.name for f in frames]
-    dup = sorted({s for s in stems if stems.count(s) > 1})
-    if dup:
-        raise DataError(f"{src}: stems {', '.join(dup)} have both a .ply and an .obj mesh; keep one")
     return frames
 
 
