@@ -13,16 +13,17 @@ by nearest neighbour, recomputed every iteration, gradients through the body's p
   body's height when the user gives it, and the change of the local pose between consecutive frames
   (the scans are a sequence unless ``ordered`` is off).
 
-The optimisation starts from a global search per frame, so a fit does not start in a wrong minimum:
-every turn about the up axis (``yaw_candidates``) × start pose (rest, T-pose), placed at the scan's
-bounding-box centre and scored by the robust symmetric distance; the ``search_keep`` best are refined
-(pose and translation, ``search_iterations``) and the best refined one wins. Then shape, poses and
-translations are fitted together (Adam, ``iterations``).
+The optimisation guards against wrong minima in three steps. (1) Global search: every turn about the
+up axis (``yaw_candidates``) × start pose (rest, T-pose), placed at the scan's bounding-box centre, is
+refined briefly on a coarse problem; the ``search_keep`` best of each frame, each with its front/back
+twin, are refined fully and the lowest energy wins. (2) Limb trials: each limb is pointed along fixed
+directions relative to the body (an arm's elbow also bent), refined briefly, and keeps its best trial.
+(3) Shape, poses and translations are fitted together (Adam, ``iterations``), the kernel shrinking
+from ``robust_start_m`` to ``robust_m`` and the outside term ramped in after the first quarter.
 """
 
 from __future__ import annotations
 
-import logging
 import math
 import sys
 from dataclasses import dataclass, field, replace
@@ -36,8 +37,6 @@ from fite.body import axis_angle_to_matrix, forward_kinematics, matrix_to_axis_a
 from fite.body.shape_space import ShapeSpace, body_height
 from fite.errors import ConfigError
 from fite.geometry.knn import KDTree
-
-log = logging.getLogger(__name__)
 
 __all__ = ["BodyFitSettings", "DEFAULT_BODY_FIT", "FitScan", "BodyFit", "fit_body", "joint_limits"]
 
@@ -155,15 +154,10 @@ class _Problem:
         self.parents = t.parents
         self.limits = joint_limits(t.joint_names)
         self.knees = torch.tensor([j for j, n in enumerate(t.joint_names) if "knee" in n.lower()], dtype=torch.int64)
-        pts, nrm = [], []
-        for sc in scans:
-            k = rng.choice(len(sc.points), min(len(sc.points), s.scan_points), replace=False)
-            pts.append(sc.points[k])
-            nrm.append(sc.normals[k])
+        self.points = [torch.from_numpy(sc.points[rng.choice(len(sc.points), min(len(sc.points), s.scan_points),
+                                                             replace=False)]) for sc in scans]
         self.trees = [KDTree(sc.points) for sc in scans]
         self.full = scans
-        self.points = [torch.from_numpy(p) for p in pts]
-        self.sample_normals = [torch.from_numpy(n) for n in nrm]
 
     def posed(self, v_rest: Tensor, j_rest: Tensor, pose: Tensor, transl: Tensor) -> Tensor:
         """(B, K, 3) posed body sample points."""
@@ -176,7 +170,7 @@ class _Problem:
         scan_t, body_t, out_t = [], [], []
         for b, f in enumerate(frames):
             sc = self.full[f]
-            d_bs, i_bs = self.trees[f].query(xs[b])
+            _, i_bs = self.trees[f].query(xs[b])
             p = torch.from_numpy(sc.points[i_bs])
             n = torch.from_numpy(sc.normals[i_bs])
             diff = x[b] - p
@@ -199,14 +193,13 @@ class _Problem:
         return s.w_pose * small + s.w_limits * (over + hyper)
 
     def energy(self, v_rest: Tensor, j_rest: Tensor, pose: Tensor, transl: Tensor, frames: list[int],
-               sigma: float | None = None, outside: float = 1.0, body: float | None = None) -> tuple[Tensor, Tensor]:
+               sigma: float | None = None, outside: float = 1.0) -> tuple[Tensor, Tensor]:
         """Per-frame energies (B,) without the sequence terms, and the posed sample points; ``sigma``
-        the kernel width (None: ``robust_m``), ``outside`` a factor on the outside term's weight, ``body``
-        the body → scan weight (None: ``w_body``)."""
+        the kernel width (None: ``robust_m``), ``outside`` a factor on the outside term's weight."""
         s = self.s
         x = self.posed(v_rest, j_rest, pose, transl)
         t = self.terms(x, frames, s.robust_m if sigma is None else sigma)
-        e = (s.w_scan * t["scan"] + (s.w_body if body is None else body) * t["body"] + outside * s.w_outside * t["outside"]
+        e = (s.w_scan * t["scan"] + s.w_body * t["body"] + outside * s.w_outside * t["outside"]
              + self.pose_priors(pose))
         return e, x
 
