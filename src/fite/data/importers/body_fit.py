@@ -33,7 +33,13 @@ import torch
 from torch import Tensor
 from tqdm import tqdm
 
-from fite.body import axis_angle_to_matrix, forward_kinematics, matrix_to_axis_angle, skin_points
+from fite.body import (
+    axis_angle_to_matrix,
+    forward_kinematics,
+    matrix_to_axis_angle,
+    rotation_between,
+    skin_points,
+)
 from fite.body.shape_space import ShapeSpace, body_height
 from fite.errors import ConfigError
 from fite.geometry.knn import KDTree
@@ -340,8 +346,6 @@ def _limb_trials(template, pose: Tensor, joints: Tensor) -> tuple[Tensor, list[t
     """Each frame's pose with one limb at a time pointed along each of its trial directions (its lower
     joints straightened, an arm's elbow also bent forward or up): (F, T, J, 3) with trial 0 the pose
     itself, per trial (limb, the joints it sets), and the limbs' first joints' names."""
-    from fite.body import forward_kinematics, rotation_between
-
     names, parents = list(template.joint_names), [int(q) for q in template.parents]
     limbs = [(names.index(a), names.index(b), dirs, side, names.index(r) if r in names else names.index(a))
              for a, b, dirs, side, r in _LIMBS if a in names and b in names]
