@@ -15,8 +15,10 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from torch import Tensor
 
 from fite._util.owned import owned_folder
+from fite.body import axis_angle_to_matrix
 from fite.data.frame import ScanFrame
 from fite.data.importers._layout import (
     DEFAULT_SETTINGS,
@@ -253,11 +255,23 @@ def fit_contact_sheet(body, fit: BodyFit, scans: list[FitScan], *, max_frames: i
     views = [View.named("front"), View.named("side")]
     for k, i in enumerate(pick):
         sc = scans[i]
-        framing = frame_views([verts[k], sc.points], views, size)
+        body_pts, scan_pts, scan_nrm = _facing_front(fit.poses[i, 0], verts[k], sc.points, sc.normals)
+        framing = frame_views([body_pts, scan_pts], views, size)
         for view in views:
-            b = render_mesh(verts[k], faces, view, size=size, framing=framing, colors=(0.35, 0.55, 0.9))
-            c = render_points(sc.points, sc.normals, view=view, size=size, framing=framing)
+            b = render_mesh(body_pts, faces, view, size=size, framing=framing, colors=(0.35, 0.55, 0.9))
+            c = render_points(scan_pts, scan_nrm, view=view, size=size, framing=framing)
             imgs.append((0.5 * b.astype(np.float32) + 0.5 * c.astype(np.float32)).astype(np.uint8))
             labels.append(f"{sc.name} {view.name}: {fit.scan_to_body_mm[i]:.0f} / {fit.body_to_scan_mm[i]:.0f} mm")
     return contact_sheet(imgs, ncols=4, labels=labels,
-                         title="fitted body inside the scan; scan → body / body → scan mean distance")
+                         title="fitted body inside the scan; mean distance scan to body / body to scan")
+
+
+def _facing_front(root_pose: Tensor, body: np.ndarray, points: np.ndarray,
+                  normals: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Body, scan points and normals turned about +Y so that the fitted body faces +Z (the front view)."""
+    R = axis_angle_to_matrix(root_pose.to(torch.float64)).numpy()
+    yaw = np.arctan2(R[0, 2], R[2, 2])  # heading of the body's +Z
+    c, s = np.cos(-yaw), np.sin(-yaw)
+    turn = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+    centre = body.mean(0)
+    return (body - centre) @ turn.T, (points - centre) @ turn.T, normals @ turn.T
