@@ -49,6 +49,11 @@ def test_resume_is_bitwise_equal(tmp_path, tiny_subjects):
     assert torch.equal(full.features.g, res.features.g)
     lines = (tmp_path / "part" / "log.jsonl").read_text().splitlines()
     assert len(lines) == 12  # lines written after the checkpoint were dropped on resume
+    # Training time sums over sessions: the step-4 checkpoint's seconds plus the resumed steps'.
+    stored = io.load_checkpoint(tmp_path / "part" / "checkpoints" / "step-000000004.pt")["train_seconds"]
+    assert 0 < stored < res.train_seconds
+    again = train_avatar(datas, frames, cfg, run_dir=tmp_path / "full", seed=3, resume=True)  # done already
+    assert again.step == 12 and again.train_seconds == pytest.approx(full.train_seconds)
 
 
 def _run(mod, argv):

@@ -227,10 +227,12 @@ def train_run(run: RunFolder, cfg: C.AvatarConfig, facts: dict, *, resume: bool 
                              on_checkpoint=lambda st: save_loss_curves(run.loss_curves_path, st.history),
                              device=device)
         secs = time.perf_counter() - t0
+        total_secs = state.train_seconds if state.train_seconds > 0 else secs
         if not main:
-            return {"steps": state.step, "train_seconds": round(secs, 1)}
+            return {"steps": state.step, "train_seconds": round(total_secs, 1)}
         save_loss_curves(run.loss_curves_path, state.history)
-        report = {"steps": state.step, "train_seconds": round(secs, 1),
+        report = {"steps": state.step, "train_seconds": round(total_secs, 1),
+                  "session_seconds": round(secs, 1),
                   "final_loss": state.history[-1][2] if state.history else None}
         if evaluate:
             from fite.avatar.evaluate import evaluate_run
@@ -241,7 +243,8 @@ def train_run(run: RunFolder, cfg: C.AvatarConfig, facts: dict, *, resume: bool 
             echo(res.table)
         with atomic_write(run.report / "train.json", "w") as f:
             json.dump(report, f, indent=2)
-        echo(f"fite train: {state.step} steps in {secs:.0f} s; report in {run.report}")
+        resumed = f" ({secs:.0f} s in this session)" if abs(total_secs - secs) > 1 else ""
+        echo(f"fite train: {state.step} steps in {total_secs:.0f} s{resumed}; report in {run.report}")
         return report
 
 

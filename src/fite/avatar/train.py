@@ -102,6 +102,7 @@ class TrainState:
     step: int = 0
     seed: int = 0
     history: list = field(default_factory=list)
+    train_seconds: float = 0.0  # wall time of the optimisation steps, summed over resumed sessions
 
 
 def new_state(cfg: AvatarConfig, num_subjects: int, *, seed: int = 0, cross_rank_bn: bool = False,
@@ -136,6 +137,7 @@ def state_blob(state: TrainState, order: Tensor, subjects: Sequence[str], cfg_js
         **train_state(state.model, state.optimiser), "features": state.features.g.detach().cpu().clone(),
         "step": state.step, "seed": state.seed, "data_order": order.clone(),
         "subjects": list(subjects), "config": cfg_json, "history": rows_tensor(state.history, 8),
+        "train_seconds": float(state.train_seconds),
     }
 
 
@@ -146,6 +148,7 @@ def restore_state(state: TrainState, blob: dict) -> Tensor:
         state.features.g.copy_(blob["features"])
     state.step, state.seed = int(blob["step"]), int(blob["seed"])
     state.history = blob["history"].tolist()
+    state.train_seconds = float(blob.get("train_seconds", 0.0))  # checkpoints before it was kept: 0
     return blob["data_order"]
 
 
@@ -225,7 +228,7 @@ def train_avatar(
     scalars = ScalarLog(tensorboard, first_step=state.step + 1) if main and tensorboard is not None else None
     bar = tqdm(total=total, initial=state.step, disable=not (progress and main), desc="fite train",
                unit="step", dynamic_ncols=True)
-    t0 = time.perf_counter()
+    t0 = last = time.perf_counter()
     while state.step < total:
         epoch, k = divmod(state.step, per_epoch)
         if k == 0:
@@ -239,6 +242,9 @@ def train_avatar(
         terms.total.backward()
         state.optimiser.step()
         state.step += 1
+        now = time.perf_counter()
+        state.train_seconds += now - last
+        last = now
         vals = _term_values(terms, dist_ctx)
         state.history.append([state.step, epoch] + [vals[k] for k in
                              ("total", "s2m", "m2s", "normal", "rgl", "latent")])
