@@ -30,8 +30,8 @@ from fite.body import axis_angle_to_matrix
 from fite.body.shape_space import AnnyShapeSpace, LinearShapeSpace
 from fite.data import Subject
 from fite.data.frame import read_frame
-from fite.data.importers.body_fit import BodyFitSettings, FitScan, fit_body
-from fite.data.importers.raw_scans import RawScan, detect_frame
+from fite.data.importers.body_fit import BodyFitSettings, fit_body
+from fite.data.importers.raw_scans import RawScan, detect_frame, to_fit_scan
 
 
 def corrupted_scans(subject: Subject, frames: int, rng, *, outliers: float, hole_cm: float, mm: bool):
@@ -62,7 +62,7 @@ def corrupted_scans(subject: Subject, frames: int, rng, *, outliers: float, hole
     scale = 1000.0 if mm else 1.0
     raws = [RawScan(name, Path(name), scale * x, None, n) for name, x, n in scans]
     Rf, s, info = detect_frame(raws)
-    fit_scans = [FitScan(r.name, s * r.vertices @ Rf.T, r.normals @ Rf.T) for r in raws]
+    fit_scans = [to_fit_scan(r, Rf, s, rng=rng) for r in raws]  # as `fite import scans` prepares them
     return fit_scans, moves, np.stack(poses), np.stack(transl), info
 
 
@@ -99,7 +99,7 @@ def main() -> int:
                                                             hole_cm=args.hole_cm, mm=args.mm)
         space = LinearShapeSpace.fixed(body) if args.shape == "fixed" else AnnyShapeSpace({"gender": 0.5})
         t0 = time.perf_counter()
-        fit = fit_body(space, scans, fit_settings(args), progress=True)
+        fit = fit_body(space, scans, fit_settings(args), progress=sys.stderr.isatty())
         seconds = time.perf_counter() - t0
         fitted = space.body(fit.shape)
         J_true = body.kinematics(torch.from_numpy(poses), torch.from_numpy(transl)).joints.numpy()

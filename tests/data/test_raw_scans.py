@@ -15,6 +15,7 @@ from fite.data.importers.raw_scans import (
     SHEET_FILE,
     RawScan,
     detect_frame,
+    isolated_points,
     read_raw_scan,
     to_fit_scan,
 )
@@ -122,3 +123,18 @@ def test_import_scans_fit_body_end_to_end(tmp_path):
     # the importer's own check: the posed fitted body against the written (metre, Y-up) scan
     assert max(r["body_to_scan_mm"] for r in records.values()) < 25.0, records
     assert all(r["fit_scan_to_body_mm"] < 25.0 for r in records.values())
+
+
+def test_isolated_points_are_the_strays_off_a_surface():
+    rng = np.random.default_rng(3)
+    d = rng.normal(size=(6000, 3))
+    surface = 0.5 * d / np.linalg.norm(d, axis=1, keepdims=True)  # a 0.5 m sphere, uniform
+    stray = rng.uniform(-0.6, 0.6, (400, 3))
+    r = np.linalg.norm(stray, axis=1)
+    stray = stray[np.abs(r - 0.5) > 0.1][:60]  # 1% of the points, at least 10 cm off the surface
+    flagged = isolated_points(np.concatenate([surface, stray]))
+    assert flagged[len(surface):].all()
+    assert flagged[:len(surface)].mean() < 0.002
+    cloud = RawScan("s", __import__("pathlib").Path("s.ply"), np.concatenate([surface, stray]), None, None)
+    fit = to_fit_scan(cloud, np.eye(3), 1.0, rng=np.random.default_rng(0))
+    assert len(fit.points) >= 0.998 * len(surface) and np.abs(np.linalg.norm(fit.points, axis=1) - 0.5).max() < 0.1

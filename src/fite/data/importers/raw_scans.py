@@ -45,7 +45,7 @@ from fite.geometry.knn import KDTree
 from fite.geometry.sampling import sample_surface
 from fite.viz import save_png
 
-__all__ = ["RawScan", "read_raw_scan", "detect_frame", "to_fit_scan",
+__all__ = ["RawScan", "read_raw_scan", "detect_frame", "to_fit_scan", "isolated_points",
            "import_raw_scans", "fit_contact_sheet", "UP_AXES", "UNITS", "SHEET_FILE"]
 
 UP_AXES = ("y", "z")
@@ -54,6 +54,10 @@ SHEET_FILE = "body_fit.png"
 """The contact sheet of the fit, in the subject folder."""
 FIT_SAMPLES = 20_000
 """Oriented points drawn on each scan for the fit."""
+ISOLATED_K = 8
+ISOLATED_FACTOR = 3.0
+"""A fit point is dropped as a stray when its mean distance to its 8 nearest neighbours is over 3× the
+scan's median (a uniform sampling's spread varies far less; stray points sit centimetres from any other)."""
 PERSON_M = (0.5, 2.6)
 """Heights (metres) a scanned person may have: what unit detection accepts."""
 _Z_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])  # (x, y, z) z-up -> (x, z, -y) y-up
@@ -159,8 +163,19 @@ def _orient_outward(points: np.ndarray, normals: np.ndarray, *, per_point: bool)
     return -normals if np.median(dots) < 0 else normals
 
 
+def isolated_points(points: np.ndarray, *, k: int = ISOLATED_K, factor: float = ISOLATED_FACTOR) -> np.ndarray:
+    """(N,) bool: points whose mean distance to their ``k`` nearest neighbours exceeds ``factor`` times
+    the median of that distance over the scan (stray points of a scanner, far from any surface)."""
+    if len(points) <= k:
+        return np.zeros(len(points), dtype=bool)
+    d, _ = KDTree(points).query(points, k=k + 1)  # the first neighbour is the point itself
+    spread = d[:, 1:].mean(1)
+    return spread > factor * np.median(spread)
+
+
 def to_fit_scan(scan: RawScan, R: np.ndarray, scale: float, *, rng: np.random.Generator) -> FitScan:
-    """Oriented points of a scan in fite's frame for the fit: area samples of a mesh, or the cloud."""
+    """Oriented points of a scan in fite's frame for the fit: area samples of a mesh, or the cloud,
+    without its isolated points (:func:`isolated_points`)."""
     v = scale * scan.vertices @ R.T
     if scan.faces is not None:
         s = sample_surface(v, scan.faces, FIT_SAMPLES, rng=rng)
@@ -174,7 +189,9 @@ def to_fit_scan(scan: RawScan, R: np.ndarray, scale: float, *, rng: np.random.Ge
                                   per_point=False)
         else:
             nrm = _orient_outward(pts, _pca_normals(v)[pick], per_point=True)
-    return FitScan(scan.name, np.ascontiguousarray(pts, dtype=np.float64), np.ascontiguousarray(nrm, dtype=np.float64))
+    keep = ~isolated_points(pts)
+    return FitScan(scan.name, np.ascontiguousarray(pts[keep], dtype=np.float64),
+                   np.ascontiguousarray(nrm[keep], dtype=np.float64))
 
 
 def import_raw_scans(
