@@ -173,17 +173,18 @@ class _Problem:
     def terms(self, x: Tensor, frames: list[int], sigma: float) -> dict[str, Tensor]:
         """Per-frame data terms (B,) for posed body points ``x`` (B, K, 3) of ``frames``, kernel width σ."""
         xs = x.detach().numpy()
+        rows = x.unbind(0)  # not x[b]: each select's backward would allocate all of x (quadratic in B)
         scan_t, body_t, out_t = [], [], []
         for b, f in enumerate(frames):
             sc = self.full[f]
             _, i_bs = self.trees[f].query(xs[b])
             p = torch.from_numpy(sc.points[i_bs])
             n = torch.from_numpy(sc.normals[i_bs])
-            diff = x[b] - p
+            diff = rows[b] - p
             body_t.append(_robust((diff ** 2).sum(-1), sigma).mean())
             out_t.append((torch.relu((diff * n).sum(-1)) ** 2).mean())
             _, i_sb = KDTree(xs[b]).query(self.points[f].numpy())
-            r2 = ((self.points[f] - x[b][torch.from_numpy(i_sb)]) ** 2).sum(-1)
+            r2 = ((self.points[f] - rows[b][torch.from_numpy(i_sb)]) ** 2).sum(-1)
             scan_t.append(_robust(r2, sigma).mean())
         return {"scan": torch.stack(scan_t), "body": torch.stack(body_t), "outside": torch.stack(out_t)}
 
