@@ -1,11 +1,12 @@
 """Body fitting on synthetic scans whose true body is known: joint, shape and residual errors per outfit.
 
 Each outfit's frames (``fite synth`` output) lose their pose files, the scans are turned about the up
-axis and moved at random, and ``fit_body`` fits a shape and the poses from the scan points alone. The
+axis and moved at random (one placement for the sequence, as a scanner's frame; ``--placement frame``:
+one per frame), and ``fit_body`` fits a shape and the poses from the scan points alone. The
 errors are against the true posed joints (turned and moved the same way) and the true rest body:
 
     python benchmarks/eval_body_fit.py DATA/tights DATA/long-dress [--frames 8] [--shape fixed|anny]
-        [--outliers 0.01] [--hole-cm 10] [--mm] [--json out.json]
+        [--outliers 0.01] [--hole-cm 10] [--mm] [--placement sequence|frame] [--json out.json]
 
 ``--shape anny`` fits the anny phenotype from a different start (gender neutral, other values 0.5);
 ``fixed`` keeps the true body and fits poses only. ``--outliers`` adds that share of random points in the
@@ -34,7 +35,8 @@ from fite.data.importers.body_fit import BodyFitSettings, fit_body
 from fite.data.importers.raw_scans import RawScan, detect_frame, to_fit_scan
 
 
-def corrupted_scans(subject: Subject, frames: int, rng, *, outliers: float, hole_cm: float, mm: bool):
+def corrupted_scans(subject: Subject, frames: int, rng, *, outliers: float, hole_cm: float, mm: bool,
+                    per_frame: bool = False):
     """(FitScan list in metres after unit detection, per-frame (R, t), true poses, true transl)."""
     paths = subject.frame_paths("train")
     paths = [paths[i] for i in np.linspace(0, len(paths) - 1, min(frames, len(paths))).round().astype(int)]
@@ -52,9 +54,10 @@ def corrupted_scans(subject: Subject, frames: int, rng, *, outliers: float, hole
             xo = rng.uniform(lo, hi, (k, 3))
             no = rng.normal(size=(k, 3))
             x, n = np.concatenate([x, xo]), np.concatenate([n, no / np.linalg.norm(no, axis=1, keepdims=True)])
-        yaw = rng.uniform(0, 2 * math.pi)
-        R = axis_angle_to_matrix(torch.tensor([0.0, yaw, 0.0], dtype=torch.float64)).numpy()
-        t = rng.uniform(-1, 1, 3)
+        if per_frame or not moves:  # one placement for the whole sequence unless per_frame
+            yaw = rng.uniform(0, 2 * math.pi)
+            R = axis_angle_to_matrix(torch.tensor([0.0, yaw, 0.0], dtype=torch.float64)).numpy()
+            t = rng.uniform(-1, 1, 3)
         scans.append((p.stem, x @ R.T + t, n @ R.T))
         moves.append((R, t))
         poses.append(fr.pose)
@@ -68,7 +71,7 @@ def corrupted_scans(subject: Subject, frames: int, rng, *, outliers: float, hole
 
 def fit_settings(args) -> BodyFitSettings:
     """The defaults with --iterations and every --fit KEY=VALUE (numbers as the field's type)."""
-    s = BodyFitSettings(iterations=args.iterations)
+    s = BodyFitSettings(iterations=args.iterations, w_turn=0.0 if args.placement == "frame" else BodyFitSettings.w_turn)
     changes = {}
     for item in args.fit:
         key, _, value = item.partition("=")
@@ -84,6 +87,9 @@ def main() -> int:
     ap.add_argument("--outliers", type=float, default=0.0)
     ap.add_argument("--hole-cm", type=float, default=0.0)
     ap.add_argument("--mm", action="store_true")
+    ap.add_argument("--placement", choices=("sequence", "frame"), default="sequence",
+                    help="one random turn and shift for the whole sequence (a scanner's frame), or one per "
+                         "frame (then the fit's w_turn is 0: the frames share no world frame)")
     ap.add_argument("--iterations", type=int, default=300)
     ap.add_argument("--fit", action="append", default=[], metavar="KEY=VALUE",
                     help="a BodyFitSettings field, e.g. w_outside=20000 (repeatable)")
@@ -96,7 +102,8 @@ def main() -> int:
         body = subj.body
         rng = np.random.default_rng(0)
         scans, moves, poses, transl, info = corrupted_scans(subj, args.frames, rng, outliers=args.outliers,
-                                                            hole_cm=args.hole_cm, mm=args.mm)
+                                                            hole_cm=args.hole_cm, mm=args.mm,
+                                                            per_frame=args.placement == "frame")
         space = LinearShapeSpace.fixed(body) if args.shape == "fixed" else AnnyShapeSpace({"gender": 0.5})
         t0 = time.perf_counter()
         fit = fit_body(space, scans, fit_settings(args), progress=sys.stderr.isatty())

@@ -112,3 +112,24 @@ def test_settings_are_checked():
         BodyFitSettings(height_m=170.0).validate()
     with pytest.raises(ConfigError, match="iterations"):
         BodyFitSettings(iterations=0).validate()
+
+
+def test_sequence_choice_is_the_cheapest_path():
+    import itertools
+
+    from fite.data.importers.body_fit import _sequence_choice
+
+    rng = np.random.default_rng(5)
+    rows_of = [np.arange(3 * f, 3 * f + 3) for f in range(4)]
+    energy = torch.from_numpy(rng.uniform(0.4, 0.6, 12))
+    root = torch.zeros(12, 3, dtype=torch.float64)
+    root[:, 1] = torch.from_numpy(rng.choice([0.0, 0.2, math.pi], 12))  # turns about +Y, some flipped
+
+    def cost(path):
+        angles = [abs(float(root[a, 1] - root[b, 1])) for a, b in itertools.pairwise(path)]
+        return sum(float(energy[r]) for r in path) + 0.1 * sum(a * a for a in angles)
+
+    best = min(itertools.product(*rows_of), key=cost)
+    assert _sequence_choice(energy, root, rows_of, 0.1) == list(best)
+    alone = _sequence_choice(energy, root, rows_of, 0.0)
+    assert alone == [int(r[int(torch.argmin(energy[r]))]) for r in rows_of]

@@ -92,8 +92,8 @@ def test_unusable_scan_is_one_line_error(tmp_path, capsys):
 
 
 def test_import_scans_fit_body_end_to_end(tmp_path):
-    """Three millimetre, Z-up scans of the test body in known poses, turned and moved: the subject folder
-    holds the fitted poses, which put the body back onto each scan."""
+    """Three millimetre, Z-up scans of the test body in known poses, turned and moved (one scanner frame):
+    the subject folder holds the fitted poses, which put the body back onto each scan."""
     import trimesh
 
     from fite.body import axis_angle_to_matrix
@@ -106,9 +106,10 @@ def test_import_scans_fit_body_end_to_end(tmp_path):
     src = tmp_path / "raw"
     src.mkdir()
     rng = np.random.default_rng(3)
+    R = axis_angle_to_matrix(torch.tensor([0.0, rng.uniform(0, 2 * math.pi), 0.0], dtype=torch.float64)).numpy()
+    t = rng.uniform(-1, 1, 3)  # one scanner frame for the sequence
     for i, v in enumerate(verts):
-        R = axis_angle_to_matrix(torch.tensor([0.0, rng.uniform(0, 2 * math.pi), 0.0], dtype=torch.float64)).numpy()
-        world = (v @ R.T + rng.uniform(-1, 1, 3)) @ Z_UP.T * 1000.0
+        world = (v @ R.T + t) @ Z_UP.T * 1000.0
         trimesh.Trimesh(world, body.faces.numpy(), process=False).export(src / f"{i:03d}.ply")
     out = tmp_path / "subject"
     code = main(["import", "scans", str(src), "--fit-body", "--body", str(tmp_path / "body.npz"), "--out", str(out),
@@ -117,6 +118,7 @@ def test_import_scans_fit_body_end_to_end(tmp_path):
     info = json.loads((out / "subject.json").read_text())
     fit = info["body_fit"]
     assert fit["up"] == "z" and fit["units"] == "mm" and fit["up_from"] == fit["units_from"] == "detected"
+    assert fit["fit_seconds"] > 0
     assert (out / SHEET_FILE).is_file()
     records = info["frames"]
     assert sorted(records) == ["000", "001", "002"]

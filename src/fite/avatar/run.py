@@ -243,7 +243,7 @@ def train_run(run: RunFolder, cfg: C.AvatarConfig, facts: dict, *, resume: bool 
             echo(res.table)
         with atomic_write(run.report / "train.json", "w") as f:
             json.dump(report, f, indent=2)
-        resumed = f" ({secs:.0f} s in this session)" if abs(total_secs - secs) > 1 else ""
+        resumed = f" ({secs:.0f} s in this session)" if total_secs > secs + 1 else ""  # earlier sessions counted
         echo(f"fite train: {state.step} steps in {total_secs:.0f} s{resumed}; report in {run.report}")
         return report
 

@@ -16,16 +16,19 @@ by nearest neighbour, recomputed every iteration, gradients through the body's p
 The optimisation guards against wrong minima in three steps. (1) Global search: every turn about the
 up axis (``yaw_candidates``) × start pose (rest, T-pose), placed at the scan's bounding-box centre, is
 refined briefly on a coarse problem; the ``search_keep`` best of each frame, each with its front/back
-twin, are refined fully and the lowest energy wins. (2) Limb trials: each limb is pointed along fixed
-directions relative to the body (an arm's elbow also bent), refined briefly, and keeps its best trial.
-(3) Shape, poses and translations are fitted together (Adam, ``iterations``), the kernel shrinking
-from ``robust_start_m`` to ``robust_m`` and the outside term ramped in after the first quarter.
+twin, are refined fully and the lowest energy wins; with ordered frames the choice is made for the
+sequence as a whole, a root that turns between neighbours paying ``w_turn`` times the squared angle.
+(2) Limb trials: each limb is pointed along fixed directions relative to the body (an arm's elbow also
+bent), refined briefly, and keeps its best trial. (3) Shape, poses and translations are fitted
+together (Adam, ``iterations``), the kernel shrinking from ``robust_start_m`` to ``robust_m`` and the
+outside term ramped in after the first quarter.
 """
 
 from __future__ import annotations
 
 import math
 import sys
+import time
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -61,6 +64,10 @@ class BodyFitSettings:
 
     ordered: bool = True
     """The frames are a sequence (sorted by name): consecutive local poses are kept close."""
+    w_turn: float = 0.1
+    """Ordered frames in one world frame: the search's choice of start pays this times the squared angle
+    (radians) by which the root turns from one frame to the next, so one frame does not flip front to
+    back against its neighbours (a flip costs about 1, a turn of 0.3 rad 0.01). 0: each frame alone."""
     scan_points: int = 3000
     """Scan points per frame in the objective (drawn once, seeded)."""
     body_points: int = 6000
@@ -132,6 +139,8 @@ class BodyFit:
     outside_share: np.ndarray
     start: list[dict] = field(default_factory=list)
     history: list[float] = field(default_factory=list)
+    seconds: float = 0.0
+    """Wall time of the whole fit (search, limb trials, joint fit, residuals)."""
 
 
 def joint_limits(names: tuple[str, ...]) -> Tensor:
@@ -301,14 +310,38 @@ def _search(prob: _Problem, coarse: _Problem, v0: Tensor, j0: Tensor, starts: li
     pose, transl, e = _refine(prob, v0, j0, pose[idx], transl[idx], owners, s.search_iterations,
                               "body fit: search", progress)
     owners_t = np.asarray(owners)
+    rows_of = [np.nonzero(owners_t == f)[0] for f in range(F)]
+    turn = s.w_turn if s.ordered else 0.0
     chosen_pose, chosen_transl, chosen_info = [], [], []
-    for f in range(F):
-        mine = np.nonzero(owners_t == f)[0]
-        best = mine[int(torch.argmin(e[mine]))]
+    for best in _sequence_choice(e, pose[:, 0], rows_of, turn):
         chosen_pose.append(pose[best])
         chosen_transl.append(transl[best])
         chosen_info.append(infos[best] | {"search_energy": round(float(e[best]), 6)})
     return torch.stack(chosen_pose), torch.stack(chosen_transl), chosen_info
+
+
+def _sequence_choice(energy: Tensor, root: Tensor, rows_of: list[np.ndarray], w_turn: float) -> list[int]:
+    """One candidate row per frame minimising Σ energy + w_turn Σ angle(root_f, root_f+1)² (Viterbi over
+    the frames' candidates; ``root`` (R, 3) axis-angle per row). With ``w_turn`` 0, each frame's best."""
+    if w_turn <= 0 or len(rows_of) < 2:
+        return [int(r[int(torch.argmin(energy[r]))]) for r in rows_of]
+    R = axis_angle_to_matrix(root.to(torch.float64))
+    cost = energy[rows_of[0]].to(torch.float64)
+    back = []
+    for prev, cur in zip(rows_of[:-1], rows_of[1:], strict=True):
+        rel = R[prev][:, None].transpose(-1, -2) @ R[cur][None]  # (P, C, 3, 3)
+        cos = ((rel.diagonal(dim1=-2, dim2=-1).sum(-1) - 1) / 2).clamp(-1, 1)
+        total = cost[:, None] + w_turn * torch.arccos(cos) ** 2  # (P, C)
+        cost, arg = total.min(0)
+        cost = cost + energy[cur].to(torch.float64)
+        back.append(arg)
+    k = int(torch.argmin(cost))
+    path = [k]
+    for arg in reversed(back):
+        k = int(arg[k])
+        path.append(k)
+    path.reverse()
+    return [int(r[k]) for r, k in zip(rows_of, path, strict=True)]
 
 
 # Directions (body frame: +X left, +Y up, +Z front) tried for each limb's first bone; ``s`` is +1 on the
@@ -422,6 +455,7 @@ def fit_body(space: ShapeSpace, scans: list[FitScan], settings: BodyFitSettings 
     s = settings.validate()
     if not scans:
         raise ConfigError("body fit: no scans")
+    t0 = time.perf_counter()
     torch.manual_seed(s.seed)
     prob = _Problem(space, scans, s)
     u0 = space.initial()
@@ -463,7 +497,9 @@ def fit_body(space: ShapeSpace, scans: list[FitScan], settings: BodyFitSettings 
         sched.step()
         history.append(float(loss.detach()))
         bar.set_postfix_str(f"{history[-1]:.4g}")
-    return _finish(prob, u.detach(), pose.detach(), transl.detach(), info, history)
+    fit = _finish(prob, u.detach(), pose.detach(), transl.detach(), info, history)
+    fit.seconds = time.perf_counter() - t0
+    return fit
 
 
 def _finish(prob: _Problem, u: Tensor, pose: Tensor, transl: Tensor, info: list[dict],

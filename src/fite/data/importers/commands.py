@@ -87,7 +87,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--up", choices=("y", "z"), help="the scans' up axis (default: detected)")
     g.add_argument("--units", choices=("m", "mm"), help="the scans' units (default: detected)")
     g.add_argument("--unordered", action="store_true",
-                   help="the scans are not a sequence (no smoothness between consecutive frames)")
+                   help="the scans are not a sequence in one scanner frame (no smoothness of the pose, "
+                        "no cost for the body turning, between consecutive frames)")
     g.add_argument("--fit-iterations", type=int, default=300, help="joint shape + pose steps (default 300)")
     _common(p)
 
@@ -204,7 +205,8 @@ def run(args: argparse.Namespace) -> int:
                                           body_source=label,
                                           split=_layout.parse_split(args.split, test_every=args.test_every), **kw)
         what = (f"scans from {args.src}, body fitted ({label}; scan → body {fitted.scan_to_body_mm.mean():.1f} mm, "
-                f"body → scan {fitted.body_to_scan_mm.mean():.1f} mm mean; {args.out / SHEET_FILE})")
+                f"body → scan {fitted.body_to_scan_mm.mean():.1f} mm mean; fitted in {fitted.seconds:.0f} s, "
+                f"{fitted.seconds / len(fitted.poses):.1f} s per frame; {args.out / SHEET_FILE})")
     elif args.importer == "scans":
         from fite.body import SkinnedBody
         from fite.data.importers.scans import import_scans

@@ -247,7 +247,8 @@ def import_raw_scans(
         return frame, facts
 
     extra = {"body_fit": {"body": body_source, **space.describe(result.shape), **frame_info,
-                          "settings": asdict(fit), "final_energy": result.history[-1] if result.history else None}}
+                          "settings": asdict(fit), "final_energy": result.history[-1] if result.history else None,
+                          "fit_seconds": round(result.seconds, 1)}}
     source = {"importer": "scans", "folder": str(Path(src).resolve()), "body": body_source, "fitted_body": True,
               "frames_found": len(files)}
     sources = [SourceFrame(name=r.name, path=r.path) for r in raws]
