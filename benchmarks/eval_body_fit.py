@@ -7,6 +7,7 @@ errors are against the true posed joints (turned and moved the same way) and the
 
     python benchmarks/eval_body_fit.py DATA/tights DATA/long-dress [--frames 8] [--shape fixed|anny]
         [--outliers 0.01] [--hole-cm 10] [--mm] [--placement sequence|frame] [--json out.json]
+    python benchmarks/eval_body_fit.py DATA/tights --fitted FITTED/tights    # an import's fitted poses
 
 ``--shape anny`` fits the anny phenotype from a different start (gender neutral, other values 0.5);
 ``fixed`` keeps the true body and fits poses only. ``--outliers`` adds that share of random points in the
@@ -69,6 +70,36 @@ def corrupted_scans(subject: Subject, frames: int, rng, *, outliers: float, hole
     return fit_scans, moves, np.stack(poses), np.stack(transl), info
 
 
+def joint_errors(J_true: np.ndarray, J_fit: np.ndarray, names) -> dict:
+    """The error summary of (F, J, 3) posed joints: mean and p95 over all frame-joints, worst frame's mean (cm)."""
+    err = 100 * np.linalg.norm(J_true - J_fit, axis=-1)  # (F, J) cm
+    return {"joint_mean_cm": float(err.mean()), "joint_p95_cm": float(np.percentile(err, 95)),
+            "worst_frame_cm": float(err.mean(1).max()),
+            "worst_joints": {names[j]: round(float(err[:, j].mean()), 1) for j in np.argsort(-err.mean(0))[:4]}}
+
+
+def compare_fitted(true_root: Path, fitted_root: Path) -> list[dict]:
+    """Per split, a fitted subject's posed joints (``fite import scans --fit-body`` output) against the
+    true subject's frames of the same names."""
+    true, fitted = Subject(true_root), Subject(fitted_root)
+    rows = []
+    for split in ("train", "test"):
+        pairs = [(p, fitted_root / split / p.name) for p in true.frame_paths(split)
+                 if (fitted_root / split / p.name).is_file()]
+        if not pairs:
+            continue
+        a = [read_frame(p) for p, _ in pairs]
+        b = [read_frame(q) for _, q in pairs]
+        Ja = true.body.kinematics(torch.from_numpy(np.stack([f.pose for f in a])),
+                                  torch.from_numpy(np.stack([f.transl for f in a]))).joints.numpy()
+        Jb = fitted.body.kinematics(torch.from_numpy(np.stack([f.pose for f in b])),
+                                    torch.from_numpy(np.stack([f.transl for f in b]))).joints.numpy()
+        shape_cm = 100 * float(np.linalg.norm(fitted.body.vertices.numpy() - true.body.vertices.numpy(), axis=1).mean())
+        rows.append({"subject": fitted_root.name, "split": split, "frames": len(pairs), "shape_vertex_cm": shape_cm,
+                     **joint_errors(Ja, Jb, true.body.joint_names)})
+    return rows
+
+
 def fit_settings(args) -> BodyFitSettings:
     """The defaults with --iterations and every --fit KEY=VALUE (numbers as the field's type)."""
     s = BodyFitSettings(iterations=args.iterations, w_turn=0.0 if args.placement == "frame" else BodyFitSettings.w_turn)
@@ -94,9 +125,20 @@ def main() -> int:
     ap.add_argument("--fit", action="append", default=[], metavar="KEY=VALUE",
                     help="a BodyFitSettings field, e.g. w_outside=20000 (repeatable)")
     ap.add_argument("--json", type=Path)
+    ap.add_argument("--fitted", nargs="+", type=Path, metavar="DIR",
+                    help="instead of fitting: compare these fitted subject folders (one per subject, from "
+                         "`fite import scans --fit-body`) with the subjects' true poses, frame by frame")
     args = ap.parse_args()
     torch.set_flush_denormal(True)
     rows = []
+    if args.fitted:
+        if len(args.fitted) != len(args.subjects):
+            ap.error("--fitted needs one folder per subject")
+        for true_root, fitted_root in zip(args.subjects, args.fitted, strict=True):
+            for row in compare_fitted(true_root, fitted_root):
+                rows.append(row)
+                print(json.dumps(row))
+        args.subjects = []
     for root in args.subjects:
         subj = Subject(root)
         body = subj.body
@@ -112,15 +154,11 @@ def main() -> int:
         J_true = body.kinematics(torch.from_numpy(poses), torch.from_numpy(transl)).joints.numpy()
         J_true = np.stack([J_true[i] @ R.T + t for i, (R, t) in enumerate(moves)])
         J_fit = fitted.kinematics(fit.poses, fit.transl).joints.numpy()
-        err = 100 * np.linalg.norm(J_true - J_fit, axis=-1)  # (F, J) cm
-        per_frame = err.mean(1)
         shape_cm = 100 * float(np.linalg.norm(fitted.vertices.numpy() - body.vertices.numpy(), axis=1).mean())
-        row = {"subject": root.name, "frames": len(scans), "joint_mean_cm": float(err.mean()),
-               "joint_p95_cm": float(np.percentile(err, 95)), "worst_frame_cm": float(per_frame.max()),
+        row = {"subject": root.name, "frames": len(scans), **joint_errors(J_true, J_fit, body.joint_names),
                "shape_vertex_cm": shape_cm, "seconds_per_frame": seconds / len(scans),
                "scan_to_body_mm": float(fit.scan_to_body_mm.mean()), "outside_share": float(fit.outside_share.mean()),
-               "units": info["units"], "worst_joints": {body.joint_names[j]: round(float(err[:, j].mean()), 1)
-                                                         for j in np.argsort(-err.mean(0))[:4]}}
+               "units": info["units"]}
         if args.shape == "anny":
             row["phenotype"] = space.describe(fit.shape)["phenotype"]
         rows.append(row)
