@@ -370,6 +370,8 @@ def compare_pt(ref: Path, got: Path, ref_root: Path, got_root: Path) -> tuple[fl
     worst, bad = 0.0, []
     for k in a:
         va, vb = a[k], b[k]
+        if isinstance(va, float | int) and VOLATILE.search(str(k).rsplit("/", 1)[-1]):
+            continue  # a wall time stored beside the state (train_seconds)
         if isinstance(va, str) and isinstance(vb, str):
             va, vb = _normalise(va, ref_root), _normalise(vb, got_root)
         d = _value_diff(va, vb)

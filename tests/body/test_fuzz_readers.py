@@ -463,3 +463,14 @@ def test_smpl_key_and_empty_mesh_errors(tmp_path):
     path = _write(tmp_path / "m.npz", b"PK\x05\x06" + b"\0" * 18)  # an empty zip
     with pytest.raises(BodyModelError, match=r"m\.npz: missing field\(s\) v_template"):
         read_smpl_model(path)
+
+
+def test_an_unpickler_message_with_a_newline_stays_one_line(tmp_path):
+    from fite.body.smpl import read_safe_pickle
+    from fite.errors import BodyModelError
+
+    path = tmp_path / "SMPL_FEMALE.pkl"
+    path.write_bytes(b"Pdp0\n.")  # a persistent id, which the restricted unpickler has no loader for
+    with pytest.raises(BodyModelError) as e:
+        read_safe_pickle(path)
+    assert str(path) in str(e.value) and "\n" not in str(e.value) and "persistent" in str(e.value)

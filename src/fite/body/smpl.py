@@ -320,7 +320,8 @@ def read_safe_pickle(path: str | os.PathLike) -> dict:
     except FiteError:
         raise
     except Exception as e:  # a corrupt or hostile pickle can raise almost anything
-        raise BodyModelError(f"{path}: not a readable SMPL-family pickle ({type(e).__name__}: {e})") from e
+        reason = " ".join(str(e).split())  # one line, whatever the unpickler's message holds
+        raise BodyModelError(f"{path}: not a readable SMPL-family pickle ({type(e).__name__}: {reason})") from e
     if not isinstance(data, dict):
         raise BodyModelError(f"{path}: holds a {type(data).__name__}; expected a dict of model arrays")
     bad = [k for k in data if not isinstance(k, (str, bytes))]
