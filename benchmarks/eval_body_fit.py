@@ -82,6 +82,7 @@ def compare_fitted(true_root: Path, fitted_root: Path) -> list[dict]:
     """Per split, a fitted subject's posed joints (``fite import scans --fit-body`` output) against the
     true subject's frames of the same names."""
     true, fitted = Subject(true_root), Subject(fitted_root)
+    shape_cm = 100 * float(np.linalg.norm(fitted.body.vertices.numpy() - true.body.vertices.numpy(), axis=1).mean())
     rows = []
     for split in ("train", "test"):
         pairs = [(p, fitted_root / split / p.name) for p in true.frame_paths(split)
@@ -94,7 +95,6 @@ def compare_fitted(true_root: Path, fitted_root: Path) -> list[dict]:
                                   torch.from_numpy(np.stack([f.transl for f in a]))).joints.numpy()
         Jb = fitted.body.kinematics(torch.from_numpy(np.stack([f.pose for f in b])),
                                     torch.from_numpy(np.stack([f.transl for f in b]))).joints.numpy()
-        shape_cm = 100 * float(np.linalg.norm(fitted.body.vertices.numpy() - true.body.vertices.numpy(), axis=1).mean())
         rows.append({"subject": fitted_root.name, "split": split, "frames": len(pairs), "shape_vertex_cm": shape_cm,
                      **joint_errors(Ja, Jb, true.body.joint_names)})
     return rows
