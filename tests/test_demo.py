@@ -49,6 +49,16 @@ def test_stage_commands_parse(tmp_path):
     assert lines["body"][2][:2] == ["motion", "/data/cmu_131_01.bvh"]
     assert "--motion" in lines["synth"][0] and "--procedural" not in lines["synth"][0]
     assert str(tmp_path / "data" / "cmu_131_01.npz") in lines["animate"][0]
+    # a compound motion: one `fite motion` of all parts, the same parts scanned, file parts absolute
+    mix = dataclasses.replace(cfg, synth=dataclasses.replace(cfg.synth, motion="walk+range-of-motion:22.5+m/c.bvh"))
+    lines = stage_commands(mix, tmp_path)
+    spec = f"walk+range-of-motion:22.5+{Path('m/c.bvh').resolve()}"
+    assert lines["body"][2][:2] == ["motion", spec]
+    synth = lines["synth"][0]
+    assert synth[synth.index("--motion") + 1] == spec and "--procedural" not in synth
+    assert str(tmp_path / "data" / "walk+range-of-motion+c.npz") in lines["animate"][0]
+    for cmd in (lines["body"][2], synth):
+        parser.parse_args(cmd)
 
 
 def test_foreground_fraction():

@@ -47,8 +47,9 @@ class SynthSettings:
 
     outfits: tuple[str, ...] = ("tights", "skirt", "long-dress")
     motion: str = "walk"
-    """Motion of the training and interpolation-test frames: a procedural name, or a BVH file (e.g. a CMU
-    sequence, retargeted to the body); why the walk and not the range of motion: docs/unseen-motions.md."""
+    """Motion of the training and interpolation-test frames: a procedural name (``NAME`` or
+    ``NAME:SECONDS``), a BVH file (e.g. a CMU sequence, retargeted to the body), or such parts joined by
+    ``+`` and played in order; why the walk and not the range of motion: docs/unseen-motions.md."""
     seconds: float = 4.0
     """Length of ``motion`` (and of ``test_motion``), seconds."""
     frames: int = 20

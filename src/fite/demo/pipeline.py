@@ -29,6 +29,7 @@ from fite._util.io import atomic_write
 from fite._util.owned import check_writable, inherit_env, owned_folder
 from fite.config import STAGES, FiteConfig, is_motion_file, preset, to_dict
 from fite.errors import ConfigError, FiteError
+from fite.motion.resolve import motion_label, motion_parts
 
 log = logging.getLogger(__name__)
 
@@ -83,8 +84,13 @@ def stage_commands(cfg: FiteConfig, root: Path, *, seed: int = 0, progress: bool
     common = ["--seed", seed, "--device", device, *quiet]
     subjects = [data / o for o in s.outfits]
     ev = cfg.evaluation
-    motion_npz = data / f"{Path(s.motion).stem}.npz"
-    if is_motion_file(s.motion):
+    motion_npz = data / f"{motion_label(s.motion)}.npz"
+    if len(motion_parts(s.motion)) > 1:
+        spec = "+".join(str(Path(p).resolve()) if is_motion_file(p) else p for p in motion_parts(s.motion))
+        motion_cmd = _fite("motion", spec, "--seconds", s.seconds, "--body", data / "body.npz", "--out",
+                           motion_npz, *common)
+        synth_motion = ["--motion", spec, "--seconds", s.seconds]
+    elif is_motion_file(s.motion):
         motion_cmd = _fite("motion", Path(s.motion).resolve(), "--body", data / "body.npz", "--out", motion_npz,
                            *common)
         synth_motion = ["--motion", Path(s.motion).resolve()]

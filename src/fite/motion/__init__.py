@@ -11,6 +11,8 @@ _LAZY = {
     "procedural_motion": "fite.motion.procedural",
     "procedural_period": "fite.motion.procedural",
     "resolve_motion": "fite.motion.resolve",
+    "concatenate_motions": "fite.motion.resolve",
+    "motion_parts": "fite.motion.resolve",
     "BVH_VARIANTS": "fite.motion.retarget",
     "CMU_UNIT": "fite.motion.units",
     "RetargetMap": "fite.motion.retarget",
@@ -27,5 +29,5 @@ __getattr__, __dir__ = lazy_exports(__name__, _LAZY)
 __all__ = [
     "MotionSequence", "BvhMotion", "read_bvh", "retarget_bvh", "build_retarget_map", "RetargetMap",
     "detect_variant", "resample_sequence", "BVH_VARIANTS", "CMU_UNIT", "procedural_motion",
-    "list_procedural", "procedural_period", "resolve_motion",
+    "list_procedural", "procedural_period", "resolve_motion", "concatenate_motions", "motion_parts",
 ]

@@ -4,7 +4,11 @@
 
     fite motion FILE.bvh [--body data/a/body.npz] --out m.npz [--fps 30] [--unit 0.05644] [--frames 0:600:1]
     fite motion --procedural walk [--seconds 4] [--fps 30] [--body ...] --out m.npz
+    fite motion "walk+range-of-motion:22.5+FILE.bvh" [--seconds 4] [--body ...] --out m.npz
     fite motion --list
+
+Parts joined by ``+`` play one after another with half a second of blended poses between them; a
+procedural part takes ``--seconds`` or its own ``NAME:SECONDS``.
 """
 
 from __future__ import annotations
@@ -18,7 +22,9 @@ from fite.motion.units import CMU_UNIT
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("bvh", nargs="?", type=Path, help="a BVH file (CMU MotionBuilder or 3ds Max naming)")
+    parser.add_argument("bvh", nargs="?", type=Path,
+                        help="a BVH file (CMU MotionBuilder or 3ds Max naming), or parts joined by '+' "
+                             "(BVH files, motion .npz files, procedural NAME or NAME:SECONDS)")
     parser.add_argument("--procedural", metavar="NAME", help="a procedural motion instead (see --list)")
     parser.add_argument("--list", action="store_true", help="list the procedural motions and exit")
     parser.add_argument("--body", type=Path, help="body.npz to pose (default: the embedded Anny body)")
@@ -74,6 +80,7 @@ def _summary(seq, out: Path, source: str) -> str:
 
 def run(args: argparse.Namespace) -> int:
     from fite.motion.procedural import list_procedural, procedural_motion
+    from fite.motion.resolve import motion_parts, resolve_motion
 
     if args.list:
         motions = list_procedural()
@@ -86,7 +93,13 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("fite motion: --out FILE.npz is required")
     if not (args.fps > 0):
         raise ConfigError(f"--fps {args.fps}: expected a positive number")
-    if args.procedural is not None:
+    if args.bvh is not None and len(motion_parts(str(args.bvh))) > 1:
+        if args.frames or args.align_floor or args.variant != "auto" or args.unit != CMU_UNIT:
+            raise ConfigError(f"fite motion {args.bvh}: --frames, --align-floor, --variant and --unit apply "
+                              "to a single BVH file, not to a motion of several parts")
+        seq = resolve_motion(str(args.bvh), _load_body(args.body), fps=args.fps, seconds=args.seconds)
+        source = f"{len(motion_parts(str(args.bvh)))} parts"
+    elif args.procedural is not None:
         if args.procedural not in list_procedural():
             raise ConfigError(f"procedural motion {args.procedural!r} is unknown; expected one of "
                               f"{', '.join(list_procedural())}")

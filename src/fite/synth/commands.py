@@ -3,7 +3,7 @@
 ``fite synth``: generate a synthetic clothed-scan subject.
 
     fite synth --out data/<subject> [--outfit tights|skirt|long-dress|FILE.mhclo ...]
-               [--motion FILE.bvh|motion.npz | --procedural walk [--seconds S]] [--fps 30] [--frames N]
+               [--motion FILE.bvh|motion.npz|PART+PART... | --procedural walk [--seconds S]] [--fps 30] [--frames N]
                [--split interpolation|extrapolation] [--every 2] [--test-motion ...]
                [--gender 1 --age 0.667 ...] [--poisson-depth 8] [--points 40000] [--body-surface full|visible]
                [--calibration [N]] [--physics [--substeps 10 --iterations 10 --fabric cotton]]
@@ -27,7 +27,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--outfit", nargs="+", default=["tights"], metavar="NAME|FILE.mhclo",
                    help="tights, skirt, long-dress, or one or more MakeHuman .mhclo files (default tights)")
     m = p.add_mutually_exclusive_group()
-    m.add_argument("--motion", metavar="FILE", help="a BVH file (retargeted) or a motion .npz of this body")
+    m.add_argument("--motion", metavar="FILE", help="a BVH file (retargeted), a motion .npz of this body, or "
+                   "parts joined by '+' (files or procedural NAME[:SECONDS]) played in order")
     m.add_argument("--procedural", metavar="NAME", help="a procedural motion (default walk; `fite motion --list`)")
     p.add_argument("--seconds", type=float, default=4.0, help="procedural motion length (default 4)")
     p.add_argument("--fps", type=float, default=30.0, help="frame rate the motion is resampled to (default 30)")
