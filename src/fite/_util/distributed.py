@@ -24,7 +24,7 @@ from torch import Tensor, nn
 
 from fite.errors import ConfigError, FiteError
 
-__all__ = ["DistContext", "from_env", "CrossRankBatchNorm", "convert_batchnorm", "RankFailed",
+__all__ = ["DistContext", "from_env", "exit_group", "leave_together", "CrossRankBatchNorm", "convert_batchnorm", "RankFailed",
            "local_slice", "mean_across", "wrap_networks"]
 
 TIMEOUT_ENV = "FITE_DIST_TIMEOUT"
@@ -69,6 +69,23 @@ def from_env(device: str = "cpu") -> DistContext | None:
     if not dist.is_initialized():
         dist.init_process_group(backend=backend, timeout=_timeout())
     return DistContext(dist.get_rank(), dist.get_world_size(), int(os.environ.get("LOCAL_RANK", "0")), backend)
+
+
+EXIT_WAIT = datetime.timedelta(days=1)
+"""How long the other ranks wait at the end for rank 0's writing (a template's extraction can take
+longer than the collective timeout)."""
+
+
+def exit_group() -> dist.ProcessGroup:
+    """A gloo group for :func:`leave_together`, made by every rank before the work (it is collective)."""
+    return dist.new_group(backend="gloo", timeout=EXIT_WAIT)
+
+
+def leave_together(group: dist.ProcessGroup) -> None:
+    """Wait for every rank, then tear the process group down: a rank that exits while rank 0 still
+    works can abort in gloo ("terminate called without an active exception")."""
+    dist.barrier(group=group)
+    dist.destroy_process_group()
 
 
 def local_slice(batch: list, ctx: DistContext | None) -> list:

@@ -113,14 +113,13 @@ def _check_ranks(num_subjects: int, world: int) -> None:
 
 def _one_template_on_ranks(subject, resolved, args: argparse.Namespace) -> int:
     """One subject's template trained by every rank together (DDP; rank 0 extracts and writes)."""
-    import torch.distributed as dist
-
     from fite import runtime
     from fite._util.checkpoints import latest_checkpoint
-    from fite._util.distributed import from_env
+    from fite._util.distributed import exit_group, from_env, leave_together
     from fite.template.build import run_template
 
     ctx = from_env(str(runtime.device_of(args)))
+    group = exit_group()
     device = runtime.rank_device(runtime.device_of(args), ctx.local_rank)
     run_dir = subject.template_run_dir
     stage_args.refuse_silent_rerun(latest_checkpoint(run_dir) is not None, args, run_dir)
@@ -132,5 +131,5 @@ def _one_template_on_ranks(subject, resolved, args: argparse.Namespace) -> int:
     if res is not None:
         print(f"fite template: {subject.template_path}: {len(res.verts_mesh)} vertices, {res.stats['steps']} steps, "
               f"train {res.stats['train_s']:.1f} s", flush=True)
-    dist.destroy_process_group()
+    leave_together(group)
     return 0

@@ -102,13 +102,15 @@ def run(args: argparse.Namespace) -> int:
     main = dist_ctx is None or dist_ctx.is_main
     if main:
         print(f"fite train: settings {source}")
+    if dist_ctx is not None:
+        from fite._util.distributed import exit_group, leave_together
+
+        group = exit_group()
     train_run(run_folder, cfg, facts, resume=args.resume, fresh=args.fresh, evaluate=args.evaluate,
               progress=not args.no_progress, echo=print if main else (lambda *_: None), dist_ctx=dist_ctx,
               tensorboard=args.tensorboard, device=device)
     if dist_ctx is not None:
-        import torch.distributed as dist
-
-        dist.destroy_process_group()
+        leave_together(group)
     return 0
 
 
