@@ -36,11 +36,6 @@ BASELINES = ("pop", "snarf", "scanimate")
 """Methods the demo can train beside fite (``FiteConfig.baselines``)."""
 
 
-def is_motion_file(motion: str) -> bool:
-    """Whether a motion setting names a file (BVH or motion npz) rather than a procedural motion."""
-    return motion.lower().endswith((".bvh", ".npz"))
-
-
 @dataclass(frozen=True)
 class SynthSettings:
     """The demo's synthetic subjects: one per outfit, all on the same body and motion."""

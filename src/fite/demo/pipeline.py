@@ -27,9 +27,9 @@ from pathlib import Path
 
 from fite._util.io import atomic_write
 from fite._util.owned import check_writable, inherit_env, owned_folder
-from fite.config import STAGES, FiteConfig, is_motion_file, preset, to_dict
+from fite.config import STAGES, FiteConfig, preset, to_dict
 from fite.errors import ConfigError, FiteError
-from fite.motion.resolve import motion_label, motion_parts
+from fite.motion.spec import is_motion_file, motion_label, motion_parts
 
 log = logging.getLogger(__name__)
 
@@ -85,8 +85,9 @@ def stage_commands(cfg: FiteConfig, root: Path, *, seed: int = 0, progress: bool
     subjects = [data / o for o in s.outfits]
     ev = cfg.evaluation
     motion_npz = data / f"{motion_label(s.motion)}.npz"
-    if len(motion_parts(s.motion)) > 1:
-        spec = "+".join(str(Path(p).resolve()) if is_motion_file(p) else p for p in motion_parts(s.motion))
+    parts = motion_parts(s.motion)
+    if len(parts) > 1:
+        spec = "+".join(str(Path(p).resolve()) if is_motion_file(p) else p for p in parts)
         motion_cmd = _fite("motion", spec, "--seconds", s.seconds, "--body", data / "body.npz", "--out",
                            motion_npz, *common)
         synth_motion = ["--motion", spec, "--seconds", s.seconds]

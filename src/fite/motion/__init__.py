@@ -12,7 +12,7 @@ _LAZY = {
     "procedural_period": "fite.motion.procedural",
     "resolve_motion": "fite.motion.resolve",
     "concatenate_motions": "fite.motion.resolve",
-    "motion_parts": "fite.motion.resolve",
+    "motion_parts": "fite.motion.spec",
     "BVH_VARIANTS": "fite.motion.retarget",
     "CMU_UNIT": "fite.motion.units",
     "RetargetMap": "fite.motion.retarget",

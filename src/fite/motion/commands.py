@@ -93,12 +93,13 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("fite motion: --out FILE.npz is required")
     if not (args.fps > 0):
         raise ConfigError(f"--fps {args.fps}: expected a positive number")
-    if args.bvh is not None and len(motion_parts(str(args.bvh))) > 1:
+    parts = motion_parts(str(args.bvh)) if args.bvh is not None else []
+    if len(parts) > 1:
         if args.frames or args.align_floor or args.variant != "auto" or args.unit != CMU_UNIT:
             raise ConfigError(f"fite motion {args.bvh}: --frames, --align-floor, --variant and --unit apply "
                               "to a single BVH file, not to a motion of several parts")
         seq = resolve_motion(str(args.bvh), _load_body(args.body), fps=args.fps, seconds=args.seconds)
-        source = f"{len(motion_parts(str(args.bvh)))} parts"
+        source = f"{len(parts)} parts"
     elif args.procedural is not None:
         if args.procedural not in list_procedural():
             raise ConfigError(f"procedural motion {args.procedural!r} is unknown; expected one of "

@@ -11,50 +11,13 @@ from scipy.spatial.transform import Rotation
 
 from fite.errors import ConfigError, DataError
 from fite.motion.sequence import MotionSequence
+from fite.motion.spec import PART_SEPARATOR, motion_label, motion_parts, split_seconds
 
 __all__ = ["resolve_motion", "motion_parts", "motion_label", "concatenate_motions", "TRANSITION_S"]
 
-PART_SEPARATOR = "+"
 TRANSITION_S = 0.5
 """Seconds of blended poses inserted between the parts of a compound motion, so that the body (and a
 simulated garment) never jumps from one part's last pose to the next part's first."""
-
-
-def motion_parts(motion: str) -> list[str]:
-    """The parts of a motion setting: ``"walk+a.bvh"`` -> ``["walk", "a.bvh"]``. A setting that names an
-    existing file stays whole even if its name has a ``+``."""
-    text = str(motion)
-    if Path(text).is_file() or PART_SEPARATOR not in text:
-        return [text]
-    parts = [p.strip() for p in text.split(PART_SEPARATOR)]
-    if any(not p for p in parts):
-        raise ConfigError(f"motion {text!r}: an empty part between '{PART_SEPARATOR}'; expected "
-                          f"PART{PART_SEPARATOR}PART with each part a .bvh, a motion .npz or a procedural name")
-    return parts
-
-
-def motion_label(motion: str) -> str:
-    """A file-name-safe label of a motion setting: the stems of its parts joined by ``+``."""
-    return PART_SEPARATOR.join(_split_seconds(p)[0] if not _is_file_part(p) else Path(p).stem
-                               for p in motion_parts(motion))
-
-
-def _is_file_part(part: str) -> bool:
-    return part.lower().endswith((".bvh", ".npz"))
-
-
-def _split_seconds(part: str) -> tuple[str, float | None]:
-    """``"range-of-motion:22.5"`` -> ``("range-of-motion", 22.5)``; a part without ``:S`` -> (part, None)."""
-    name, sep, tail = part.rpartition(":")
-    if not sep or _is_file_part(part):
-        return part, None
-    try:
-        seconds = float(tail)
-    except ValueError:
-        raise ConfigError(f"motion part {part!r}: expected NAME or NAME:SECONDS with a number of seconds") from None
-    if not (seconds > 0 and np.isfinite(seconds)):
-        raise ConfigError(f"motion part {part!r}: seconds must be a positive number")
-    return name, seconds
 
 
 def _resolve_one(text: str, body, *, fps: float, seconds: float) -> MotionSequence:
@@ -72,7 +35,7 @@ def _resolve_one(text: str, body, *, fps: float, seconds: float) -> MotionSequen
         if abs(seq.fps - fps) > 1e-6 * fps:
             raise DataError(f"{text}: field 'fps' is {seq.fps:g}; expected {fps:g} to play it after the other parts")
         return seq
-    name, own_seconds = _split_seconds(text)
+    name, own_seconds = split_seconds(text)
     if name in list_procedural():
         return procedural_motion(name, body, seconds=own_seconds or seconds, fps=fps)
     raise ConfigError(f"motion {text!r}: expected a .bvh file, a motion .npz or a procedural name "
