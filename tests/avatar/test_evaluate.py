@@ -253,6 +253,29 @@ def test_runs_with_other_subjects_are_refused(tiny_run, capsys):
     assert [d["subjects"] for d in docs] == [cfg["subjects"][::-1], cfg["subjects"]]
 
 
+def test_one_subject_run_beside_a_multi_subject_run(tiny_run, tiny_subjects, pushed_avatar, capsys):
+    """With --subject, a run of that outfit alone is compared with a run of several: one table, the
+    one-subject run's numbers those of evaluating it alone; a run without the subject is refused."""
+    from fite.cli import main
+
+    pushed_avatar()
+    single = _train_tiny(tiny_run.parent / "single", tiny_subjects[:1], "--seed", "1")
+    fast = ["--frames", "1", "--workers", "1", *FAST]
+    capsys.readouterr()
+    assert main(["evaluate", str(tiny_run), str(single), "--subject", "a", *fast]) == 0
+    rows = _csv_rows(tiny_run / "report" / "metrics_test_compare.csv")
+    assert {r["subject"] for r in rows} == {"a"} and len(rows) == 1
+    assert main(["evaluate", str(single), "--out", str(single / "alone"), *fast]) == 0
+    (alone,) = _csv_rows(single / "alone" / "metrics_test.csv")
+    assert rows[0]["fite_single_chamfer_x1e5"] == alone["chamfer_x1e5"]
+    capsys.readouterr()
+    assert main(["evaluate", str(tiny_run), str(single), "--subject", "b", *fast]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(single) in err[0] and "'b'" in err[0]
+    assert main(["evaluate", str(tiny_run), str(single), *fast]) == 2  # without --subject: same subjects only
+    assert "same subjects" in capsys.readouterr().err
+
+
 def test_run_rows_name_each_run_once(tmp_path):
     from fite.avatar.evaluate import SINGLE_ROWS, _base_run
 

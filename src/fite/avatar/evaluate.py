@@ -480,11 +480,15 @@ def run_rows(paths: Sequence[Path], methods: Sequence[str]) -> list[TableRow]:
             for i, (lb, sh, k) in enumerate(zip(labels, shorts, keys, strict=True))]
 
 
-def _load_runs(paths: Sequence[Path], overrides: list[str], device: torch.device | str = "cpu") -> list[_Run]:
-    """Load every run (its networks on ``device``), after checking (from their configs alone) that they share their subjects.
+def _load_runs(paths: Sequence[Path], overrides: list[str], device: torch.device | str = "cpu",
+               subject: str | None = None) -> list[_Run]:
+    """Load every run (its networks on ``device``), after checking (from their configs alone) that they share
+    their subjects; with ``subject``, only that each trained it (a one-outfit baseline beside a
+    multi-outfit avatar; a subject ``fite fit`` fitted is found later, by :func:`_avatars_of`).
 
     Raises:
-        ConfigError: a run given twice. DataError: runs whose subjects differ, or a run that cannot load.
+        ConfigError: a run given twice. DataError: runs whose subjects differ (or one without ``subject``),
+        or a run that cannot load.
     """
     from fite.avatar.run import load_run
     from fite.template.implicit_runs import load_implicit_run
@@ -494,14 +498,26 @@ def _load_runs(paths: Sequence[Path], overrides: list[str], device: torch.device
         if p in seen[:i]:
             raise ConfigError(f"{paths[i]}: run given twice; compare different runs")
     names = [[Subject(s).name for s in _facts(p, overrides)["subjects"]] for p in paths]
+    if subject is not None and len(paths) > 1:
+        missing = [p for p, n in zip(paths, names, strict=True) if subject not in n and not _has_fit(p, subject)]
+        if missing:
+            raise DataError(f"{missing[0]}: no subject {subject!r} (trained: {', '.join(names[paths.index(missing[0])])}); "
+                            "every compared run needs the evaluated subject")
     for p, n in zip(paths[1:], names[1:], strict=True):
-        if n != names[0]:
+        if subject is None and n != names[0]:
             raise DataError(f"{paths[0]} has subjects {', '.join(names[0])} but {p} has {', '.join(n)}; "
                             "compared runs need the same subjects in the same order")
     loaded = [load_implicit_run(p, device=device) or load_run(p, overrides=overrides, device=device) for p in paths]
     methods = [cfg.method for cfg, *_ in loaded]
     rows = run_rows(paths, methods) if len(paths) > 1 else [_single_row(methods[0])]
     return [_Run(p, *run, row) for p, run, row in zip(paths, loaded, rows, strict=True)]
+
+
+def _has_fit(path: Path, subject: str) -> bool:
+    """Whether ``fite fit`` fitted ``subject`` into the run at ``path``."""
+    from fite.avatar.run import RunFolder
+
+    return (RunFolder(Path(path)).fit_dir(subject) / "features.pt").is_file()
 
 
 def _facts(path: Path, overrides: list[str]) -> dict:
@@ -726,7 +742,8 @@ def evaluate_runs(run_dirs: Sequence[str | Path], *, split: str = "test", max_fr
 
     Args:
         run_dirs: ``runs/<name>`` folders with config.yaml and a checkpoint; several must have the same
-            subject names in the same order. The frames are picked from the first run's subject folders.
+            subject names in the same order, or, with ``subject``, each that subject. The frames are picked
+            from the first run's subject folders.
         split: one of ``fite.data.subject.SPLITS``.
         max_frames: evaluate at most this many frames per subject, evenly spaced; None for all.
         poisson_depth: octree depth of the Poisson meshes (9 = the paper-protocol meshes).
@@ -775,7 +792,7 @@ def evaluate_runs(run_dirs: Sequence[str | Path], *, split: str = "test", max_fr
     if not paths:
         raise ConfigError("no run to evaluate; expected at least one run folder")
     overrides = list(overrides or ())
-    runs = _load_runs(paths, overrides, device)
+    runs = _load_runs(paths, overrides, device, subject)
     base = _base_run(runs)
     base_at = next(k for k, r in enumerate(runs) if r is base)
     rows = ([SINGLE_ROWS["minimal"]] if minimal_body else []) + [_base_row(runs, base)] + [r.row for r in runs]

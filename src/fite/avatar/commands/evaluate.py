@@ -25,7 +25,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--split", choices=SPLITS,
                    help="frames to evaluate (default test)")
     p.add_argument("--subject", metavar="NAME",
-                   help="only this outfit of the run: a trained subject or one `fite fit` fitted")
+                   help="only this outfit of the run: a trained subject or one `fite fit` fitted; compared "
+                        "runs then need only this subject (a one-outfit baseline beside a multi-outfit run)")
     p.add_argument("--scans", type=Path, metavar="DIR",
                    help="a folder of new frames (.npz: pose, transl, scan_pc, scan_n) of --subject, measured "
                         "instead of a split; the report is metrics_scans-<DIR name>.* beside the split's "
