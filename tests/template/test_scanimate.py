@@ -130,6 +130,65 @@ def scanimate_subject(tmp_path):
     return write_template_subject(tmp_path / "data" / "tights", tiny_body(), frames=3)
 
 
+def _published_rates(n_skin: int, n_cycle: int, n_sdf: int) -> tuple[list, list, list]:
+    """The learning rate (and cycle weight) at each epoch of each phase, by replaying the published training
+    loop's in-place updates: one skinning rate carried into the cycle phase, its own SDF rate."""
+    lr, cycle, skin, cyc, sdf = 1.0, 1.0, [], [], []
+    for epoch in range(n_skin):
+        if epoch == n_skin // 2 or epoch == 3 * (n_skin // 4):
+            lr *= 0.1
+        skin.append((lr, 1.0))
+    for epoch in range(n_cycle):
+        if epoch == n_cycle // 2 or epoch == 3 * (n_cycle // 4):
+            cycle *= 10.0
+            lr *= 0.1
+        cyc.append((lr, cycle))
+    lr = 1.0
+    for epoch in range(n_sdf):
+        if epoch == n_sdf // 4:
+            lr *= 0.5
+        if epoch == n_sdf // 2 or epoch == 3 * (n_sdf // 4):
+            lr *= 0.1
+        sdf.append((lr, 1.0))
+    return skin, cyc, sdf
+
+
+@pytest.mark.parametrize("epochs", [(40, 40, 40), (100, 500, 4000), (2, 2, 6), (1, 3, 1), (7, 5, 9)])
+def test_published_schedule_replays_the_training_script(epochs):
+    from fite.template.scanimate import PHASES, schedule_factors
+
+    for phase, expected in zip(PHASES, _published_rates(*epochs), strict=True):
+        got = [schedule_factors(phase, e, epochs, "published") for e in range(len(expected))]
+        np.testing.assert_allclose(got, expected, rtol=1e-12)
+        assert schedule_factors(phase, 3, epochs, "constant") == (1.0, 1.0)
+
+
+def test_training_sets_the_scheduled_rate_each_step(scanimate_subject):
+    """The optimiser's rate and the logged rate follow the schedule step by step (2 steps per epoch)."""
+    from fite.data import NEEDS, Subject
+    from fite.template.scanimate import schedule_factors, scanimate_frames
+    from fite.template.scanimate_run import _start, tiny
+
+    subject = Subject(scanimate_subject)
+    body = subject.body
+    cfg = tiny()
+    scans = list(subject.iter_frames("train", needs=NEEDS["template"]))[:2] * 2  # 4 frames, batch 2
+    frames = scanimate_frames(body, scans, body.canonical_pose(cfg.leg_angle_deg).double(), samples=300, seed=0)
+    run = _start(body, frames, cfg, seed=0)
+    assert run.steps_per_epoch == 2 and run.phase_steps == (4, 4, 12)
+    epochs = (2, 2, 6)
+    seen = []
+    while run.step < run.total_steps:
+        phase, epoch = run.phase, (run.step - {"skinning": 0, "cycle": 4, "sdf": 8}[run.phase]) // 2
+        parts = run.step_once()
+        opt = run.sdf_optimiser if phase == "sdf" else run.skin_optimiser
+        want = cfg.lr * schedule_factors(phase, epoch, epochs, "published")[0]
+        assert opt.param_groups[0]["lr"] == pytest.approx(want, rel=1e-12) and parts["lr"] == pytest.approx(want)
+        seen.append(round(parts["lr"] / cfg.lr, 6))
+    # two skinning epochs decay at epoch 0 (3·⌊2/4⌋ = 0) and 1 (⌊2/2⌋), as the published loop does
+    assert seen == [0.1, 0.1, 0.01, 0.01, 0.001, 0.001, 0.0001, 0.0001] + [1.0, 1.0, 0.5, 0.5, 0.5, 0.5] + [0.05] * 6
+
+
 def test_scanimate_run_trains_checkpoints_resumes_exactly_and_reports(scanimate_subject, tmp_path):
     run = tmp_path / "runs" / "scanimate"
     args = ["train", str(run), "--subjects", str(scanimate_subject), "--method", "scanimate", "--preset", "tiny",
@@ -203,8 +262,10 @@ def test_scanimate_learns_the_tiny_body(tmp_path):
     from fite.template.scanimate_run import tiny, train_scanimate_subject
 
     subject = Subject(write_template_subject(tmp_path / "data" / "tights", tiny_body(), frames=4))
+    # a constant rate: 100 skinning steps decayed from the half on (the published schedule) leave the
+    # cycle at 33 mm; this test is of the losses and networks, the schedule has its own test above
     cfg = dataclasses.replace(tiny(), skin_epochs=50, cycle_epochs=50, sdf_epochs=300, checkpoint_every=10_000,
-                              log_every=100)
+                              log_every=100, lr_schedule="constant")
     torch.set_num_threads(1)
     report = train_scanimate_subject(subject, cfg, tmp_path / "out", progress=False)
     d = report["diagnostics"]

@@ -38,7 +38,7 @@ from fite.body.rotations import axis_angle_to_matrix, matrix_to_quaternion
 
 __all__ = ["ScanimateSettings", "SkinningMLP", "LocalPoseSDF", "ScanimateModel", "ScanimateFrame",
            "scanimate_frames", "blend_transforms", "canonicalise", "pose_quaternions", "traverse_map",
-           "ScanimateTraining", "skinning_losses", "sdf_losses", "posed_surface", "cycle_errors"]
+           "ScanimateTraining", "schedule_factors", "skinning_losses", "sdf_losses", "posed_surface", "cycle_errors"]
 
 
 @dataclass(frozen=True)
@@ -316,7 +316,9 @@ def skinning_losses(model: ScanimateModel, fr: ScanimateFrame, rest_body: Tensor
     x_p, prior = fr.points[si], fr.prior[si]
     w_p = model.inverse(x_p, code.expand(len(si), -1))
     x_c, _ = canonicalise(w_p, fr.B, x_p)
-    w_c = model.forward_skin(x_c)
+    # before the cycle phase each net learns alone: the forward net's terms at the canonical points do
+    # not move the inverse net that put them there (as SCANimate's first phase trains them)
+    w_c = model.forward_skin(x_c if cycle else x_c.detach())
     scan_p = ((w_p - prior) ** 2).sum(-1).mean()
     scan_c = ((w_c - prior) ** 2).sum(-1).mean()
     ei = _pick(len(fr.edges), s.edge_points, generator, dev)
@@ -330,7 +332,7 @@ def skinning_losses(model: ScanimateModel, fr: ScanimateFrame, rest_body: Tensor
     # would swamp every other term
     rel = ((canon_len - posed_len) / posed_len.clamp_min(1e-6)) ** 2
     edge = rel.clamp(max=1.0).mean()
-    wf = model.forward_skin(c_e)
+    wf = model.forward_skin(c_e if cycle else c_e.detach())
     wedge = ((w_e[0::2] - w_e[1::2]) ** 2).sum(-1).mean() + ((wf[0::2] - wf[1::2]) ** 2).sum(-1).mean()
     sparsity = (w_p + 1e-8).pow(s.sparsity_power).sum(-1).mean()
     out = {"body_p": body_p, "body_c": body_c, "scan_p": scan_p, "scan_c": scan_c, "edge": edge, "wedge": wedge, "sparsity": sparsity,
@@ -380,13 +382,45 @@ def sdf_losses(model: ScanimateModel, fr: ScanimateFrame, rest_body: Tensor, low
 
 # ------------------------------------------------------------------------------------------ training
 PHASES = ("skinning", "cycle", "sdf")
+SCHEDULES = ("published", "constant")
+
+
+def _decays(epoch: int, epochs: int, *, quarter: float = 1.0) -> float:
+    """SCANimate's step decay of one phase at ``epoch`` of ``epochs``: ×0.1 from epoch ⌊N/2⌋ and again
+    from 3⌊N/4⌋ (one decay where the two coincide), and ``quarter`` from ⌊N/4⌋."""
+    f = 1.0
+    for k in range(min(epoch, epochs - 1) + 1):
+        f *= quarter if k == epochs // 4 else 1.0
+        f *= 0.1 if k in (epochs // 2, 3 * (epochs // 4)) else 1.0
+    return f
+
+
+def schedule_factors(phase: str, epoch: int, phase_epochs: tuple[int, int, int], schedule: str) -> tuple[float, float]:
+    """(learning-rate factor, cycle-weight factor) at ``epoch`` of ``phase``.
+
+    ``published``: SCANimate's training script. The skinning phase decays ×0.1 at its half and three
+    quarters; the cycle phase continues the skinning optimiser at that lowered rate, decays it the same
+    way and raises the cycle weight ×10 at each of those epochs; the SDF phase (its own optimiser) halves
+    at a quarter and decays ×0.1 at the half and three quarters. ``constant``: one rate and cycle weight.
+    """
+    if schedule == "constant":
+        return 1.0, 1.0
+    n_skin, n_cycle, n_sdf = phase_epochs
+    if phase == "skinning":
+        return _decays(epoch, n_skin), 1.0
+    if phase == "cycle":
+        ramp = _decays(epoch, n_cycle)
+        start = _decays(n_skin - 1, n_skin) if n_skin > 0 else 1.0
+        return start * ramp, 1.0 / ramp
+    return _decays(epoch, n_sdf, quarter=0.5), 1.0
 
 
 @dataclass
 class ScanimateTraining:
     """SCANimate's training state and one step of it: the skinning phase (``skin_steps``), the skinning
     phase with cycle consistency (``cycle_steps``), then the SDF phase (``sdf_steps``) with the skinning
-    frozen. Two Adams (skinning, SDF); a checkpoint of :meth:`state` restored by :meth:`load` continues
+    frozen. Two Adams (skinning, SDF), their rates and the cycle weight set every step by ``schedule``
+    (epochs of ``steps_per_epoch`` steps); a checkpoint of :meth:`state` restored by :meth:`load` continues
     exactly (fixed threads)."""
 
     model: ScanimateModel
@@ -405,12 +439,16 @@ class ScanimateTraining:
     seed: int
     generator: torch.Generator
     step: int = 0
+    lr: float = 4e-3
+    steps_per_epoch: int = 1
+    schedule: str = "published"
+    """``published`` or ``constant`` (:func:`schedule_factors`)."""
 
     @classmethod
     def start(cls, body: SkinnedBody, frames: list[ScanimateFrame], s: ScanimateSettings, *, centre: Tensor,
               side: float, phase_steps: tuple[int, int, int], batch_size: int, lr: float, grad_clip: float,
-              generator: torch.Generator, num_codes: int | None = None,
-              device: torch.device | str = "cpu") -> ScanimateTraining:
+              generator: torch.Generator, num_codes: int | None = None, steps_per_epoch: int = 1,
+              schedule: str = "published", device: torch.device | str = "cpu") -> ScanimateTraining:
         """Fresh networks for ``frames`` on ``device`` (initialised on the CPU from ``generator``)."""
         dev = torch.device(device)
         cp = body.canonical_pose(s.leg_angle_deg).to(torch.float64)
@@ -423,7 +461,8 @@ class ScanimateTraining:
                    torch.optim.Adam(model.sdf.parameters(), lr=lr), [f.to(dev) for f in frames], s, cp,
                    body.posed_vertices(cp).detach().float().to(dev), body.weights.detach().float().to(dev),
                    lower, float(side), tuple(int(n) for n in phase_steps), int(batch_size), float(grad_clip), seed,
-                   torch.Generator().manual_seed(seed + 1))
+                   torch.Generator().manual_seed(seed + 1), lr=float(lr), steps_per_epoch=max(1, int(steps_per_epoch)),
+                   schedule=schedule)
 
     @property
     def total_steps(self) -> int:
@@ -434,6 +473,13 @@ class ScanimateTraining:
         """The phase the next step belongs to."""
         a, b, _ = self.phase_steps
         return PHASES[0] if self.step < a else PHASES[1] if self.step < a + b else PHASES[2]
+
+    def factors(self) -> tuple[float, float]:
+        """(learning-rate factor, cycle-weight factor) of the next step (:func:`schedule_factors`)."""
+        a, b, _ = self.phase_steps
+        start = {"skinning": 0, "cycle": a, "sdf": a + b}[self.phase]
+        epochs = tuple(n // self.steps_per_epoch for n in self.phase_steps)
+        return schedule_factors(self.phase, (self.step - start) // self.steps_per_epoch, epochs, self.schedule)
 
     def _items(self) -> list[int]:
         from fite.template.train import frame_order
@@ -456,6 +502,7 @@ class ScanimateTraining:
                                         cycle=phase == "cycle")
             for name, v in terms.items():
                 sums[name] = sums.get(name, 0.0) + v / len(items)
+        lr_factor, cycle_factor = self.factors()
         if phase == "sdf":
             sums["posemap"] = self.model.sdf.posemap_loss()
             lam = {"surface": s.w_surface, "normal": s.w_normal, "eikonal": s.w_eikonal, "bbox": s.w_bbox,
@@ -464,8 +511,10 @@ class ScanimateTraining:
         else:
             lam = {"body_p": s.w_body, "body_c": s.w_body, "scan_p": s.w_scan, "scan_c": s.w_scan,
                    "edge": s.w_edge, "wedge": s.w_edge, "sparsity": s.w_sparsity, "latent": s.w_latent,
-                   "cycle": s.w_cycle}
+                   "cycle": s.w_cycle * cycle_factor}
             opt, params = self.skin_optimiser, self.model.skinning_parameters()
+        for group in opt.param_groups:
+            group["lr"] = self.lr * lr_factor
         loss = sum(lam[k] * v for k, v in sums.items())
         opt.zero_grad(set_to_none=True)
         self.model.zero_grad(set_to_none=True)
@@ -473,7 +522,8 @@ class ScanimateTraining:
         torch.nn.utils.clip_grad_norm_(params, self.grad_clip)
         opt.step()
         self.step += 1
-        return {"loss": float(loss.detach()), "phase": phase, **{k: float(v.detach()) for k, v in sums.items()}}
+        return {"loss": float(loss.detach()), "phase": phase, "lr": self.lr * lr_factor,
+                **{k: float(v.detach()) for k, v in sums.items()}}
 
     def state(self) -> dict:
         return {"model": self.model.state_dict(), "skin_optimiser": self.skin_optimiser.state_dict(),

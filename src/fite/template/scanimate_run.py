@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 from fite.errors import ConfigError, MeshError, NonFiniteError
-from fite.template.scanimate import ScanimateSettings
+from fite.template.scanimate import SCHEDULES, ScanimateSettings
 
 log = logging.getLogger(__name__)
 
@@ -75,6 +75,10 @@ class ScanimateConfig:
     sdf_epochs: int = 4000
     batch_size: int = 2
     lr: float = 4e-3
+    lr_schedule: str = "published"
+    """``published``: SCANimate's step decays (×0.1 at each phase's half and three quarters, the cycle phase
+    continuing the skinning rate, the SDF phase also ×0.5 at a quarter) and its cycle weight ×10 at the
+    cycle phase's decays; ``constant``: ``lr`` and ``w_cycle`` throughout."""
     grad_clip: float = 0.0
     """Gradient-norm clip (0: none, as published)."""
     checkpoint_every: int = 1000
@@ -120,6 +124,8 @@ class ScanimateConfig:
             raise ConfigError(f"scanimate.leg_angle_deg {self.leg_angle_deg}: expected 0 to 45 degrees")
         if not self.lr > 0:
             raise ConfigError(f"scanimate.lr {self.lr}: expected > 0")
+        if self.lr_schedule not in SCHEDULES:
+            raise ConfigError(f"scanimate.lr_schedule {self.lr_schedule!r}: expected one of {', '.join(SCHEDULES)}")
         r, c = self.resolution, self.coarse_resolution
         if c < 4 or r < c or (r // c) & (r // c - 1) or r % c:
             raise ConfigError(f"scanimate.resolution {r} / coarse_resolution {c}: expected coarse >= 4 and "
@@ -169,7 +175,9 @@ def _start(body, frames, cfg: ScanimateConfig, *, seed: int, num_codes: int | No
     return ScanimateTraining.start(body, frames, cfg.settings(), centre=centre, side=side,
                                    phase_steps=cfg.phase_steps(n), batch_size=cfg.batch_size, lr=cfg.lr,
                                    grad_clip=cfg.grad_clip if cfg.grad_clip > 0 else math.inf,
-                                   generator=torch.Generator().manual_seed(seed), num_codes=n, device=device)
+                                   generator=torch.Generator().manual_seed(seed), num_codes=n,
+                                   steps_per_epoch=max(1, n // cfg.batch_size), schedule=cfg.lr_schedule,
+                                   device=device)
 
 
 def _posed(run, body, pose: torch.Tensor, cfg: ScanimateConfig, *, resolution: int | None = None):
