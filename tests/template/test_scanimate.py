@@ -130,6 +130,40 @@ def scanimate_subject(tmp_path):
     return write_template_subject(tmp_path / "data" / "tights", tiny_body(), frames=3)
 
 
+def test_frames_in_the_root_frame_do_not_depend_on_the_root_rotation():
+    """A scan and its pose turned together about the root joint give the same prepared frame (points,
+    normals, posed body, bone transforms), and ``root_free`` undoes exactly what the root rotation does."""
+    from fite.body.rotations import axis_angle_to_matrix
+    from fite.data import ScanFrame
+    from fite.template.scanimate import root_free, scanimate_frames
+
+    body = tiny_body()
+    rng = np.random.default_rng(3)
+    pose = torch.from_numpy(rng.normal(0, 0.3, (body.num_joints, 3)))
+    turned = pose.clone()
+    turned[0] = torch.tensor([0.2, 1.1, -0.3], dtype=torch.float64)
+    local, R, j0 = root_free(body, turned)
+    v_turned = body.posed_vertices(turned).double()
+    np.testing.assert_allclose(((v_turned - j0) @ R + j0).numpy(), body.posed_vertices(local).double().numpy(),
+                               atol=1e-12)
+    t = np.array([0.3, 0.0, -1.2])
+    faces = body.faces.numpy()
+
+    def frame(p):
+        return ScanFrame(pose=p.numpy(), transl=t, scan_v=body.posed_vertices(p).double().numpy() + t, scan_f=faces)
+
+    cp = body.canonical_pose(30.0).double()
+    a, b = (scanimate_frames(body, [frame(p)], cp, samples=500, seed=0)[0] for p in (pose, turned))
+    pose_as_turned = pose.clone()
+    pose_as_turned[0] = 0.0
+    c = scanimate_frames(body, [frame(pose_as_turned)], cp, samples=500, seed=0)[0]
+    for x, y in ((a, c), (b, c)):  # the same local pose under three root rotations (c: none)
+        for name in ("points", "normals", "body_posed", "B"):
+            np.testing.assert_allclose(getattr(x, name).numpy(), getattr(y, name).numpy(), atol=1e-5)
+    world = scanimate_frames(body, [frame(turned)], cp, samples=500, seed=0, remove_root=False)[0]
+    assert (world.points - b.points).abs().max() > 0.05  # without it, the turned scan stays turned
+
+
 def _published_rates(n_skin: int, n_cycle: int, n_sdf: int) -> tuple[list, list, list]:
     """The learning rate (and cycle weight) at each epoch of each phase, by replaying the published training
     loop's in-place updates: one skinning rate carried into the cycle phase, its own SDF rate."""
@@ -169,9 +203,11 @@ def test_training_sets_the_scheduled_rate_each_step(scanimate_subject):
     from fite.template.scanimate import schedule_factors, scanimate_frames
     from fite.template.scanimate_run import _start, tiny
 
+    import dataclasses
+
     subject = Subject(scanimate_subject)
     body = subject.body
-    cfg = tiny()
+    cfg = dataclasses.replace(tiny(), lr_schedule="published")
     scans = list(subject.iter_frames("train", needs=NEEDS["template"]))[:2] * 2  # 4 frames, batch 2
     frames = scanimate_frames(body, scans, body.canonical_pose(cfg.leg_angle_deg).double(), samples=300, seed=0)
     run = _start(body, frames, cfg, seed=0)
@@ -262,10 +298,10 @@ def test_scanimate_learns_the_tiny_body(tmp_path):
     from fite.template.scanimate_run import tiny, train_scanimate_subject
 
     subject = Subject(write_template_subject(tmp_path / "data" / "tights", tiny_body(), frames=4))
-    # a constant rate: 100 skinning steps decayed from the half on (the published schedule) leave the
-    # cycle at 33 mm; this test is of the losses and networks, the schedule has its own test above
+    # tiny's constant rate: 100 skinning steps decayed from the half on (the published schedule) leave
+    # the cycle at 33 mm; this test is of the losses and networks, the schedule has its own test above
     cfg = dataclasses.replace(tiny(), skin_epochs=50, cycle_epochs=50, sdf_epochs=300, checkpoint_every=10_000,
-                              log_every=100, lr_schedule="constant")
+                              log_every=100)
     torch.set_num_threads(1)
     report = train_scanimate_subject(subject, cfg, tmp_path / "out", progress=False)
     d = report["diagnostics"]

@@ -37,7 +37,7 @@ from fite.body import SkinnedBody
 from fite.body.rotations import axis_angle_to_matrix, matrix_to_quaternion
 
 __all__ = ["ScanimateSettings", "SkinningMLP", "LocalPoseSDF", "ScanimateModel", "ScanimateFrame",
-           "scanimate_frames", "blend_transforms", "canonicalise", "pose_quaternions", "traverse_map",
+           "scanimate_frames", "root_free", "blend_transforms", "canonicalise", "pose_quaternions", "traverse_map",
            "ScanimateTraining", "schedule_factors", "skinning_losses", "sdf_losses", "posed_surface", "cycle_errors"]
 
 
@@ -270,11 +270,22 @@ class ScanimateFrame:
         return ScanimateFrame(**move, index=self.index, name=self.name)
 
 
+def root_free(body: SkinnedBody, pose: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """(``pose`` with the root's rotation removed, the root rotation R (3, 3), its pivot j₀ (3,)), float64:
+    the body posed by ``pose`` is R (x − j₀) + j₀ of the body posed by the first (before translation)."""
+    pose = torch.as_tensor(pose, dtype=torch.float64).reshape(body.num_joints, 3)
+    local = pose.clone()
+    local[0] = 0.0
+    return local, axis_angle_to_matrix(pose[0]), body.joints[0].to(torch.float64)
+
+
 def scanimate_frames(body: SkinnedBody, scans: list, canonical_pose: Tensor, *, samples: int = 50_000,
-                     seed: int = 0) -> list[ScanimateFrame]:
+                     seed: int = 0, remove_root: bool = True) -> list[ScanimateFrame]:
     """Prepared frames from scan frames with closed meshes (``fite.data.ScanFrame``): ``samples`` area
     samples with normals per scan, their nearest posed body vertices' weights (KD-tree), the scan's edges,
-    the posed body and the bone transforms relative to ``canonical_pose``."""
+    the posed body and the bone transforms relative to ``canonical_pose``. With ``remove_root`` (as
+    SCANimate trains) each scan is first turned back by its root rotation (:func:`root_free`), so the
+    skinning nets see every frame's body facing the same way and the pose keeps only its local part."""
     from fite.geometry.knn import nearest
     from fite.geometry.sampling import sample_surface
     from fite.template.correspondence import bone_transforms
@@ -283,6 +294,9 @@ def scanimate_frames(body: SkinnedBody, scans: list, canonical_pose: Tensor, *, 
     for i, fr in enumerate(scans):
         pose = torch.as_tensor(fr.pose, dtype=torch.float64).reshape(body.num_joints, 3)
         v = np.asarray(fr.scan_v, dtype=np.float64) - np.asarray(fr.transl, dtype=np.float64)
+        if remove_root:
+            pose, R, j0 = root_free(body, pose)
+            v = (v - j0.numpy()) @ R.numpy() + j0.numpy()  # Rᵀ (v − j₀) + j₀, row vectors
         f = np.asarray(fr.scan_f, dtype=np.int64)
         s = sample_surface(v, f, samples, rng=seed + i)
         posed = body.posed_vertices(pose).detach().double().numpy()

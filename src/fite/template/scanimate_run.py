@@ -48,6 +48,10 @@ class ScanimateConfig:
     """Radius of the initial SDF sphere (IGR's geometric init), in half-sides of the canonical cube."""
     leg_angle_deg: float = 30.0
     """The canonical pose: legs spread by this (SNARF's, so both implicit baselines share a canonical)."""
+    remove_root: bool = True
+    """Train and pose in the body's root frame, as SCANimate does: each scan turned back by its root
+    rotation before the skinning nets see it, the posed surface turned forward again (False: world
+    orientation, the runs before 2026-12-22)."""
     # ---------------------------------------------------------------- losses
     w_body: float = 10.0
     w_scan: float = 1.0
@@ -142,10 +146,11 @@ def cpu_small() -> ScanimateConfig:
     """About an hour per outfit on 2 CPU cores: 128-wide skinning nets, a 4×256 SDF, 2000 points per
     term, 40 + 40 + 40 epochs (the inverse skinning, which only its frame code tells the pose, learns
     slowest; an SDF step differentiates the spatial gradient and costs several skinning steps), 128³
-    canonical grids and 10 000 points per posed surface."""
+    canonical grids and 10 000 points per posed surface. A constant rate: the published decays, made
+    for 100 + 500 epochs, leave 40 + 40 epochs' cycle 2.5× worse (docs/baselines.md)."""
     return dataclasses.replace(paper(), skin_width=128, sdf_width=256, scan_points=2000, body_points=2000,
                                box_points=1000, edge_points=2000, skin_epochs=40, cycle_epochs=40, sdf_epochs=40,
-                               checkpoint_every=250, resolution=128, output_points=10_000)
+                               checkpoint_every=250, resolution=128, output_points=10_000, lr_schedule="constant")
 
 
 def demo() -> ScanimateConfig:
@@ -158,7 +163,8 @@ def tiny() -> ScanimateConfig:
     return dataclasses.replace(paper(), skin_width=32, latent_dim=8, sdf_width=128, scan_points=300,
                                body_points=300, box_points=200, edge_points=300, boundary_points=100,
                                scan_samples=3000, skin_epochs=2, cycle_epochs=2, sdf_epochs=6, checkpoint_every=5,
-                               log_every=2, resolution=32, coarse_resolution=16, output_points=2000)
+                               log_every=2, resolution=32, coarse_resolution=16, output_points=2000,
+                               lr_schedule="constant")
 
 
 PRESETS = {"tiny": tiny, "demo": demo, "cpu-small": cpu_small, "paper": paper}
@@ -183,13 +189,18 @@ def _start(body, frames, cfg: ScanimateConfig, *, seed: int, num_codes: int | No
 def _posed(run, body, pose: torch.Tensor, cfg: ScanimateConfig, *, resolution: int | None = None):
     """(canonical mesh, posed vertices) of one (J, 3) pose (no translation)."""
     from fite.template.correspondence import bone_transforms
-    from fite.template.scanimate import pose_quaternions, posed_surface
+    from fite.template.scanimate import pose_quaternions, posed_surface, root_free
 
-    B = bone_transforms(body, pose.double(), run.canonical_pose).float()
+    pose = pose.double()
+    local, R, j0 = root_free(body, pose) if cfg.remove_root else (pose, None, None)
+    B = bone_transforms(body, local, run.canonical_pose).float()
     lower = run.lower.cpu().numpy()
     res = resolution or cfg.resolution
-    return posed_surface(run.model, B, pose_quaternions(pose.double()), lower, run.side, resolution=res,
-                         coarse_resolution=min(cfg.coarse_resolution, res))
+    mesh, posed = posed_surface(run.model, B, pose_quaternions(pose), lower, run.side, resolution=res,
+                                coarse_resolution=min(cfg.coarse_resolution, res))
+    if R is not None:
+        posed = (posed - j0.numpy()) @ R.numpy().T + j0.numpy()
+    return mesh, posed
 
 
 def diagnose(run, body, scans, frames, cfg: ScanimateConfig, *, count: int = 3) -> dict:
@@ -280,7 +291,7 @@ def train_scanimate_subject(subject, cfg: ScanimateConfig, out_dir: str | Path, 
         raise DataError(f"{subject.root / 'train'}: no training frames for SCANimate")
     body = subject.body
     cp = body.canonical_pose(cfg.leg_angle_deg).to(torch.float64)
-    frames = scanimate_frames(body, scans, cp, samples=cfg.scan_samples, seed=seed)
+    frames = scanimate_frames(body, scans, cp, samples=cfg.scan_samples, seed=seed, remove_root=cfg.remove_root)
     run = _start(body, frames, cfg, seed=seed, device=device)
     ckpt = latest_checkpoint(out_dir) if resume else None
     losses: list = []
