@@ -133,7 +133,6 @@ def scanimate_subject(tmp_path):
 def test_frames_in_the_root_frame_do_not_depend_on_the_root_rotation():
     """A scan and its pose turned together about the root joint give the same prepared frame (points,
     normals, posed body, bone transforms), and ``root_free`` undoes exactly what the root rotation does."""
-    from fite.body.rotations import axis_angle_to_matrix
     from fite.data import ScanFrame
     from fite.template.scanimate import root_free, scanimate_frames
 
