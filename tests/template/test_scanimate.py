@@ -163,6 +163,23 @@ def test_frames_in_the_root_frame_do_not_depend_on_the_root_rotation():
     assert (world.points - b.points).abs().max() > 0.05  # without it, the turned scan stays turned
 
 
+def test_a_run_config_from_before_the_root_frame_loads_as_it_was_trained(tmp_path):
+    """Written configs carry every key; one without ``remove_root``/``lr_schedule`` is an earlier run's."""
+    import dataclasses
+
+    from fite.template.scanimate_run import ScanimateConfig, load_scanimate_config
+
+    path = tmp_path / "config.yaml"
+    old = {k: v for k, v in dataclasses.asdict(ScanimateConfig()).items() if k not in ("remove_root", "lr_schedule")}
+    path.write_text(yaml.safe_dump({"method": "scanimate", "scanimate": old, "subjects": []}))
+    cfg, _ = load_scanimate_config(path)
+    assert (cfg.remove_root, cfg.lr_schedule) == (False, "constant")
+    path.write_text(yaml.safe_dump({"method": "scanimate", "scanimate": dataclasses.asdict(ScanimateConfig()),
+                                    "subjects": []}))
+    cfg, _ = load_scanimate_config(path)
+    assert (cfg.remove_root, cfg.lr_schedule) == (True, "published")
+
+
 def _published_rates(n_skin: int, n_cycle: int, n_sdf: int) -> tuple[list, list, list]:
     """The learning rate (and cycle weight) at each epoch of each phase, by replaying the published training
     loop's in-place updates: one skinning rate carried into the cycle phase, its own SDF rate."""

@@ -355,10 +355,12 @@ def load_scanimate_model(subject, cfg: ScanimateConfig, out_dir: str | Path, *, 
 
 
 def load_scanimate_config(path: Path) -> tuple[ScanimateConfig, dict] | None:
-    """(settings, facts) of a SCANimate run's ``config.yaml``; None when the file is another method's."""
+    """(settings, facts) of a SCANimate run's ``config.yaml``; None when the file is another method's. A
+    run written before ``remove_root`` and ``lr_schedule`` existed was trained in world orientation at a
+    constant rate, so those are the values its missing keys take."""
     from fite.template.implicit_runs import load_method_config
 
-    return load_method_config(path, "scanimate", ScanimateConfig())
+    return load_method_config(path, "scanimate", ScanimateConfig(remove_root=False, lr_schedule="constant"))
 
 
 def train_scanimate_run(root: Path, cfg: ScanimateConfig, facts: dict, *, resume: bool = False,
