@@ -490,7 +490,7 @@ def _load_runs(paths: Sequence[Path], overrides: list[str], device: torch.device
         ConfigError: a run given twice. DataError: runs whose subjects differ (or one without ``subject``),
         or a run that cannot load.
     """
-    from fite.avatar.run import load_run
+    from fite.avatar.run import RunFolder, load_run
     from fite.template.implicit_runs import load_implicit_run
 
     seen = [p.resolve() for p in paths]
@@ -499,7 +499,7 @@ def _load_runs(paths: Sequence[Path], overrides: list[str], device: torch.device
             raise ConfigError(f"{paths[i]}: run given twice; compare different runs")
     names = [[Subject(s).name for s in _facts(p, overrides)["subjects"]] for p in paths]
     if subject is not None and len(paths) > 1:
-        missing = [p for p, n in zip(paths, names, strict=True) if subject not in n and not _has_fit(p, subject)]
+        missing = [p for p, n in zip(paths, names, strict=True) if subject not in n and not RunFolder(Path(p)).has_fit(subject)]
         if missing:
             raise DataError(f"{missing[0]}: no subject {subject!r} (trained: {', '.join(names[paths.index(missing[0])])}); "
                             "every compared run needs the evaluated subject")
@@ -511,13 +511,6 @@ def _load_runs(paths: Sequence[Path], overrides: list[str], device: torch.device
     methods = [cfg.method for cfg, *_ in loaded]
     rows = run_rows(paths, methods) if len(paths) > 1 else [_single_row(methods[0])]
     return [_Run(p, *run, row) for p, run, row in zip(paths, loaded, rows, strict=True)]
-
-
-def _has_fit(path: Path, subject: str) -> bool:
-    """Whether ``fite fit`` fitted ``subject`` into the run at ``path``."""
-    from fite.avatar.run import RunFolder
-
-    return (RunFolder(Path(path)).fit_dir(subject) / "features.pt").is_file()
 
 
 def _facts(path: Path, overrides: list[str]) -> dict:

@@ -80,6 +80,10 @@ class RunFolder:
         folder when ``fite fit`` built it from the scan (:mod:`fite.avatar.new_outfit`)."""
         return self.root / "fits" / subject
 
+    def has_fit(self, subject: str) -> bool:
+        """Whether ``fite fit`` has fitted ``subject`` into this run (its features are written)."""
+        return (self.fit_dir(subject) / "features.pt").is_file()
+
     def animation_dir(self, subject: str) -> Path:
         """The default output folder of ``fite animate`` for ``subject``."""
         return self.outputs / f"animate-{subject}"
@@ -292,7 +296,7 @@ def find_subject(run: RunFolder, name: str, extra: dict, datas: list[MethodSubje
         i = names.index(name)
         return datas[i], feats[i], Subject(extra["subjects"][i])
     fit_dir = run.fit_dir(name)
-    if (fit_dir / "features.pt").is_file():
+    if run.has_fit(name):
         info = json.loads((fit_dir / "fit.json").read_text())
         subj = Subject(info["subject"])
         _, (sd,) = subject_datas([info["subject"]], cfg, info["stand_in"], 0)

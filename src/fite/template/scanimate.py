@@ -402,11 +402,8 @@ SCHEDULES = ("published", "constant")
 def _decays(epoch: int, epochs: int, *, quarter: float = 1.0) -> float:
     """SCANimate's step decay of one phase at ``epoch`` of ``epochs``: ×0.1 from epoch ⌊N/2⌋ and again
     from 3⌊N/4⌋ (one decay where the two coincide), and ``quarter`` from ⌊N/4⌋."""
-    f = 1.0
-    for k in range(min(epoch, epochs - 1) + 1):
-        f *= quarter if k == epochs // 4 else 1.0
-        f *= 0.1 if k in (epochs // 2, 3 * (epochs // 4)) else 1.0
-    return f
+    tenths = sum(1 for b in {epochs // 2, 3 * (epochs // 4)} if b <= epoch)
+    return (quarter if epochs // 4 <= epoch else 1.0) * 0.1 ** tenths
 
 
 def schedule_factors(phase: str, epoch: int, phase_epochs: tuple[int, int, int], schedule: str) -> tuple[float, float]:

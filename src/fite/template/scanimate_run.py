@@ -51,7 +51,7 @@ class ScanimateConfig:
     remove_root: bool = True
     """Train and pose in the body's root frame, as SCANimate does: each scan turned back by its root
     rotation before the skinning nets see it, the posed surface turned forward again (False: world
-    orientation, the runs before 2026-12-22)."""
+    orientation, how runs without this key were trained)."""
     # ---------------------------------------------------------------- losses
     w_body: float = 10.0
     w_scan: float = 1.0
@@ -105,9 +105,13 @@ class ScanimateConfig:
         names = {f.name for f in dataclasses.fields(ScanimateSettings)}
         return ScanimateSettings(**{k: v for k, v in dataclasses.asdict(self).items() if k in names})
 
+    def steps_per_epoch(self, num_frames: int) -> int:
+        """⌊frames / batch⌋ steps, at least 1, as ``fite.template.train.frame_order`` draws them."""
+        return max(1, num_frames // self.batch_size)
+
     def phase_steps(self, num_frames: int) -> tuple[int, int, int]:
-        """Steps of the three phases for ``num_frames`` training frames (epochs × ⌊frames / batch⌋, at least 1)."""
-        per_epoch = max(1, num_frames // self.batch_size)  # as ``fite.template.train.frame_order`` draws
+        """Steps of the three phases for ``num_frames`` training frames (epochs × :meth:`steps_per_epoch`)."""
+        per_epoch = self.steps_per_epoch(num_frames)
         return self.skin_epochs * per_epoch, self.cycle_epochs * per_epoch, self.sdf_epochs * per_epoch
 
     def validate(self) -> ScanimateConfig:
@@ -182,7 +186,7 @@ def _start(body, frames, cfg: ScanimateConfig, *, seed: int, num_codes: int | No
                                    phase_steps=cfg.phase_steps(n), batch_size=cfg.batch_size, lr=cfg.lr,
                                    grad_clip=cfg.grad_clip if cfg.grad_clip > 0 else math.inf,
                                    generator=torch.Generator().manual_seed(seed), num_codes=n,
-                                   steps_per_epoch=max(1, n // cfg.batch_size), schedule=cfg.lr_schedule,
+                                   steps_per_epoch=cfg.steps_per_epoch(n), schedule=cfg.lr_schedule,
                                    device=device)
 
 
